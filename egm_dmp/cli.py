@@ -1,0 +1,55 @@
+"""The ``egm-dmp`` command line.
+
+Each sub-command lives in its own module under :mod:`egm_dmp.commands`, with
+two functions: ``register(parser)`` adds its arguments, and ``run(args)``
+executes it and returns the process exit code. Modules are imported lazily,
+so that ``egm-dmp learn`` does not pay for Pinocchio or MCAP imports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+__all__ = ["COMMANDS", "main"]
+
+#: sub-command -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "learn": ("egm_dmp.commands.learn", "learn a DMP from a demonstration (CSV or MCAP)"),
+    "simulate": ("egm_dmp.commands.simulate", "offline closed-loop simulation (ideal robot)"),
+    "bench": ("egm_dmp.commands.bench", "benchmark learning and the coupled step"),
+    "run": ("egm_dmp.commands.run", "run the EGM daemon against a robot or egm-sim"),
+    "record": ("egm_dmp.commands.record", "record a lead-through demonstration over EGM"),
+    "demo": ("egm_dmp.commands.demo", "run a paper setup on the bundled simulator"),
+    "plot": ("egm_dmp.commands.plot", "paper-style figures from a session log"),
+    "inspect": ("egm_dmp.commands.inspect", "summary of a session log"),
+    "recover": ("egm_dmp.commands.recover", "recover a truncated session log"),
+    "bench-loop": ("egm_dmp.commands.bench_loop", "real-time latency benchmark against egm-sim"),
+}
+
+
+def _build_parser(selected: str | None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="egm-dmp", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module_name, help_text) in COMMANDS.items():
+        cmd = sub.add_parser(name, help=help_text, description=help_text)
+        cmd.set_defaults(_module=module_name)
+        if name == selected:
+            importlib.import_module(module_name).register(cmd)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``egm-dmp`` console script. Returns the exit code."""
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    parser = _build_parser(args_list[0] if args_list else None)
+    args = parser.parse_args(args_list)
+    module = importlib.import_module(args._module)
+    code: int = module.run(args)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Sub-commands of the egm-dmp command line, one module each."""

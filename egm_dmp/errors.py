@@ -1,0 +1,107 @@
+"""The exception hierarchy of egm-dmp.
+
+Every error that egm-dmp raises on purpose derives from :class:`EgmDmpError`,
+and carries the data needed to debug it. Expected events on the wire (a lost,
+late, duplicated or reordered packet) are counted and recorded, never raised.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = [
+    "CommunicationTimeout",
+    "ConfigError",
+    "DemonstrationError",
+    "DmpFileError",
+    "EgmDmpError",
+    "ModelError",
+    "ProtocolError",
+    "SafetyLimitExceeded",
+]
+
+
+class EgmDmpError(Exception):
+    """Base class of all egm-dmp errors."""
+
+
+class ConfigError(EgmDmpError, ValueError):
+    """A configuration value is invalid.
+
+    Attributes:
+        field: Dotted name of the offending field, e.g. ``"coupling.k_c"``.
+        value: The value that was given.
+        reason: Why it was rejected.
+    """
+
+    def __init__(self, field: str, value: Any, reason: str) -> None:
+        self.field = field
+        self.value = value
+        self.reason = reason
+        super().__init__(f"{field} = {value!r}: {reason}")
+
+
+class DemonstrationError(EgmDmpError, ValueError):
+    """A demonstration cannot be learned from (shape, NaN, time order...)."""
+
+
+class DmpFileError(EgmDmpError, ValueError):
+    """A DMP file is unreadable, of an unknown version, or inconsistent.
+
+    Attributes:
+        path: The file, or ``"<memory>"``.
+        reason: What was wrong.
+    """
+
+    def __init__(self, path: str, reason: str) -> None:
+        self.path = path
+        self.reason = reason
+        super().__init__(f"{path}: {reason}")
+
+
+class ProtocolError(EgmDmpError, ValueError):
+    """An EGM datagram is malformed or violates the protocol.
+
+    Attributes:
+        reason: A short machine-friendly tag, e.g. ``"not_finite"``.
+        detail: Human readable detail (which field, which value).
+    """
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        self.reason = reason
+        self.detail = detail
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+
+
+class CommunicationTimeout(EgmDmpError):
+    """No datagram arrived within the watchdog period.
+
+    Attributes:
+        channel: Name of the channel (e.g. ``"right"``).
+        silence: How long it has been silent [s].
+    """
+
+    def __init__(self, channel: str, silence: float) -> None:
+        self.channel = channel
+        self.silence = silence
+        super().__init__(f"channel {channel}: no data for {silence:.3f} s")
+
+
+class SafetyLimitExceeded(EgmDmpError):
+    """A command would violate a safety limit.
+
+    Attributes:
+        quantity: What was limited, e.g. ``"joint_speed[3]"``.
+        value: The offending value (SI units).
+        limit: The limit (SI units).
+    """
+
+    def __init__(self, quantity: str, value: float, limit: float) -> None:
+        self.quantity = quantity
+        self.value = value
+        self.limit = limit
+        super().__init__(f"{quantity} = {value:.6g} exceeds limit {limit:.6g}")
+
+
+class ModelError(EgmDmpError):
+    """The robot model is missing a joint or frame, or is inconsistent."""
