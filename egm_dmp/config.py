@@ -1,0 +1,392 @@
+"""The daemon's configuration: one TOML file, validated once, when loaded.
+
+Every gain, limit, port, address and path lives here, with its unit and its
+default. Each section maps onto a frozen dataclass; the dataclasses of the
+math and robot layers (:class:`~egm_dmp.coupling.CouplingGains`,
+:class:`~egm_dmp.ik.IkConfig`, :class:`~egm_dmp.wrench.WrenchConfig`) are
+reused as they are, so a value is validated by the module that uses it. A
+validation error is a :class:`~egm_dmp.errors.ConfigError` whose ``field`` is
+the dotted TOML name, e.g. ``coupling.k_c`` or ``arms.right.port``.
+
+Layout of the file (all sections and keys optional)::
+
+    [daemon]        watchdog, status line, run time, shared tau_a, log path
+    [realtime]      gc freeze, CPU affinity, SCHED_FIFO policy
+    [coupling]      the paper's gains (CouplingGains)
+    [ik]            differential IK (IkConfig)
+    [wrench]        contact estimation and load disturbance (WrenchConfig)
+    [limits]        joint speed scale, ramp-in, acceleration bounds
+    [recording]     flush interval, ring capacity
+    [arms.right]    port, bind address, allowed robot address, DMP file
+    [arms.left]     same for the left arm
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from egm_dmp.errors import ConfigError
+
+__all__ = [
+    "ArmChannelConfig",
+    "DaemonConfig",
+    "DaemonSection",
+    "LimitsConfig",
+    "RealtimeConfig",
+    "RecordingConfig",
+    "build_dataclass",
+    "load_config",
+    "parse_address",
+]
+
+ArmName = Literal["right", "left"]
+
+#: Sensor-side UDP ports used by ABB's YuMi examples (egm.md §1).
+DEFAULT_PORTS: dict[str, int] = {"left": 6511, "right": 6512}
+
+
+def parse_address(text: str, field_name: str) -> tuple[str, int | None]:
+    """Parse ``HOST`` or ``HOST:PORT`` (IPv4 dotted quad or a host name).
+
+    Returns:
+        ``(host, port)``, with ``port`` None when absent.
+
+    Raises:
+        ConfigError: for an empty host or a port outside 1..65535.
+    """
+    host, sep, port_text = text.rpartition(":")
+    if not sep:
+        host, port_text = text, ""
+    if not host:
+        raise ConfigError(field_name, text, "expected HOST or HOST:PORT")
+    if not port_text:
+        return host, None
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ConfigError(field_name, text, "port is not an integer") from None
+    if not 1 <= port <= 65535:
+        raise ConfigError(field_name, text, "port must be in 1..65535")
+    return host, port
+
+
+@dataclass(frozen=True)
+class ArmChannelConfig:
+    """One EGM channel (one arm, one UDP port).
+
+    Attributes:
+        port: Local UDP port the daemon binds (the robot's UdpUc remote port).
+        bind: Local address to bind; use the robot-facing interface.
+        robot: Robot address allowed to talk to this channel, ``IP`` or
+            ``IP:PORT``. Datagrams from anywhere else are dropped and counted.
+        dmp: Path of the DMP JSON file this arm executes ("" = hold only).
+        max_datagram: Largest datagram accepted [bytes].
+    """
+
+    port: int = 6512
+    bind: str = "127.0.0.1"
+    robot: str = "127.0.0.1"
+    dmp: str = ""
+    max_datagram: int = 4096
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.port <= 65535:
+            raise ConfigError("port", self.port, "must be in 1..65535")
+        parse_address(self.robot, "robot")
+        if not 64 <= self.max_datagram <= 65507:
+            raise ConfigError("max_datagram", self.max_datagram, "must be in 64..65507")
+
+    @property
+    def robot_host(self) -> str:
+        """Allowed robot IP."""
+        return parse_address(self.robot, "robot")[0]
+
+    @property
+    def robot_port(self) -> int | None:
+        """Allowed robot source port, or None for any port."""
+        return parse_address(self.robot, "robot")[1]
+
+
+@dataclass(frozen=True)
+class DaemonSection:
+    """Process-wide daemon settings.
+
+    Attributes:
+        watchdog_timeout: Silence after which the robot counts as gone [s].
+        status_interval: Period of the live status line [s].
+        seconds: Stop after this long; 0 runs until SIGINT/SIGTERM [s].
+        quiet: Suppress the status line.
+        shared_tau: Both arms share one tau_a, so that a push on one arm
+            slows both (an extension of the paper).
+        log: MCAP session log path ("" = no log).
+        hold_before_start: Time to hold the measured pose at the start of a
+            session before the DMP runs [s].
+        stop_hold_cycles: Cycles of hold references sent on a graceful stop.
+        convergence_tolerance: ‖ξ‖ component bound for "converged".
+        restart_tolerance: Pose error [m, rad] beyond which a resumed session
+            restarts the DMP from the measured pose instead of continuing.
+    """
+
+    watchdog_timeout: float = 0.1
+    status_interval: float = 0.5
+    seconds: float = 0.0
+    quiet: bool = False
+    shared_tau: bool = False
+    log: str = ""
+    hold_before_start: float = 0.2
+    stop_hold_cycles: int = 25
+    convergence_tolerance: float = 1e-3
+    restart_tolerance: float = 0.05
+
+    def __post_init__(self) -> None:
+        _positive("watchdog_timeout", self.watchdog_timeout)
+        _positive("status_interval", self.status_interval)
+        _non_negative("seconds", self.seconds)
+        _non_negative("hold_before_start", self.hold_before_start)
+        _positive("convergence_tolerance", self.convergence_tolerance)
+        _positive("restart_tolerance", self.restart_tolerance)
+        if self.stop_hold_cycles < 1:
+            raise ConfigError("stop_hold_cycles", self.stop_hold_cycles, "must be >= 1")
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    """The real-time policy (STYLE.md habit 10).
+
+    Attributes:
+        gc_freeze: Call ``gc.freeze()`` after set-up and disable automatic
+            collection of the young generation during the loop.
+        cpu_affinity: CPUs to pin the control process to (empty = no pin).
+        fifo_priority: SCHED_FIFO priority (0 = normal scheduling).
+        policy: ``"ignore"`` logs and continues when a request cannot be
+            granted (laptops, CI); ``"enforce"`` refuses to start.
+    """
+
+    gc_freeze: bool = True
+    cpu_affinity: tuple[int, ...] = ()
+    fifo_priority: int = 0
+    policy: Literal["ignore", "enforce"] = "ignore"
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.fifo_priority <= 99:
+            raise ConfigError("fifo_priority", self.fifo_priority, "must be in 0..99")
+        if self.policy not in ("ignore", "enforce"):
+            raise ConfigError("policy", self.policy, "must be 'ignore' or 'enforce'")
+        for cpu in self.cpu_affinity:
+            if cpu < 0:
+                raise ConfigError("cpu_affinity", self.cpu_affinity, "CPU ids are >= 0")
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """Safety limits applied to every reference sent.
+
+    Attributes:
+        joint_speed_scale: Fraction of the URDF velocity limits allowed [1].
+        joint_accel_limit: Bound on the reference joint acceleration [rad/s²].
+        ramp_in_time: Acceleration bound ramps from 0 to full over this
+            time at the start of a session [s].
+        position_margin: Distance kept from the joint position limits [rad].
+        max_pose_error: Pose error beyond which the daemon holds instead of
+            tracking (a fault, e.g. ‖d_ac‖ > π) [m, rad].
+    """
+
+    joint_speed_scale: float = 0.5
+    joint_accel_limit: float = 20.0
+    ramp_in_time: float = 0.2
+    position_margin: float = 0.02
+    max_pose_error: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.joint_speed_scale <= 1.0:
+            raise ConfigError("joint_speed_scale", self.joint_speed_scale, "must be in (0, 1]")
+        _positive("joint_accel_limit", self.joint_accel_limit)
+        _non_negative("ramp_in_time", self.ramp_in_time)
+        _non_negative("position_margin", self.position_margin)
+        _positive("max_pose_error", self.max_pose_error)
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    """MCAP recording.
+
+    Attributes:
+        flush_interval: Period of MCAP flushes: the most a crash loses [s].
+        capacity: Records the loop-to-writer ring holds before dropping.
+    """
+
+    flush_interval: float = 1.0
+    capacity: int = 4096
+
+    def __post_init__(self) -> None:
+        _positive("flush_interval", self.flush_interval)
+        if self.capacity < 16:
+            raise ConfigError("capacity", self.capacity, "must be >= 16")
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    """The whole configuration. Sub-sections are built by :func:`load_config`.
+
+    ``coupling``, ``ik`` and ``wrench`` hold the dataclasses of their own
+    modules (typed ``Any`` here so that this module stays import-light).
+    """
+
+    daemon: DaemonSection = field(default_factory=DaemonSection)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
+    coupling: Any = None
+    ik: Any = None
+    wrench: Any = None
+    arms: Mapping[str, ArmChannelConfig] = field(
+        default_factory=lambda: {"right": ArmChannelConfig(port=DEFAULT_PORTS["right"])}
+    )
+    source: str = "<defaults>"
+
+
+def _positive(name: str, value: float) -> None:
+    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+        raise ConfigError(name, value, "must be a finite number > 0")
+
+
+def _non_negative(name: str, value: float) -> None:
+    if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+        raise ConfigError(name, value, "must be a finite number >= 0")
+
+
+def _check_type(name: str, value: Any, annotation: Any) -> Any:
+    """Check a TOML value against a dataclass field annotation; coerce ints to floats."""
+    origin = typing.get_origin(annotation)
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(name, value, "expected a number")
+        if not math.isfinite(float(value)):
+            raise ConfigError(name, value, "must be finite")
+        return float(value)
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(name, value, "expected an integer")
+        return value
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(name, value, "expected true or false")
+        return value
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(name, value, "expected a string")
+        return value
+    if origin is Literal:
+        if value not in typing.get_args(annotation):
+            raise ConfigError(name, value, f"expected one of {typing.get_args(annotation)}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(name, value, "expected an array")
+        args = typing.get_args(annotation)
+        item_type = args[0] if args else Any
+        return tuple(_check_type(f"{name}[{i}]", v, item_type) for i, v in enumerate(value))
+    if origin in (types.UnionType, typing.Union):
+        errors = []
+        for option in typing.get_args(annotation):
+            if option is type(None):
+                if value is None:
+                    return None
+                continue
+            try:
+                return _check_type(name, value, option)
+            except ConfigError as exc:
+                errors.append(exc.reason)
+        raise ConfigError(name, value, " or ".join(errors))
+    return value
+
+
+def build_dataclass(cls: type[Any], table: Mapping[str, Any], prefix: str) -> Any:
+    """Build a frozen dataclass from a TOML table, naming fields in errors.
+
+    Unknown keys, wrong types and the dataclass's own validation failures
+    all become :class:`ConfigError` with the dotted field name.
+    """
+    if not isinstance(table, Mapping):
+        raise ConfigError(prefix, table, "expected a table")
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in dataclasses.fields(cls) if f.init}
+    kwargs: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in known:
+            raise ConfigError(f"{prefix}.{key}", value, f"unknown key (known: {sorted(known)})")
+        kwargs[key] = _check_type(f"{prefix}.{key}", value, hints.get(key, Any))
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        field_name = exc.field if exc.field.startswith(prefix) else f"{prefix}.{exc.field}"
+        raise ConfigError(field_name, exc.value, exc.reason) from None
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(prefix, dict(table), str(exc)) from None
+
+
+_SECTIONS = ("daemon", "realtime", "limits", "recording", "coupling", "ik", "wrench", "arms")
+
+
+def load_config(path: str | Path | None = None, data: Mapping[str, Any] | None = None) -> DaemonConfig:
+    """Load and validate a configuration.
+
+    Args:
+        path: TOML file; None for the documented defaults.
+        data: An already parsed table (used by tests and by flag overrides);
+            takes precedence over ``path``.
+
+    Raises:
+        ConfigError: naming the first invalid field.
+    """
+    from egm_dmp.coupling import CouplingGains
+    from egm_dmp.ik import IkConfig
+    from egm_dmp.wrench import WrenchConfig
+
+    source = "<defaults>"
+    if data is None:
+        if path is None:
+            data = {}
+        else:
+            source = str(path)
+            try:
+                with open(path, "rb") as handle:
+                    data = tomllib.load(handle)
+            except OSError as exc:
+                raise ConfigError("<file>", str(path), f"cannot read: {exc.strerror}") from None
+            except tomllib.TOMLDecodeError as exc:
+                raise ConfigError("<file>", str(path), f"invalid TOML: {exc}") from None
+    for key in data:
+        if key not in _SECTIONS:
+            raise ConfigError(key, data[key], f"unknown section (known: {list(_SECTIONS)})")
+    arms_table = data.get("arms", {"right": {}})
+    if not isinstance(arms_table, Mapping) or not arms_table:
+        raise ConfigError("arms", arms_table, "expected a table with 'right' and/or 'left'")
+    arms: dict[str, ArmChannelConfig] = {}
+    for name, table in arms_table.items():
+        if name not in DEFAULT_PORTS:
+            raise ConfigError(f"arms.{name}", table, "arm must be 'right' or 'left'")
+        merged = {"port": DEFAULT_PORTS[name], **dict(table)}
+        arms[name] = build_dataclass(ArmChannelConfig, merged, f"arms.{name}")
+    ports = [a.port for a in arms.values()]
+    if len(set(ports)) != len(ports):
+        raise ConfigError("arms", ports, "each arm needs its own port")
+    return DaemonConfig(
+        daemon=build_dataclass(DaemonSection, data.get("daemon", {}), "daemon"),
+        realtime=build_dataclass(RealtimeConfig, data.get("realtime", {}), "realtime"),
+        limits=build_dataclass(LimitsConfig, data.get("limits", {}), "limits"),
+        recording=build_dataclass(RecordingConfig, data.get("recording", {}), "recording"),
+        coupling=build_dataclass(CouplingGains, data.get("coupling", {}), "coupling"),
+        ik=build_dataclass(IkConfig, data.get("ik", {}), "ik"),
+        wrench=build_dataclass(WrenchConfig, data.get("wrench", {}), "wrench"),
+        arms=arms,
+        source=source,
+    )
