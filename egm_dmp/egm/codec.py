@@ -1,0 +1,610 @@
+"""Bytes ⇄ SI values for ABB EGM: the only place for mm, degrees and ABB axis order.
+
+Robot → us: :class:`RobotDecoder` turns an ``EgmRobot`` datagram into a frozen
+:class:`RobotMessage` in SI units and kinematic-chain order, after validating it
+once (type, presence, counts, finiteness, unit quaternion, size). Every failure is
+a :class:`~egm_dmp.errors.ProtocolError` whose ``reason`` is one of
+:data:`PROTOCOL_ERROR_REASONS`; no protobuf exception escapes.
+
+Us → robot: :class:`SensorEncoder` keeps one ``EgmSensor`` and updates it in place
+each cycle (position guidance, ``MSGTYPE_CORRECTION``), refusing to produce bytes
+from a non-finite or wrongly shaped command.
+
+Conventions (``reference/egm.md`` §4.1, §5):
+
+* joints [deg] ↔ [rad], joint speeds [deg/s] ↔ [rad/s], positions [mm] ↔ [m];
+* quaternion ``(u0, u1, u2, u3) = (w, x, y, z)``, kept w first;
+* YuMi (7 axes): wire ``joints[0..5]`` are ABB axes 1–6 and ``externalJoints[0]`` is
+  axis 7; chain order is ``[ax1, ax2, ax7, ax3, ax4, ax5, ax6]``, so wire → chain is
+  ``q = [j0, j1, e0, j2, j3, j4, j5]`` and chain → wire is
+  ``joints = [q0, q1, q3, q4, q5, q6]``, ``externalJoints = [q2]``;
+* ``torqueRef`` (field 14) [N·m]: ABB limits ``EgmJoints`` to 6 values and documents
+  no axis 7. egm-dmp's documented extension: axes 1–6 then axis 7 as a 7th element,
+  i.e. EGM axis order. A 6-value ``torqueRef`` on a 7-axis arm decodes to ``None``.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+from google.protobuf.internal import api_implementation
+from google.protobuf.unknown_fields import UnknownFieldSet
+from numpy.typing import ArrayLike, NDArray
+
+from egm_dmp.errors import ProtocolError
+
+
+def _require_upb_backend() -> None:
+    """Refuse the pure-Python (60× slower) or broken ``cpp`` protobuf backends.
+
+    Runs before ``egm_pb2`` is imported, because with ``cpp`` selected in
+    protobuf 7 that import itself fails with an obscure error.
+    """
+    backend = api_implementation.Type()
+    if backend != "upb":
+        raise ImportError(
+            f"egm_dmp needs the upb protobuf backend, but {backend!r} is active; "
+            "unset the environment variable PROTOCOL_BUFFERS_PYTHON_IMPLEMENTATION"
+        )
+
+
+_require_upb_backend()
+
+from egm_dmp.egm import egm_pb2  # noqa: E402  (must follow the backend check)
+
+__all__ = [
+    "DEFAULT_MAX_DATAGRAM",
+    "MAX_UDP_PAYLOAD",
+    "PROTOCOL_ERROR_REASONS",
+    "MciState",
+    "MotorState",
+    "RapidState",
+    "RobotDecoder",
+    "RobotMessage",
+    "SensorEncoder",
+    "TcpPose",
+    "decode_robot",
+    "joints_chain_to_wire",
+    "joints_wire_to_chain",
+]
+
+FloatArray = NDArray[np.float64]
+
+MAX_UDP_PAYLOAD = 65507
+"""Largest UDP payload over IPv4 [bytes]."""
+
+DEFAULT_MAX_DATAGRAM = 4096
+"""Default size limit for an ``EgmRobot`` [bytes]; the largest RW 7.16 message is ≈ 1116."""
+
+PROTOCOL_ERROR_REASONS = frozenset(
+    {"oversized", "parse", "wrong_type", "missing", "joint_count", "not_finite", "bad_quaternion"}
+)
+"""Values of :attr:`ProtocolError.reason` raised by this module."""
+
+_DEG_TO_RAD = math.pi / 180.0
+_RAD_TO_DEG = 180.0 / math.pi
+_MM_TO_M = 1e-3
+_ABB_JOINTS = 6
+_UINT32 = 0xFFFFFFFF
+_MSGTYPE_DATA = egm_pb2.EgmHeader.MSGTYPE_DATA
+_MSGTYPE_CORRECTION = egm_pb2.EgmHeader.MSGTYPE_CORRECTION
+_WIRETYPE_FIXED64 = 1
+_WIRETYPE_LENGTH_DELIMITED = 2
+
+
+class MotorState(IntEnum):
+    """``EgmMotorState.MotorStateType`` (wire values)."""
+
+    UNDEFINED = 0
+    ON = 1
+    OFF = 2
+
+
+class MciState(IntEnum):
+    """``EgmMCIState.MCIStateType`` (wire values)."""
+
+    UNDEFINED = 0
+    ERROR = 1
+    STOPPED = 2
+    RUNNING = 3
+
+
+class RapidState(IntEnum):
+    """``EgmRapidCtrlExecState.RapidCtrlExecStateType`` (wire values)."""
+
+    UNDEFINED = 0
+    STOPPED = 1
+    RUNNING = 2
+
+
+# Tuple lookups: IntEnum(value) costs ~0.5 µs per call. Closed proto2 enums only ever
+# read back known values (unknown ones go to the unknown fields), so indexing is safe.
+_MOTOR_STATES = tuple(MotorState)
+_MCI_STATES = tuple(MciState)
+_RAPID_STATES = tuple(RapidState)
+
+
+@dataclass(frozen=True, slots=True)
+class TcpPose:
+    """A tool pose as reported by the robot (active tool in the active work object).
+
+    Attributes:
+        position: (3,) TCP position [m].
+        quaternion: (4,) unit quaternion (w, x, y, z), normalised.
+    """
+
+    position: FloatArray
+    quaternion: FloatArray
+
+
+@dataclass(frozen=True, slots=True)
+class RobotMessage:
+    """One decoded ``EgmRobot`` in SI units and chain order (read-only arrays).
+
+    Attributes:
+        seqno: Robot's sequence number (uint32).
+        tm_ms: Robot's header time [ms], or None if absent.
+        mtype: Header message type (always ``MSGTYPE_DATA`` = 2 once validated).
+        q: (n_axes,) measured joint positions, chain order [rad].
+        q_planned: (n_axes,) planned joint positions [rad], or None.
+        pose: Measured TCP pose, or None if ``feedBack.cartesian`` is absent.
+        pose_planned: Planned TCP pose, or None.
+        time_s: ``feedBack.time`` as sec + usec·1e-6 [s], or None.
+        planned_time_s: ``planned.time`` [s], or None.
+        motor_state: Motors on/off (UNDEFINED when absent or a value newer than the schema).
+        mci_state: EGM (MCI) state (UNDEFINED when absent).
+        rapid_state: RAPID execution state (UNDEFINED when absent).
+        mci_convergence_met: Convergence flag, or None when absent.
+        torques: (n_axes,) ``torqueRef`` in chain order [N·m], or None when absent or
+            not exactly n_axes values.
+        measured_force: (6,) ``measuredForce.force`` as sent (presumably [N, N·m]),
+            either layout, or None when absent or not 6 values.
+        fc_active: ``measuredForce.fcActive``, or None when absent.
+        utilization_rate: ``utilizationRate`` [%], or None.
+        raw_length: Datagram length [bytes].
+    """
+
+    seqno: int
+    tm_ms: int | None
+    mtype: int
+    q: FloatArray
+    q_planned: FloatArray | None
+    pose: TcpPose | None
+    pose_planned: TcpPose | None
+    time_s: float | None
+    planned_time_s: float | None
+    motor_state: MotorState
+    mci_state: MciState
+    rapid_state: RapidState
+    mci_convergence_met: bool | None
+    torques: FloatArray | None
+    measured_force: FloatArray | None
+    fc_active: bool | None
+    utilization_rate: float | None
+    raw_length: int
+
+
+def _check_n_axes(n_axes: int) -> None:
+    if n_axes not in (6, 7):
+        raise ValueError(f"n_axes must be 6 or 7, got {n_axes!r}")
+
+
+def _all_finite(values: Sequence[float]) -> bool:
+    """True if no value is NaN or ±Inf (fast path: one sum, exact check on failure)."""
+    total = sum(values)
+    if total - total == 0.0:
+        return True
+    # The sum of finite values can overflow to Inf; only a per-value check is conclusive.
+    return all(math.isfinite(v) for v in values)
+
+
+def _not_finite(values: Sequence[float], field: str) -> ProtocolError:
+    index = next(i for i, v in enumerate(values) if not math.isfinite(v))
+    return ProtocolError("not_finite", f"{field} (index {index} of {len(values)})")
+
+
+def _frozen(values: Sequence[float], field: str) -> FloatArray:
+    """Read-only float array of ``values``; ProtocolError("not_finite") on NaN/Inf."""
+    if not _all_finite(values):
+        raise _not_finite(values, field)
+    arr = np.array(values, dtype=np.float64)
+    arr.flags.writeable = False
+    return arr
+
+
+def _wire_to_chain_rad(
+    joints: Sequence[float], external: Sequence[float], n_axes: int
+) -> list[float]:
+    """Reorder wire joints to chain order and convert [deg] → [rad] (or [deg/s] → [rad/s])."""
+    k = _DEG_TO_RAD
+    if n_axes == 7:
+        j = joints
+        return [j[0] * k, j[1] * k, external[0] * k, j[2] * k, j[3] * k, j[4] * k, j[5] * k]
+    return [v * k for v in joints]
+
+
+def joints_wire_to_chain(
+    joints_deg: Sequence[float], external_deg: Sequence[float], n_axes: int = 7
+) -> FloatArray:
+    """ABB wire joints [deg] to a chain-order vector [rad] (also for speeds, deg/s → rad/s).
+
+    Args:
+        joints_deg: (6,) ``EgmJoints.joints``, ABB axes 1–6 [deg].
+        external_deg: ``externalJoints.joints`` [deg]; element 0 is axis 7 (ignored if n_axes=6).
+        n_axes: 7 for a YuMi arm, 6 for a six-axis robot.
+
+    Returns:
+        (n_axes,) joint vector in chain order [rad].
+
+    Raises:
+        ProtocolError: ``joint_count`` or ``not_finite``.
+    """
+    _check_n_axes(n_axes)
+    if len(joints_deg) != _ABB_JOINTS:
+        raise ProtocolError("joint_count", f"joints has {len(joints_deg)} values, expected 6")
+    if n_axes == 7 and len(external_deg) < 1:
+        raise ProtocolError("joint_count", "externalJoints is empty, a 7-axis arm needs axis 7")
+    return _frozen(_wire_to_chain_rad(joints_deg, external_deg, n_axes), "joints")
+
+
+def joints_chain_to_wire(q: ArrayLike) -> tuple[list[float], list[float]]:
+    """Chain-order joints [rad] to ABB wire lists [deg] (also for speeds, rad/s → deg/s).
+
+    Args:
+        q: (7,) chain order ``[ax1, ax2, ax7, ax3, ax4, ax5, ax6]`` or (6,) [rad].
+
+    Returns:
+        ``(joints, external_joints)``: 6 values for ABB axes 1–6 and ``[axis 7]``
+        (empty for a six-axis robot) [deg].
+
+    Raises:
+        ProtocolError: ``joint_count`` (not (6,) or (7,)) or ``not_finite``.
+    """
+    arr = np.asarray(q, dtype=np.float64)
+    if arr.shape not in ((6,), (7,)):
+        raise ProtocolError("joint_count", f"q has shape {arr.shape}, expected (6,) or (7,)")
+    return _chain_to_wire_deg(arr, "q", arr.shape[0])
+
+
+def _chain_to_wire_deg(arr: FloatArray, field: str, n_axes: int) -> tuple[list[float], list[float]]:
+    if not np.isfinite(arr).all():
+        index = int(np.flatnonzero(~np.isfinite(arr))[0])
+        raise ProtocolError("not_finite", f"{field}[{index}]")
+    deg: list[float] = (arr * _RAD_TO_DEG).tolist()
+    if n_axes == 7:
+        return [deg[0], deg[1], deg[3], deg[4], deg[5], deg[6]], [deg[2]]
+    return deg, []
+
+
+def _joint_vector(part: Any, name: str, n_axes: int) -> FloatArray:
+    """Joints of an EgmFeedBack/EgmPlanned in chain order [rad] (hot path, no f-strings)."""
+    joints = part.joints.joints
+    if len(joints) != _ABB_JOINTS:
+        raise ProtocolError("joint_count", f"{name}.joints has {len(joints)} values, expected 6")
+    external = part.externalJoints.joints
+    if n_axes == 7 and len(external) < 1:
+        raise ProtocolError("joint_count", f"{name}.externalJoints is empty, need axis 7")
+    values = _wire_to_chain_rad(joints, external, n_axes)
+    if not _all_finite(values):
+        raise _not_finite(values, name + ".joints (chain order)")
+    arr = np.array(values)
+    arr.flags.writeable = False
+    return arr
+
+
+def _tcp_pose(pose: Any, name: str, tolerance: float) -> TcpPose:
+    """EgmPose (mm, u0..u3) to TcpPose (m, w-first normalised quaternion)."""
+    if not (pose.HasField("pos") and pose.HasField("orient")):
+        raise ProtocolError("missing", name + (".orient" if pose.HasField("pos") else ".pos"))
+    pos = pose.pos
+    orient = pose.orient
+    x, y, z = pos.x, pos.y, pos.z
+    w, i, j, k = orient.u0, orient.u1, orient.u2, orient.u3
+    if not _all_finite((x, y, z, w, i, j, k)):
+        raise ProtocolError("not_finite", name)
+    norm = math.sqrt(w * w + i * i + j * j + k * k)
+    if not abs(norm - 1.0) <= tolerance:
+        raise ProtocolError("bad_quaternion", f"{name}.orient has norm {norm:.6g}")
+    position = np.array((x * _MM_TO_M, y * _MM_TO_M, z * _MM_TO_M))
+    position.flags.writeable = False
+    quaternion = np.array((w / norm, i / norm, j / norm, k / norm))
+    quaternion.flags.writeable = False
+    return TcpPose(position, quaternion)
+
+
+def _clock_seconds(part: Any) -> float | None:
+    """EgmClock [s] + [µs] as seconds, or None if absent (completeness checked by caller)."""
+    if not part.HasField("time"):
+        return None
+    clock = part.time
+    sec: int = clock.sec
+    usec: int = clock.usec
+    return sec + usec * 1e-6
+
+
+def _legacy_force(force_msg: Any) -> list[float]:
+    """V1.1 ``force = 1`` values found among the unknown fields (egm.md §2.4)."""
+    values: list[float] = []
+    unknown = UnknownFieldSet(force_msg)
+    for index in range(len(unknown)):
+        field = unknown[index]
+        if field.field_number != 1:
+            continue
+        if field.wire_type == _WIRETYPE_FIXED64:
+            values.append(struct.unpack("<d", struct.pack("<Q", field.data))[0])
+        elif field.wire_type == _WIRETYPE_LENGTH_DELIMITED:
+            data = bytes(field.data)
+            if len(data) % 8:
+                raise ProtocolError(
+                    "parse", f"measuredForce packed V1.1 force of {len(data)} bytes"
+                )
+            values.extend(v for (v,) in struct.iter_unpack("<d", data))
+    return values
+
+
+def _incomplete(part: Any, name: str) -> ProtocolError:
+    fields = ",".join(f"{name}.{f}" for f in part.FindInitializationErrors())
+    return ProtocolError("missing", fields)
+
+
+def _convert(msg: Any, length: int, n_axes: int, tolerance: float) -> RobotMessage:
+    """Validate a parsed EgmRobot and convert it (see :class:`RobotDecoder`)."""
+    if not msg.HasField("header"):
+        raise ProtocolError("missing", "header")
+    header = msg.header
+    if header.mtype != _MSGTYPE_DATA:
+        raise ProtocolError(
+            "wrong_type", f"header.mtype = {header.mtype}, expected MSGTYPE_DATA ({_MSGTYPE_DATA})"
+        )
+    if not header.HasField("seqno"):
+        raise ProtocolError("missing", "header.seqno")
+    if not msg.HasField("feedBack"):
+        raise ProtocolError("missing", "feedBack")
+    feedback = msg.feedBack
+    # proto2 "required" leaves are not enforced by the parser (egm.md §3). One check per
+    # used part covers pos x/y/z, orient u0..u3, euler and time sec/usec. The state
+    # messages are left out on purpose: an enum value newer than our schema reads as
+    # "unset" there, and is reported as UNDEFINED instead of rejecting the datagram.
+    if not feedback.IsInitialized():
+        raise _incomplete(feedback, "feedBack")
+    if not feedback.HasField("joints"):
+        raise ProtocolError("missing", "feedBack.joints")
+    q = _joint_vector(feedback, "feedBack", n_axes)
+    pose = (
+        _tcp_pose(feedback.cartesian, "feedBack.cartesian", tolerance)
+        if feedback.HasField("cartesian")
+        else None
+    )
+    time_s = _clock_seconds(feedback)
+
+    q_planned = pose_planned = planned_time_s = None
+    if msg.HasField("planned"):
+        planned = msg.planned
+        if not planned.IsInitialized():
+            raise _incomplete(planned, "planned")
+        if planned.HasField("joints"):
+            q_planned = _joint_vector(planned, "planned", n_axes)
+        if planned.HasField("cartesian"):
+            pose_planned = _tcp_pose(planned.cartesian, "planned.cartesian", tolerance)
+        planned_time_s = _clock_seconds(planned)
+
+    torques = None
+    if msg.HasField("torqueRef"):
+        t = msg.torqueRef.joints
+        if len(t) == n_axes:
+            # Project extension: axis 7 is the 7th element (EGM axis order), see module doc.
+            order = [t[0], t[1], t[6], t[2], t[3], t[4], t[5]] if n_axes == 7 else list(t)
+            torques = _frozen(order, "torqueRef")
+
+    measured_force = fc_active = None
+    if msg.HasField("measuredForce"):
+        force_msg = msg.measuredForce
+        fc_active = force_msg.fcActive if force_msg.HasField("fcActive") else None
+        force = list(force_msg.force) or _legacy_force(force_msg)
+        if len(force) == 6:
+            measured_force = _frozen(force, "measuredForce.force")
+
+    utilization_rate = None
+    if msg.HasField("utilizationRate"):
+        utilization_rate = msg.utilizationRate
+        if not math.isfinite(utilization_rate):
+            raise ProtocolError("not_finite", "utilizationRate")
+
+    return RobotMessage(
+        seqno=header.seqno,
+        tm_ms=header.tm if header.HasField("tm") else None,
+        mtype=header.mtype,
+        q=q,
+        q_planned=q_planned,
+        pose=pose,
+        pose_planned=pose_planned,
+        time_s=time_s,
+        planned_time_s=planned_time_s,
+        motor_state=_MOTOR_STATES[msg.motorState.state],
+        mci_state=_MCI_STATES[msg.mciState.state],
+        rapid_state=_RAPID_STATES[msg.rapidExecState.state],
+        mci_convergence_met=msg.mciConvergenceMet if msg.HasField("mciConvergenceMet") else None,
+        torques=torques,
+        measured_force=measured_force,
+        fc_active=fc_active,
+        utilization_rate=utilization_rate,
+        raw_length=length,
+    )
+
+
+class RobotDecoder:
+    """Decodes ``EgmRobot`` datagrams, reusing one preallocated protobuf message.
+
+    Not thread-safe: use one decoder per channel (per receiving thread).
+
+    Validation, in this order (``ProtocolError.reason``): size above ``max_datagram``
+    (``oversized``); protobuf refuses the bytes (``parse``); no header (``missing``);
+    ``header.mtype != MSGTYPE_DATA``, e.g. an ``EgmSensor`` (``wrong_type``); no seqno,
+    feedBack or feedBack.joints, a required leaf of feedBack/planned unset, a cartesian
+    without pos or orient (``missing``); not exactly 6 joints, or no externalJoints on a
+    7-axis arm (``joint_count``); NaN/Inf in any value used (``not_finite``); a
+    quaternion with ``|‖q‖ − 1| > quaternion_tolerance`` (``bad_quaternion``). Unknown
+    fields are ignored; optional extras of unexpected length decode to None.
+
+    Args:
+        n_axes: 7 (YuMi arm: 6 joints + axis 7 in ``externalJoints[0]``) or 6.
+        max_datagram: Larger datagrams are refused [bytes], at most 65507.
+        quaternion_tolerance: Accepted ``|‖q‖ − 1|``; accepted ones are normalised.
+
+    Raises:
+        ValueError: On invalid settings.
+    """
+
+    def __init__(
+        self,
+        n_axes: int = 7,
+        *,
+        max_datagram: int = DEFAULT_MAX_DATAGRAM,
+        quaternion_tolerance: float = 1e-3,
+    ) -> None:
+        _check_n_axes(n_axes)
+        if not 0 < max_datagram <= MAX_UDP_PAYLOAD:
+            raise ValueError(f"max_datagram must be in 1..{MAX_UDP_PAYLOAD}, got {max_datagram}")
+        if not 0.0 < quaternion_tolerance < 1.0:
+            raise ValueError(f"quaternion_tolerance must be in (0, 1), got {quaternion_tolerance}")
+        self._n_axes = n_axes
+        self._max_datagram = max_datagram
+        self._tolerance = quaternion_tolerance
+        self._msg = egm_pb2.EgmRobot()
+
+    @property
+    def n_axes(self) -> int:
+        """Number of robot axes (6 or 7)."""
+        return self._n_axes
+
+    def decode(self, data: bytes | bytearray | memoryview) -> RobotMessage:
+        """Parse and validate one datagram from the robot.
+
+        Args:
+            data: The UDP payload.
+
+        Returns:
+            The message in SI units and chain order.
+
+        Raises:
+            ProtocolError: reason ``oversized``, ``parse``, ``wrong_type``, ``missing``,
+                ``joint_count``, ``not_finite`` or ``bad_quaternion``.
+        """
+        if not isinstance(data, bytes):
+            data = bytes(data)  # the protobuf API takes bytes; a copy of <= 4 kB is cheap
+        length = len(data)
+        if length > self._max_datagram:
+            raise ProtocolError("oversized", f"{length} bytes > {self._max_datagram}")
+        msg = self._msg
+        try:
+            # ParseFromString clears the message first, so nothing leaks between cycles.
+            msg.ParseFromString(data)
+        except Exception as exc:  # DecodeError, but upb may raise other types on odd input
+            raise ProtocolError("parse", f"{type(exc).__name__}: {exc}") from exc
+        return _convert(msg, length, self._n_axes, self._tolerance)
+
+
+def decode_robot(
+    data: bytes | bytearray | memoryview,
+    *,
+    n_axes: int = 7,
+    max_datagram: int = DEFAULT_MAX_DATAGRAM,
+    quaternion_tolerance: float = 1e-3,
+) -> RobotMessage:
+    """One-shot :meth:`RobotDecoder.decode` (allocates a decoder; use the class in loops)."""
+    decoder = RobotDecoder(
+        n_axes, max_datagram=max_datagram, quaternion_tolerance=quaternion_tolerance
+    )
+    return decoder.decode(data)
+
+
+class SensorEncoder:
+    """Encodes joint references as ``EgmSensor`` datagrams (position guidance).
+
+    Holds one ``EgmSensor`` whose fields are overwritten each call. ``header.seqno``
+    is 0 on the first message after construction or :meth:`reset`, then +1 per
+    produced datagram (wrapping at 2³²); a refused command consumes no number.
+
+    Args:
+        n_axes: 7 (YuMi arm) or 6.
+    """
+
+    def __init__(self, n_axes: int = 7) -> None:
+        _check_n_axes(n_axes)
+        self._n_axes = n_axes
+        self._shape = (n_axes,)
+        self._msg = egm_pb2.EgmSensor()
+        self._msg.header.mtype = _MSGTYPE_CORRECTION
+        self._next_seqno = 0
+
+    @property
+    def next_seqno(self) -> int:
+        """The ``seqno`` the next datagram will carry."""
+        return self._next_seqno
+
+    def reset(self, next_seqno: int = 0) -> None:
+        """Start a new session: the next datagram carries ``next_seqno``."""
+        if not 0 <= next_seqno <= _UINT32:
+            raise ValueError(f"next_seqno must be a uint32, got {next_seqno}")
+        self._next_seqno = next_seqno
+
+    def _wire(self, values: ArrayLike, field: str) -> tuple[list[float], list[float]]:
+        arr = np.asarray(values, dtype=np.float64)
+        if arr.shape != self._shape:
+            raise ProtocolError(
+                "joint_count", f"{field} has shape {arr.shape}, expected {self._shape}"
+            )
+        return _chain_to_wire_deg(arr, field, self._n_axes)
+
+    def encode(self, q_ref: ArrayLike, qd_ref: ArrayLike | None, tm_ms: int | None) -> bytes:
+        """Build the next datagram.
+
+        Args:
+            q_ref: (n_axes,) joint position reference, chain order [rad]
+                → ``planned.joints`` / ``planned.externalJoints`` [deg].
+            qd_ref: (n_axes,) joint speed feed-forward [rad/s] → ``speedRef`` [deg/s],
+                or None to send no ``speedRef``.
+            tm_ms: Sender time [ms] (taken modulo 2³²), or None to leave ``tm`` unset.
+
+        Returns:
+            The serialized ``EgmSensor``.
+
+        Raises:
+            ProtocolError: ``joint_count`` (wrong shape) or ``not_finite``; nothing is
+                produced and the sequence number is not consumed.
+            ValueError: If ``tm_ms`` is negative.
+        """
+        joints, external = self._wire(q_ref, "q_ref")
+        speed = self._wire(qd_ref, "qd_ref") if qd_ref is not None else None
+        if tm_ms is not None and tm_ms < 0:
+            raise ValueError(f"tm_ms must be >= 0, got {tm_ms}")
+
+        msg = self._msg
+        header = msg.header
+        header.seqno = self._next_seqno
+        if tm_ms is None:
+            header.ClearField("tm")
+        else:
+            header.tm = tm_ms & _UINT32
+        planned = msg.planned
+        if not planned.IsInitialized():
+            raise _incomplete(planned, "planned")
+        planned.joints.joints[:] = joints
+        if external:
+            planned.externalJoints.joints[:] = external
+        if speed is None:
+            msg.ClearField("speedRef")
+        else:
+            speed_ref = msg.speedRef
+            speed_ref.joints.joints[:] = speed[0]
+            if speed[1]:
+                speed_ref.externalJoints.joints[:] = speed[1]
+        data = msg.SerializeToString()
+        self._next_seqno = (self._next_seqno + 1) & _UINT32
+        return data
