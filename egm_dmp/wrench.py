@@ -1,0 +1,466 @@
+"""Contact wrench at tool0 from joint torques, and the load disturbance it drives.
+
+The paper's experiments perturb the robot by hand: contact torques are estimated, mapped "to
+Cartesian contact forces and torques using the robot Jacobian", and "a corresponding acceleration
+was then added to the reference acceleration ÿ_r as a load disturbance" (Section "Experiments").
+The paper gives no filter, dead zone or gain. This module implements one concrete chain
+(``reference/wrench_and_servo.md`` §1.3–§1.8), one cycle per EGM sample::
+
+    τ        = τ_m − τ̂_f(q̇),           τ̂_f = F_v q̇ + F_c tanh(q̇ / v_s)        friction allowance
+    r        = momentum observer(τ)                                          (momentum_observer)
+    τ̂_ext    = soft_deadzone(r, d_joint)                                    per joint
+    F̂        = (J Jᵀ + λ² I₆)⁻¹ J τ̂_ext,   residual ‖τ̂_ext − Jᵀ F̂‖          DLS of τ_ext = Jᵀ F
+    F̂_f      = first-order low-pass(F̂)                                      optional
+    F̂_dz     = soft dead zone on ‖force‖ and on ‖moment‖                     direction kept
+    a_dist   = sat(mask · F̂_dz,force / m_v),   α_dist = sat(mask · F̂_dz,moment / I_v)
+
+``F`` is the wrench the environment applies **on** the robot, force at the tool0 origin and moment
+about it, in base (``yumi_body``) axes; a push therefore accelerates the reference in the push
+direction (the robot yields). ``in_contact`` is a hysteresis on ``‖F̂_f‖``.
+
+**Defaults** (none of them comes from the paper; all are starting points for YuMi, whose inertia
+and friction parameters are estimates, see ``robot_description/README.md``): ``K_O = 50 s⁻¹`` per
+joint (63 % after ≈ 20 ms, ``K_O T = 0.2`` at 4 ms); no friction model and no joint dead zone
+(set ``friction_coulomb`` and ``joint_deadzone`` from an identification); λ = 0.01; force / moment
+dead zones 3 N and 0.3 N·m; contact entered after 2 cycles above them and left after 25 cycles
+(100 ms) below half of them; no low-pass; ``m_v = 2 kg``, ``I_v = 0.05 kg·m²``; saturations
+2 m/s² and 6 rad/s²; all six axes enabled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from egm_dmp.errors import ConfigError, EgmDmpError
+from egm_dmp.kinematics import ArmModel
+from egm_dmp.momentum_observer import MomentumObserver
+
+__all__ = [
+    "ContactEstimate",
+    "ContactEstimator",
+    "EstimateStatus",
+    "WrenchConfig",
+    "friction_torque",
+    "saturate_norm",
+    "soft_deadzone_norm",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+def _seven(value: float) -> tuple[float, ...]:
+    return (value,) * 7
+
+
+@dataclass(frozen=True)
+class WrenchConfig:
+    """Settings of :class:`ContactEstimator` (SI units; defaults in the module docstring).
+
+    Attributes:
+        observer_gain: Momentum-observer gains ``K_O`` (7,) [1/s], chain order.
+        nominal_period: Expected cycle time ``T`` [s]; ``K_O·T < 1`` is required.
+        max_gap: A cycle longer than this re-anchors the observer and clears the estimate [s].
+        friction_viscous: ``F_v`` (7,) [N·m·s/rad], ≥ 0.
+        friction_coulomb: ``F_c`` (7,) [N·m], ≥ 0.
+        friction_speed_scale: ``v_s`` of the tanh Coulomb model [rad/s], > 0.
+        joint_deadzone: Soft dead zone on each residual ``r_i`` (7,) [N·m], ≥ 0; set it to the
+            Coulomb uncertainty near zero speed.
+        damping: λ of the damped pseudo-inverse of ``Jᵀ`` (Jacobian singular-value units), ≥ 0.
+        force_deadzone: Radius of the soft dead zone on ``‖force‖`` [N], ≥ 0.
+        moment_deadzone: Radius of the soft dead zone on ``‖moment‖`` [N·m], ≥ 0.
+        contact_release_ratio: Contact ends below this fraction of the dead zones, in (0, 1].
+        contact_enter_cycles: Consecutive cycles above a dead zone to enter contact, ≥ 1.
+        contact_exit_cycles: Consecutive cycles below the release level to leave contact, ≥ 1.
+        lowpass_cutoff: Cut-off of the first-order low-pass on ``F̂`` [Hz]; 0 disables it.
+        virtual_mass: ``m_v`` [kg], > 0.
+        virtual_inertia: ``I_v`` [kg·m²], > 0.
+        max_linear_accel: Saturation of ``‖a_dist‖`` [m/s²], > 0.
+        max_angular_accel: Saturation of ``‖α_dist‖`` [rad/s²], > 0.
+        axis_mask: Enable flags of ``(x, y, z, rx, ry, rz)`` of the disturbance (base axes).
+    """
+
+    observer_gain: tuple[float, ...] = field(default_factory=lambda: _seven(50.0))
+    nominal_period: float = 0.004
+    max_gap: float = 0.1
+    friction_viscous: tuple[float, ...] = field(default_factory=lambda: _seven(0.0))
+    friction_coulomb: tuple[float, ...] = field(default_factory=lambda: _seven(0.0))
+    friction_speed_scale: float = 0.005
+    joint_deadzone: tuple[float, ...] = field(default_factory=lambda: _seven(0.0))
+    damping: float = 0.01
+    force_deadzone: float = 3.0
+    moment_deadzone: float = 0.3
+    contact_release_ratio: float = 0.5
+    contact_enter_cycles: int = 2
+    contact_exit_cycles: int = 25
+    lowpass_cutoff: float = 0.0
+    virtual_mass: float = 2.0
+    virtual_inertia: float = 0.05
+    max_linear_accel: float = 2.0
+    max_angular_accel: float = 6.0
+    axis_mask: tuple[bool, ...] = (True, True, True, True, True, True)
+
+    def __post_init__(self) -> None:
+        positive = (
+            "nominal_period",
+            "max_gap",
+            "friction_speed_scale",
+            "virtual_mass",
+            "virtual_inertia",
+            "max_linear_accel",
+            "max_angular_accel",
+        )
+        non_negative = ("damping", "force_deadzone", "moment_deadzone", "lowpass_cutoff")
+        for name in positive + non_negative:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ConfigError(f"wrench.{name}", value, "must be a number")
+            if not math.isfinite(value):
+                raise ConfigError(f"wrench.{name}", value, "must be finite")
+            if name in positive and value <= 0.0:
+                raise ConfigError(f"wrench.{name}", value, "must be > 0")
+            if value < 0.0:
+                raise ConfigError(f"wrench.{name}", value, "must be >= 0")
+        for name in ("observer_gain", "friction_viscous", "friction_coulomb", "joint_deadzone"):
+            values = getattr(self, name)
+            if not isinstance(values, tuple) or len(values) != 7:
+                raise ConfigError(f"wrench.{name}", values, "must be a tuple of 7 numbers")
+            for v in values:
+                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                    raise ConfigError(f"wrench.{name}", values, "entries must be finite numbers")
+                if name == "observer_gain" and v <= 0.0:
+                    raise ConfigError(f"wrench.{name}", values, "entries must be > 0")
+                if v < 0.0:
+                    raise ConfigError(f"wrench.{name}", values, "entries must be >= 0")
+        worst = max(self.observer_gain) * self.nominal_period
+        if worst >= 1.0:
+            raise ConfigError(
+                "wrench.observer_gain",
+                self.observer_gain,
+                f"K_O*T = {worst:.3g} must be < 1 (T = nominal_period)",
+            )
+        if self.max_gap < self.nominal_period:
+            raise ConfigError("wrench.max_gap", self.max_gap, "must be >= nominal_period")
+        if not 0.0 < self.contact_release_ratio <= 1.0:
+            raise ConfigError(
+                "wrench.contact_release_ratio", self.contact_release_ratio, "must be in (0, 1]"
+            )
+        for name in ("contact_enter_cycles", "contact_exit_cycles"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"wrench.{name}", value, "must be an integer >= 1")
+        mask = self.axis_mask
+        if (
+            not isinstance(mask, tuple)
+            or len(mask) != 6
+            or not all(isinstance(m, bool) for m in mask)
+        ):
+            raise ConfigError("wrench.axis_mask", mask, "must be a tuple of 6 booleans")
+
+
+class EstimateStatus(enum.Enum):
+    """How a :class:`ContactEstimate` came about."""
+
+    OK = "ok"
+    """A normal observer update."""
+    RESYNCED = "resynced"
+    """First sample, explicit reset or a gap longer than ``max_gap``: estimate cleared."""
+    REJECTED = "rejected"
+    """Invalid input (non-finite, wrong length, ``dt <= 0``) or a model failure: the previous
+    estimate is returned unchanged with this flag, and the state is untouched."""
+
+
+@dataclass(frozen=True)
+class ContactEstimate:
+    """One cycle's contact estimate; arrays are read-only copies.
+
+    Attributes:
+        wrench: Raw ``F̂ = [force (N); moment (N·m)]`` on the robot at tool0, base axes (6,).
+        wrench_filtered: ``F̂`` after the low-pass and the soft dead zones (6,).
+        tau_external: ``τ̂_ext`` after the joint dead zone (7,) [N·m], chain order.
+        in_contact: Hysteresis decision on the low-passed wrench.
+        residual: ``‖τ̂_ext − Jᵀ F̂‖`` [N·m]: model error or a contact away from tool0.
+        accel_disturbance: ``[a_dist (m/s²); α_dist (rad/s²)]`` to add to ``ÿ_r``, ``ω̇_r`` (6,).
+        saturated: Whether ``a_dist`` or ``α_dist`` was limited.
+        status: See :class:`EstimateStatus`.
+    """
+
+    wrench: FloatArray
+    wrench_filtered: FloatArray
+    tau_external: FloatArray
+    in_contact: bool
+    residual: float
+    accel_disturbance: FloatArray
+    saturated: bool
+    status: EstimateStatus
+
+
+def _frozen(values: FloatArray) -> FloatArray:
+    out = np.array(values, dtype=np.float64)
+    out.setflags(write=False)
+    return out
+
+
+def friction_torque(
+    qd: FloatArray, viscous: FloatArray, coulomb: FloatArray, speed_scale: float
+) -> FloatArray:
+    """Friction model ``τ̂_f = F_v q̇ + F_c tanh(q̇ / v_s)`` (7,) [N·m] (§1.4).
+
+    Args:
+        qd: Joint speeds (7,) [rad/s].
+        viscous: ``F_v`` (7,) [N·m·s/rad].
+        coulomb: ``F_c`` (7,) [N·m].
+        speed_scale: ``v_s`` [rad/s], > 0.
+    """
+    result: FloatArray = viscous * qd + coulomb * np.tanh(qd / speed_scale)
+    return result
+
+
+def soft_deadzone_norm(vector: FloatArray, radius: float) -> FloatArray:
+    """Shrink ``‖vector‖`` by ``radius`` keeping the direction; zero inside (continuous).
+
+    Args:
+        vector: Any vector, e.g. a force (3,) [N].
+        radius: Dead-zone radius, ≥ 0, in the vector's unit.
+    """
+    norm = math.sqrt(float(vector @ vector))
+    if norm <= radius:
+        return vector * 0.0
+    result: FloatArray = vector * ((norm - radius) / norm)
+    return result
+
+
+def saturate_norm(vector: FloatArray, limit: float) -> tuple[FloatArray, bool]:
+    """Scale ``vector`` down to ``‖vector‖ ≤ limit`` keeping its direction.
+
+    Returns:
+        ``(limited vector, whether it was scaled)``.
+    """
+    norm = math.sqrt(float(vector @ vector))
+    if norm <= limit:
+        return vector, False
+    return vector * (limit / norm), True
+
+
+class ContactEstimator:
+    """Per-cycle contact wrench and load-disturbance estimation for one arm.
+
+    Real-time contract: :meth:`update` is called once per EGM sample; it never raises (bad input
+    or a model failure returns the previous estimate with ``status = REJECTED`` and leaves the
+    state untouched). It allocates only its small result arrays.
+
+    Args:
+        model: The arm model; ``J``, ``M``, ``C``, ``g`` in chain order.
+        config: Validated settings.
+
+    Raises:
+        ConfigError: ``config`` is not a :class:`WrenchConfig`.
+
+    Attributes:
+        rejected_count: Number of rejected updates since construction.
+        resync_count: Number of re-anchorings (first sample, gaps, resets).
+    """
+
+    def __init__(self, model: ArmModel, config: WrenchConfig) -> None:
+        if not isinstance(config, WrenchConfig):
+            raise ConfigError("wrench", config, "must be a WrenchConfig")
+        self._model = model
+        self._config = config
+        self._observer = MomentumObserver(model, np.array(config.observer_gain), config.max_gap)
+        self._viscous = np.array(config.friction_viscous)
+        self._coulomb = np.array(config.friction_coulomb)
+        self._joint_deadzone = np.array(config.joint_deadzone)
+        self._damping_sq_eye = config.damping**2 * np.eye(6)
+        self._has_friction = bool(self._viscous.any() or self._coulomb.any())
+        self._has_joint_deadzone = bool(self._joint_deadzone.any())
+        # Axis mask and virtual mass / inertia in one gain: a_dist = mask · F̂_dz / (m_v | I_v).
+        self._accel_gain = np.array(config.axis_mask, dtype=np.float64) * np.array(
+            [1.0 / config.virtual_mass] * 3 + [1.0 / config.virtual_inertia] * 3
+        )
+        self._tau = np.empty(7)
+        self._tau_ext = np.empty(7)
+        self._wrench_lowpass = np.zeros(6)
+        self._above = 0
+        self._below = 0
+        self._in_contact = False
+        self.rejected_count = 0
+        self.resync_count = 0
+        self._last = self._cleared_estimate()
+
+    @property
+    def config(self) -> WrenchConfig:
+        """The settings in use."""
+        return self._config
+
+    @property
+    def last(self) -> ContactEstimate:
+        """The latest estimate (a cleared one before the first update)."""
+        return self._last
+
+    def _cleared_estimate(self) -> ContactEstimate:
+        zero6 = _frozen(np.zeros(6))
+        return ContactEstimate(
+            wrench=zero6,
+            wrench_filtered=zero6,
+            tau_external=_frozen(np.zeros(7)),
+            in_contact=False,
+            residual=0.0,
+            accel_disturbance=zero6,
+            saturated=False,
+            status=EstimateStatus.RESYNCED,
+        )
+
+    def _clear(self) -> None:
+        self._wrench_lowpass[:] = 0.0
+        self._above = 0
+        self._below = 0
+        self._in_contact = False
+        self.resync_count += 1
+        self._last = self._cleared_estimate()
+
+    def reset(self, q: FloatArray, qd: FloatArray) -> None:
+        """Re-anchor the observer at ``(q, q̇)`` and clear the estimate and contact state.
+
+        Args:
+            q: Joint positions (7,) [rad], finite.
+            qd: Joint speeds (7,) [rad/s], finite.
+
+        Raises:
+            ValueError: ``q`` or ``qd`` is not a finite (7,) vector.
+            ModelError: The model failed.
+        """
+        q_arr, qd_arr = np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64)
+        for name, arr in (("q", q_arr), ("qd", qd_arr)):
+            if arr.shape != (7,) or not np.isfinite(arr).all():
+                raise ValueError(f"{name} must be a finite (7,) vector, got {arr!r}")
+        self._observer.reset(q_arr, qd_arr)
+        self._clear()
+
+    def _reject(self) -> ContactEstimate:
+        self.rejected_count += 1
+        if self._last.status is not EstimateStatus.REJECTED:
+            self._last = dataclasses.replace(self._last, status=EstimateStatus.REJECTED)
+        return self._last
+
+    def update(
+        self, q: FloatArray, qd: FloatArray, tau_measured: FloatArray, dt: float
+    ) -> ContactEstimate:
+        """One cycle: measured joint state and torques in, contact estimate out.
+
+        Args:
+            q: Joint positions (7,) [rad], chain order.
+            qd: Joint speeds (7,) [rad/s] (e.g. a filtered finite difference of ``q``).
+            tau_measured: Motor torques ``τ_m`` (7,) [N·m] (EGM ``torqueRef`` after decoding).
+            dt: Measured time since the previous sample [s].
+
+        Returns:
+            The new estimate, or the previous one flagged ``REJECTED`` on invalid input.
+        """
+        try:
+            q_arr = np.asarray(q, dtype=np.float64)
+            qd_arr = np.asarray(qd, dtype=np.float64)
+            tau_arr = np.asarray(tau_measured, dtype=np.float64)
+            dt_f = float(dt)
+        except (TypeError, ValueError):
+            return self._reject()
+        if q_arr.shape != (7,) or qd_arr.shape != (7,) or tau_arr.shape != (7,):
+            return self._reject()
+        # One finiteness test for all inputs: a NaN or ±inf anywhere makes the sum non-finite
+        # (so does an overflow from |x| ~ 1e308, which is no valid input either).
+        if not (
+            dt_f > 0.0 and math.isfinite(dt_f + float(q_arr.sum() + qd_arr.sum() + tau_arr.sum()))
+        ):
+            return self._reject()
+        cfg = self._config
+        tau = self._tau
+        if self._has_friction:
+            np.subtract(
+                tau_arr,
+                friction_torque(qd_arr, self._viscous, self._coulomb, cfg.friction_speed_scale),
+                out=tau,
+            )
+        else:
+            tau[:] = tau_arr
+        observer = self._observer
+        try:
+            # J first: the observer mutates its state only after its own model calls succeeded,
+            # so a failure anywhere leaves the state as it was.
+            jac = self._model.jacobian(q_arr)
+            updated = observer.update(q_arr, qd_arr, tau, dt_f)
+        except (EgmDmpError, ValueError):
+            return self._reject()
+        if not updated:
+            self._clear()
+            return self._last
+        residual = observer.residual
+        tau_ext = self._tau_ext
+        if self._has_joint_deadzone:
+            # Soft per-joint dead zone: sign(r)·max(|r| − d, 0), continuous at the edge.
+            np.abs(residual, out=tau_ext)
+            tau_ext -= self._joint_deadzone
+            np.maximum(tau_ext, 0.0, out=tau_ext)
+            tau_ext *= np.sign(residual)
+        else:
+            tau_ext[:] = residual
+        try:
+            wrench = np.asarray(
+                np.linalg.solve(jac @ jac.T + self._damping_sq_eye, jac @ tau_ext),
+                dtype=np.float64,
+            )
+        except np.linalg.LinAlgError:
+            return self._reject()
+        misfit = tau_ext - jac.T @ wrench
+        fit_error = math.sqrt(float(misfit @ misfit))
+        lowpass = self._wrench_lowpass
+        if cfg.lowpass_cutoff > 0.0:
+            alpha = 1.0 - math.exp(-2.0 * math.pi * cfg.lowpass_cutoff * dt_f)
+            lowpass += alpha * (wrench - lowpass)
+        else:
+            lowpass[:] = wrench
+        force, moment = lowpass[:3], lowpass[3:]
+        force_norm = math.sqrt(float(force @ force))
+        moment_norm = math.sqrt(float(moment @ moment))
+        self._update_contact(force_norm, moment_norm)
+        filtered = np.empty(6)
+        filtered[:3] = soft_deadzone_norm(force, cfg.force_deadzone)
+        filtered[3:] = soft_deadzone_norm(moment, cfg.moment_deadzone)
+        accel = filtered * self._accel_gain
+        linear, sat_lin = saturate_norm(accel[:3], cfg.max_linear_accel)
+        angular, sat_ang = saturate_norm(accel[3:], cfg.max_angular_accel)
+        if sat_lin:
+            accel[:3] = linear
+        if sat_ang:
+            accel[3:] = angular
+        wrench.setflags(write=False)
+        filtered.setflags(write=False)
+        accel.setflags(write=False)
+        self._last = ContactEstimate(
+            wrench=wrench,
+            wrench_filtered=filtered,
+            tau_external=_frozen(tau_ext),
+            in_contact=self._in_contact,
+            residual=fit_error,
+            accel_disturbance=accel,
+            saturated=sat_lin or sat_ang,
+            status=EstimateStatus.OK,
+        )
+        return self._last
+
+    def _update_contact(self, force_norm: float, moment_norm: float) -> None:
+        cfg = self._config
+        above = force_norm > cfg.force_deadzone or moment_norm > cfg.moment_deadzone
+        ratio = cfg.contact_release_ratio
+        below = (
+            force_norm < ratio * cfg.force_deadzone and moment_norm < ratio * cfg.moment_deadzone
+        )
+        self._above = self._above + 1 if above else 0
+        self._below = self._below + 1 if below else 0
+        if not self._in_contact and self._above >= cfg.contact_enter_cycles:
+            self._in_contact = True
+        elif self._in_contact and self._below >= cfg.contact_exit_cycles:
+            self._in_contact = False
