@@ -1,0 +1,190 @@
+"""Command line of the simulated YuMi EGM controller (``egm-sim``, ``python -m sim_server``).
+
+Contract (later tools rely on it)::
+
+    egm-sim [--sensor HOST:PORT] [--arm left|right]
+            [--sensor-left HOST:PORT] [--sensor-right HOST:PORT]
+            [--rate HZ | --real-period] [--lockstep] [--reply-timeout S]
+            [--scenario NAME] [--ideal] [--seconds S] [--seed N] [--truth-log PATH]
+            [--faults SPEC] [--comm-timeout S] [--cond-time S]
+            [--torque-noise STD] [--joint-noise STD] [--list-scenarios]
+
+Without any sensor option the right arm streams to 127.0.0.1:6512 (YuMi convention:
+ROB_R 6512, ROB_L 6511). ``--sensor`` addresses the arm named by ``--arm`` (default
+right); ``--sensor-left`` / ``--sensor-right`` add that arm, so both give two channels.
+``--seconds`` is wall time in real-time mode and simulated time with ``--lockstep``;
+without it the simulator runs until SIGINT/SIGTERM. One start-up line goes to stdout,
+session events to stderr, the summary to stdout at the end. Exit status 0, or 2 for a
+bad argument.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from collections.abc import Sequence
+from types import FrameType
+
+from egm_dmp.errors import ConfigError
+
+from .config import (
+    DEFAULT_SENSOR_PORTS,
+    REAL_CONTROLLER_PERIOD,
+    ArmConfig,
+    PlantConfig,
+    SessionConfig,
+    SimConfig,
+)
+from .faults import parse_fault_spec
+from .robot import SimRobot
+from .scenarios import SCENARIOS
+
+__all__ = ["build_config", "main", "parse_address"]
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """``"HOST:PORT"`` → ``(host, port)``.
+
+    Raises:
+        ConfigError: Not of that form.
+    """
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise ConfigError("sensor", text, "expected HOST:PORT")
+    return host, int(port)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="egm-sim",
+        description="Simulated ABB YuMi EGM controller: streams EgmRobot over UDP and "
+        "follows EgmSensor joint references.",
+    )
+    p.add_argument("--sensor", help="HOST:PORT of the sensor for --arm")
+    p.add_argument("--arm", choices=("right", "left"), default="right")
+    p.add_argument("--sensor-left", help="HOST:PORT of the left arm's sensor")
+    p.add_argument("--sensor-right", help="HOST:PORT of the right arm's sensor")
+    rate = p.add_mutually_exclusive_group()
+    rate.add_argument("--rate", type=float, default=250.0, help="ticks per second (250)")
+    rate.add_argument(
+        "--real-period",
+        action="store_true",
+        help=f"use a real controller's period, {REAL_CONTROLLER_PERIOD * 1e3:.3f} ms",
+    )
+    p.add_argument("--lockstep", action="store_true", help="send as soon as replies arrive")
+    p.add_argument("--reply-timeout", type=float, default=0.1, help="lock-step wait [s]")
+    p.add_argument("--scenario", default="hold", help="scenario name (--list-scenarios)")
+    p.add_argument("--ideal", action="store_true", help="arm follows references exactly")
+    p.add_argument("--seconds", type=float, help="run length [s] (default: until killed)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--truth-log", help="write the ground truth as JSON lines here")
+    p.add_argument("--faults", default="", help="e.g. drop=0.05,duplicate=0.01,silence=2-3")
+    p.add_argument("--comm-timeout", type=float, default=1.0, help="CommTimeout [s]")
+    p.add_argument("--cond-time", type=float, default=1.0, help="CondTime [s]")
+    p.add_argument("--torque-noise", type=float, default=0.0, help="torque noise std [N·m]")
+    p.add_argument("--joint-noise", type=float, default=0.0, help="joint noise std [rad]")
+    p.add_argument("--list-scenarios", action="store_true", help="list scenarios and exit")
+    return p
+
+
+def build_config(args: argparse.Namespace) -> SimConfig:
+    """Turn parsed arguments into a :class:`SimConfig`.
+
+    Raises:
+        ConfigError: Inconsistent or invalid arguments.
+    """
+    sensors: dict[str, tuple[str, int]] = {}
+    if args.sensor_right:
+        sensors["right"] = parse_address(args.sensor_right)
+    if args.sensor_left:
+        sensors["left"] = parse_address(args.sensor_left)
+    if args.sensor:
+        if args.arm in sensors:
+            raise ConfigError("sensor", args.sensor, f"--sensor-{args.arm} was given too")
+        sensors[args.arm] = parse_address(args.sensor)
+    if not sensors:
+        sensors[args.arm] = ("127.0.0.1", DEFAULT_SENSOR_PORTS[args.arm])
+    if args.scenario not in SCENARIOS:
+        raise ConfigError("scenario", args.scenario, f"unknown; known: {', '.join(SCENARIOS)}")
+    if args.real_period:
+        period = REAL_CONTROLLER_PERIOD
+    else:
+        if not args.rate > 0.0:
+            raise ConfigError("rate", args.rate, "must be > 0")
+        period = 1.0 / args.rate
+    order = [a for a in ("right", "left") if a in sensors]
+    return SimConfig(
+        arms=tuple(ArmConfig(arm, sensors[arm]) for arm in order),
+        period=period,
+        lockstep=args.lockstep,
+        reply_timeout=args.reply_timeout,
+        ideal=args.ideal,
+        seed=args.seed,
+        scenario=args.scenario,
+        faults=parse_fault_spec(args.faults),
+        truth_log=args.truth_log,
+        session=SessionConfig(comm_timeout=args.comm_timeout, cond_time=args.cond_time),
+        plant=PlantConfig(torque_noise_std=args.torque_noise, joint_noise_std=args.joint_noise),
+    )
+
+
+def _startup_line(sim: SimRobot) -> str:
+    cfg = sim.config
+    arms = "; ".join(
+        f"{arm} arm {sim.channel(arm).local_address[0]}:{sim.channel(arm).local_address[1]}"
+        f" -> {sim.channel(arm).sensor_address[0]}:{sim.channel(arm).sensor_address[1]}"
+        for arm in sim.arms
+    )
+    mode = "lock-step" if cfg.lockstep else "real-time"
+    plant = "ideal" if cfg.ideal else "dynamic"
+    faults = "on" if cfg.faults.active else "off"
+    return (
+        f"egm-sim: {arms}; {1.0 / cfg.period:.3f} Hz {mode}; {plant} plant; "
+        f"scenario {sim.scenario.name}; seed {cfg.seed}; faults {faults}; "
+        f"comm timeout {cfg.session.comm_timeout:g} s"
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the simulator from the command line.
+
+    Args:
+        argv: Arguments without the program name (``None``: ``sys.argv[1:]``).
+
+    Returns:
+        The exit status.
+    """
+    args = _parser().parse_args(argv)
+    if args.list_scenarios:
+        for scenario in SCENARIOS.values():
+            print(f"{scenario.name:14s} {scenario.description}")
+        return 0
+    try:
+        config = build_config(args)
+        sim = SimRobot(config, on_event=lambda text: print(f"egm-sim: {text}", file=sys.stderr))
+    except (ConfigError, OSError) as exc:
+        print(f"egm-sim: error: {exc}", file=sys.stderr)
+        return 2
+
+    def _stop(signum: int, frame: FrameType | None) -> None:
+        del signum, frame
+        sim.stop(timeout=0.0)
+
+    previous = {sig: signal.signal(sig, _stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        print(_startup_line(sim), flush=True)
+        if config.lockstep:
+            if args.seconds is None:
+                while not sim._stop.is_set():
+                    sim.run_lockstep(250)
+            else:
+                sim.run_lockstep(round(args.seconds / config.period))
+        else:
+            sim.run(args.seconds)
+        print(sim.summary(), flush=True)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        sim.close()
+    return 0
