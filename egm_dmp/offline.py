@@ -1,0 +1,403 @@
+"""Offline closed-loop simulation: the coupled DMP driving the paper's ideal robot.
+
+The paper models the robot (its internal controller included) as a double
+integrator, ``ÿ_a = ÿ_r`` and ``ω̇_a = ω̇_r`` (Section "Control Algorithm",
+Eq. ``cartesian_entire_control_a``-``b``), and perturbs it by adding a load
+disturbance acceleration to the reference. This module runs exactly that loop:
+
+* once per control period ``dt`` (4 ms, the EGM period) the measured robot
+  pose and twist go into :func:`egm_dmp.coupling.step`, the same function the
+  daemon calls; it returns ``ÿ_r``, ``ω̇_r`` and the DMP state advanced by ``dt``;
+* the references are held over the period (zero-order hold, as EGM does) and
+  the robot is integrated with ``robot_substeps`` exact constant-acceleration
+  sub-steps, plus any scripted :class:`LoadDisturbance` active at that instant;
+  the orientation is integrated on S³ with world-frame ω (``q̇ = ½ ω ⊗ q``) and
+  its sign is never re-canonicalised.
+
+Every tick records the state *before* the step (so sample 0 is the initial
+condition) into a :class:`TimeSeries`, including the norms of the paper's
+state vector ξ (Eq. ``cartesian_states_first_time``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from egm_dmp import coupling
+from egm_dmp import quaternion as quat
+from egm_dmp.dmp import DmpParameters
+from egm_dmp.errors import EgmDmpError
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "XI_COMPONENTS",
+    "LoadDisturbance",
+    "RobotState",
+    "SimulationDivergedError",
+    "TimeSeries",
+    "advance_robot",
+    "converged",
+    "final_norms",
+    "robot_at",
+    "simulate",
+]
+
+#: Names of the ξ components, in the paper's order; the series holds
+#: ``norm_<name>`` for each.
+XI_COMPONENTS: tuple[str, ...] = (
+    "pos_error",  # y_a − y_c [m]
+    "vel_error",  # ẏ_a − ẏ_c [m/s]
+    "d_ac",  # d(q_a q̄_c) [rad]
+    "ang_vel_error",  # ω_a − ω_c [rad/s]
+    "e",  # [e_p; e_o] [m, rad]
+    "x",  # phase [1]
+    "yc_minus_g",  # y_c − g [m]
+    "z",  # z [m/s · s]
+    "d_cg",  # d(q_c q̄_g) [rad]
+    "omega_z",  # ω_z [rad]
+)
+
+
+class SimulationDivergedError(EgmDmpError):
+    """The simulated loop produced a non-finite value.
+
+    Attributes:
+        time: Simulation time of the offending tick [s].
+        quantity: What became non-finite.
+    """
+
+    def __init__(self, time: float, quantity: str) -> None:
+        self.time = time
+        self.quantity = quantity
+        super().__init__(f"non-finite {quantity} at t = {time:.4f} s")
+
+
+@dataclass(frozen=True)
+class LoadDisturbance:
+    """A scripted push: an acceleration added to the robot over a time window.
+
+    Models the paper's perturbation, "a corresponding acceleration was then
+    added to the reference acceleration ÿ_r as a load disturbance".
+
+    Attributes:
+        start: Onset [s] (simulation time).
+        duration: Length of the window [s].
+        linear: Linear acceleration, world frame, shape (3,) [m/s²].
+        angular: Angular acceleration, world frame, shape (3,) [rad/s²].
+    """
+
+    start: float
+    duration: float
+    linear: FloatArray = field(default_factory=lambda: np.zeros(3))
+    angular: FloatArray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "linear", np.asarray(self.linear, dtype=np.float64).reshape(3))
+        object.__setattr__(self, "angular", np.asarray(self.angular, dtype=np.float64).reshape(3))
+        if not (math.isfinite(self.start) and self.duration > 0.0):
+            raise ValueError(f"bad disturbance window start={self.start} duration={self.duration}")
+
+    def active(self, t: float) -> bool:
+        """Whether the push acts at time ``t`` [s] (window ``[start, start + duration)``)."""
+        return self.start <= t < self.start + self.duration
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """The ideal robot's pose and twist (world frame, SI).
+
+    Attributes:
+        y: Position (3,) [m].
+        v: Linear velocity (3,) [m/s].
+        q: Orientation (4,) (w, x, y, z).
+        w: Angular velocity (3,) [rad/s].
+    """
+
+    y: FloatArray
+    v: FloatArray
+    q: FloatArray
+    w: FloatArray
+
+    def measured(self) -> coupling.Measured:
+        """The robot state as the loop's feedback (ideal, noise-free)."""
+        return coupling.Measured(y_a=self.y, q_a=self.q, v_a=self.v, w_a=self.w)
+
+
+def robot_at(position: ArrayLike, orientation: ArrayLike) -> RobotState:
+    """A robot at rest at the given pose [m], (w, x, y, z)."""
+    return RobotState(
+        y=np.asarray(position, dtype=np.float64).reshape(3).copy(),
+        v=np.zeros(3),
+        q=quat.as_quaternion(orientation),
+        w=np.zeros(3),
+    )
+
+
+@dataclass(frozen=True)
+class TimeSeries:
+    """A recorded closed-loop run, one row per control tick.
+
+    Keys of :meth:`as_mapping` (all arrays, first axis = samples n):
+
+    ``t`` (n,) [s]; ``y_c``, ``y_a``, ``yd_c``, ``v_a`` (n, 3) [m], [m/s];
+    ``q_c``, ``q_a`` (n, 4) wxyz; ``w_c``, ``w_a`` (n, 3) [rad/s];
+    ``tau_a`` (n,) [s]; ``tau`` (n,) [s] (nominal, constant); ``x`` (n,);
+    ``d_cg``, ``d_ac`` (n, 3) [rad]; ``pushed`` (n,) 1.0 while a disturbance
+    acts; ``norm_<c>`` (n,) for every ``c`` in :data:`XI_COMPONENTS`;
+    ``goal_position`` (3,) [m] and ``goal_orientation`` (4,) (not per-sample).
+    """
+
+    t: FloatArray
+    y_c: FloatArray
+    q_c: FloatArray
+    yd_c: FloatArray
+    w_c: FloatArray
+    y_a: FloatArray
+    q_a: FloatArray
+    v_a: FloatArray
+    w_a: FloatArray
+    tau_a: FloatArray
+    tau: float
+    x: FloatArray
+    d_cg: FloatArray
+    d_ac: FloatArray
+    pushed: FloatArray
+    norms: Mapping[str, FloatArray]
+    goal_position: FloatArray
+    goal_orientation: FloatArray
+
+    def as_mapping(self) -> dict[str, FloatArray]:
+        """All recorded arrays by name (see the class docstring)."""
+        out: dict[str, FloatArray] = {
+            "t": self.t,
+            "y_c": self.y_c,
+            "q_c": self.q_c,
+            "yd_c": self.yd_c,
+            "w_c": self.w_c,
+            "y_a": self.y_a,
+            "q_a": self.q_a,
+            "v_a": self.v_a,
+            "w_a": self.w_a,
+            "tau_a": self.tau_a,
+            "tau": np.full_like(self.t, self.tau),
+            "x": self.x,
+            "d_cg": self.d_cg,
+            "d_ac": self.d_ac,
+            "pushed": self.pushed,
+            "goal_position": self.goal_position,
+            "goal_orientation": self.goal_orientation,
+        }
+        for name, values in self.norms.items():
+            out[f"norm_{name}"] = values
+        return out
+
+    def columns(self) -> dict[str, FloatArray]:
+        """Flat 1-D columns for a CSV: ``t, yc_x.., qc_w.., ya_x.., qa_w.., tau_a, ...``."""
+        cols: dict[str, FloatArray] = {"t": self.t}
+        for prefix, arr, comps in (
+            ("yc", self.y_c, "xyz"),
+            ("qc", self.q_c, "wxyz"),
+            ("ya", self.y_a, "xyz"),
+            ("qa", self.q_a, "wxyz"),
+            ("ydc", self.yd_c, "xyz"),
+            ("wc", self.w_c, "xyz"),
+            ("va", self.v_a, "xyz"),
+            ("wa", self.w_a, "xyz"),
+            ("dcg", self.d_cg, "xyz"),
+            ("dac", self.d_ac, "xyz"),
+        ):
+            for j, c in enumerate(comps):
+                cols[f"{prefix}_{c}"] = arr[:, j]
+        cols["tau_a"] = self.tau_a
+        cols["tau"] = np.full_like(self.t, self.tau)
+        cols["x"] = self.x
+        cols["pushed"] = self.pushed
+        for name, values in self.norms.items():
+            cols[f"norm_{name}"] = values
+        return cols
+
+    def max_qc_step(self) -> float:
+        """Largest tick-to-tick change ``‖q_c[k+1] − q_c[k]‖`` (4-vector norm).
+
+        A sign flip of q_c would show as ≈ 2, any jump as a value far above
+        ``‖ω_c‖ dt / 2``.
+        """
+        if len(self.t) < 2:
+            return 0.0
+        return float(np.max(np.linalg.norm(np.diff(self.q_c, axis=0), axis=1)))
+
+
+def final_norms(series: TimeSeries) -> dict[str, float]:
+    """Norm of every ξ component at the last sample."""
+    return {name: float(values[-1]) for name, values in series.norms.items()}
+
+
+def converged(series: TimeSeries, threshold: float = 1e-3) -> bool:
+    """Whether every ξ component has a norm below ``threshold`` at the end.
+
+    Components mix units (m, m/s, rad, rad/s, 1); ``1e-3`` means 1 mm, 1 mrad
+    and so on, finer than the YuMi's repeatability for the position terms.
+    """
+    return all(v < threshold for v in final_norms(series).values())
+
+
+def _xi_norms(sv: coupling.StateVector) -> tuple[float, ...]:
+    return tuple(float(np.linalg.norm(np.asarray(getattr(sv, c)))) for c in XI_COMPONENTS)
+
+
+def advance_robot(
+    robot: RobotState,
+    ydd_r: FloatArray,
+    wd_r: FloatArray,
+    t0: float,
+    dt: float,
+    substeps: int,
+    disturbances: Sequence[LoadDisturbance] = (),
+) -> RobotState:
+    """Integrate the ideal robot (double integrator) over one control period.
+
+    The references are held constant over the period (zero-order hold); each
+    sub-step is exact for constant acceleration, with the disturbances
+    evaluated at the sub-step midpoint.
+
+    Args:
+        robot: State at the start of the period.
+        ydd_r: Reference linear acceleration (3,) [m/s²].
+        wd_r: Reference angular acceleration (3,) [rad/s²].
+        t0: Time at the start of the period [s] (for the disturbance windows).
+        dt: Period [s].
+        substeps: Number of sub-steps.
+        disturbances: Pushes to add while active.
+
+    Returns:
+        The state at ``t0 + dt``.
+    """
+    y, v, q, w = robot.y.copy(), robot.v.copy(), robot.q, robot.w.copy()
+    h = dt / substeps
+    for i in range(substeps):
+        t_mid = t0 + (i + 0.5) * h
+        a_lin = ydd_r
+        a_ang = wd_r
+        for dist in disturbances:
+            if dist.active(t_mid):
+                a_lin = a_lin + dist.linear
+                a_ang = a_ang + dist.angular
+        # Exact for constant acceleration over the sub-step.
+        y = y + h * v + (0.5 * h * h) * a_lin
+        v = v + h * a_lin
+        w_mid = w + (0.5 * h) * a_ang
+        q = quat.integrate_angular_velocity(q, w_mid, h)
+        w = w + h * a_ang
+    return RobotState(y=y, v=v, q=q, w=w)
+
+
+def simulate(
+    params: DmpParameters,
+    duration: float,
+    *,
+    robot: RobotState | None = None,
+    state: coupling.LoopState | None = None,
+    gains: coupling.CouplingGains | None = None,
+    disturbances: Sequence[LoadDisturbance] = (),
+    dt: float = 0.004,
+    substeps: int = 4,
+    robot_substeps: int = 4,
+) -> TimeSeries:
+    """Run the temporally coupled loop against the ideal double-integrator robot.
+
+    Args:
+        params: The DMP.
+        duration: Simulated time [s]; ``round(duration/dt)`` ticks are run.
+        robot: Initial robot state; default: at rest at the DMP's start pose.
+        state: Initial loop state; default :func:`egm_dmp.coupling.initial_state`.
+        gains: Coupling and PD gains; default :class:`~egm_dmp.coupling.CouplingGains`.
+        disturbances: Scripted pushes (simulation time windows).
+        dt: Control period [s] (EGM: 0.004).
+        substeps: DMP integration sub-steps per tick (passed to ``coupling.step``).
+        robot_substeps: Robot integration sub-steps per tick.
+
+    Returns:
+        The recorded :class:`TimeSeries`, ``round(duration/dt) + 1`` samples.
+
+    Raises:
+        SimulationDivergedError: if any recorded value becomes non-finite.
+        ValueError: for a non-positive duration or dt, or substeps < 1.
+    """
+    if not (duration > 0.0 and dt > 0.0) or substeps < 1 or robot_substeps < 1:
+        raise ValueError(
+            f"bad simulation settings: duration={duration}, dt={dt}, "
+            f"substeps={substeps}, robot_substeps={robot_substeps}"
+        )
+    gains = coupling.CouplingGains() if gains is None else gains
+    loop = coupling.initial_state(params) if state is None else state
+    rob = robot_at(params.start_position, params.start_orientation) if robot is None else robot
+    n_ticks = round(duration / dt)
+    n = n_ticks + 1
+
+    t_rec = np.empty(n)
+    vec3 = {
+        k: np.empty((n, 3)) for k in ("y_c", "yd_c", "w_c", "y_a", "v_a", "w_a", "d_cg", "d_ac")
+    }
+    vec4 = {k: np.empty((n, 4)) for k in ("q_c", "q_a")}
+    tau_a = np.empty(n)
+    x_rec = np.empty(n)
+    pushed = np.zeros(n)
+    norms = np.empty((n, len(XI_COMPONENTS)))
+
+    t0 = loop.t
+    for k in range(n):
+        t_sim = t0 + k * dt
+        measured = rob.measured()
+        out = coupling.step(params, gains, loop, measured, dt, substeps=substeps)
+        sv = coupling.state_vector(params, loop, measured, gains)
+        row = _xi_norms(sv)
+        if not (math.isfinite(out.tau_a) and all(math.isfinite(v) for v in row)):
+            raise SimulationDivergedError(t_sim, "state vector or tau_a")
+        if not (np.all(np.isfinite(out.ydd_r)) and np.all(np.isfinite(out.wd_r))):
+            raise SimulationDivergedError(t_sim, "reference acceleration")
+        t_rec[k] = t_sim - t0
+        vec3["y_c"][k] = loop.y_c
+        vec4["q_c"][k] = loop.q_c
+        vec3["yd_c"][k] = out.yd_c
+        vec3["w_c"][k] = out.w_c
+        vec3["y_a"][k] = rob.y
+        vec4["q_a"][k] = rob.q
+        vec3["v_a"][k] = rob.v
+        vec3["w_a"][k] = rob.w
+        vec3["d_cg"][k] = out.d_cg
+        vec3["d_ac"][k] = out.d_ac
+        tau_a[k] = out.tau_a
+        x_rec[k] = loop.x
+        norms[k] = row
+        pushed[k] = float(any(d.active(t_sim - t0) for d in disturbances))
+        if k == n_ticks:
+            break
+        rob = advance_robot(rob, out.ydd_r, out.wd_r, t_sim - t0, dt, robot_substeps, disturbances)
+        loop = out.state
+
+    return TimeSeries(
+        t=t_rec,
+        y_c=vec3["y_c"],
+        q_c=vec4["q_c"],
+        yd_c=vec3["yd_c"],
+        w_c=vec3["w_c"],
+        y_a=vec3["y_a"],
+        q_a=vec4["q_a"],
+        v_a=vec3["v_a"],
+        w_a=vec3["w_a"],
+        tau_a=tau_a,
+        tau=float(params.tau),
+        x=x_rec,
+        d_cg=vec3["d_cg"],
+        d_ac=vec3["d_ac"],
+        pushed=pushed,
+        norms={name: norms[:, j].copy() for j, name in enumerate(XI_COMPONENTS)},
+        goal_position=np.asarray(params.goal_position, dtype=np.float64).copy(),
+        goal_orientation=np.asarray(params.goal_orientation, dtype=np.float64).copy(),
+    )

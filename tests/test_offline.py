@@ -1,0 +1,119 @@
+"""The offline closed-loop simulation (egm_dmp.offline) with the ideal robot."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from egm_dmp import coupling, dmp, offline
+from egm_dmp import quaternion as quat
+from egm_dmp.demos import resample_pose, synthetic_demo
+
+
+@pytest.fixture(scope="module")
+def reach() -> tuple[dmp.DmpParameters, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    demo = synthetic_demo(0.5 * math.pi)
+    return dmp.learn(*demo), demo
+
+
+def test_robot_integration_is_exact_for_constant_acceleration() -> None:
+    robot = offline.RobotState(
+        y=np.array([0.3, -0.2, 0.25]),
+        v=np.array([0.1, 0.0, -0.05]),
+        q=quat.from_axis_angle([0.0, 0.0, 1.0], 0.2),
+        w=np.array([0.0, 0.0, 0.5]),
+    )
+    a = np.array([1.0, -2.0, 0.5])
+    alpha = np.array([0.0, 0.0, 3.0])  # about the same axis as ω: the angle is analytic
+    out = offline.advance_robot(robot, a, alpha, 0.0, 0.004, 4)
+    h = 0.004
+    np.testing.assert_allclose(out.y, robot.y + robot.v * h + 0.5 * a * h * h, atol=1e-15)
+    np.testing.assert_allclose(out.v, robot.v + a * h, atol=1e-15)
+    angle = 0.2 + 0.5 * h + 0.5 * 3.0 * h * h
+    assert quat.so3_angle(out.q, quat.from_axis_angle([0.0, 0.0, 1.0], angle)) < 1e-12
+
+
+def test_disturbance_acts_only_in_its_window() -> None:
+    push = offline.LoadDisturbance(0.25, 0.5, np.array([2.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.0]))
+    assert not push.active(0.249) and push.active(0.25) and push.active(0.749)
+    assert not push.active(0.75)
+    robot = offline.robot_at([0.0, 0.0, 0.0], quat.IDENTITY)
+    zero = np.zeros(3)
+    before = offline.advance_robot(robot, zero, zero, 0.0, 0.004, 4, (push,))
+    during = offline.advance_robot(robot, zero, zero, 0.5, 0.004, 4, (push,))
+    assert np.all(before.v == 0.0)
+    np.testing.assert_allclose(during.v, [2.0 * 0.004, 0.0, 0.0])
+    with pytest.raises(ValueError):
+        offline.LoadDisturbance(0.0, 0.0)
+
+
+def test_bad_settings_are_rejected(reach) -> None:  # type: ignore[no-untyped-def]
+    params, _ = reach
+    for kwargs in ({"dt": 0.0}, {"substeps": 0}, {"robot_substeps": 0}):
+        with pytest.raises(ValueError):
+            offline.simulate(params, 1.0, **kwargs)
+    with pytest.raises(ValueError):
+        offline.simulate(params, -1.0)
+
+
+def test_uncoupled_tracking_error_is_the_zero_order_hold_lag(reach) -> None:  # type: ignore[no-untyped-def]
+    """With k_c = 0 the robot follows y_c up to the 4 ms hold: ≲ 0.05 mm, 0.3 mrad."""
+    params, _ = reach
+    gains = coupling.CouplingGains(k_c=0.0, k_c_o=0.0)
+    series = offline.simulate(params, 4.0, gains=gains)
+    assert np.max(series.norms["pos_error"]) < 5e-5
+    assert np.max(series.norms["d_ac"]) < 3e-4
+    assert np.all(series.tau_a == pytest.approx(params.tau))
+
+
+def test_unperturbed_run_reproduces_the_demo_and_converges(reach) -> None:  # type: ignore[no-untyped-def]
+    params, (t, p, q) = reach
+    series = offline.simulate(params, 16.0)
+    assert offline.converged(series, 1e-4)
+    assert np.max(series.tau_a) / series.tau < 1.01
+    mask = series.t <= t[-1]
+    p_ref, q_ref = resample_pose(series.t[mask], t, p, q)
+    pos = np.linalg.norm(series.y_a[mask] - p_ref, axis=1)
+    rot = [quat.so3_angle(a, b) for a, b in zip(series.q_a[mask], q_ref, strict=True)]
+    assert np.max(pos) < 1e-3  # measured 0.43 mm
+    assert max(rot) < 5e-3  # measured 1.7e-3 rad
+    assert np.all(np.diff(series.x) <= 0.0)
+
+
+def test_series_is_finite_and_continuous_and_well_formed(reach) -> None:  # type: ignore[no-untyped-def]
+    params, _ = reach
+    push = offline.LoadDisturbance(0.5, 0.2, np.array([0.0, 2.0, 0.0]), np.array([0.0, 0.0, 5.0]))
+    series = offline.simulate(params, 3.0, disturbances=(push,))
+    n = round(3.0 / 0.004) + 1
+    cols = series.columns()
+    assert all(len(v) == n for v in cols.values())
+    assert all(np.all(np.isfinite(v)) for v in cols.values())
+    for key in ("t", "yc_x", "qc_w", "ya_z", "qa_z", "tau_a"):
+        assert key in cols
+    assert set(series.norms) == set(offline.XI_COMPONENTS)
+    # ‖ω_c‖ dt / 2 bounds the per-tick change of q_c; a jump or sign flip would not fit.
+    bound = 0.5 * 0.004 * float(np.max(np.linalg.norm(series.w_c, axis=1))) * 1.5 + 1e-9
+    assert series.max_qc_step() <= bound
+    pushed_t = series.t[series.pushed > 0.5]
+    assert pushed_t[0] == pytest.approx(0.5) and pushed_t[-1] < 0.7
+    assert not offline.converged(series)  # 3 s is too short after a push
+
+
+def test_initial_sample_is_the_initial_condition(reach) -> None:  # type: ignore[no-untyped-def]
+    params, _ = reach
+    robot = offline.robot_at(
+        params.start_position + np.array([0.01, 0.0, 0.0]), params.start_orientation
+    )
+    series = offline.simulate(params, 0.1, robot=robot)
+    np.testing.assert_allclose(series.y_a[0], robot.y)
+    np.testing.assert_allclose(series.y_c[0], params.start_position)
+    assert series.norms["pos_error"][0] == pytest.approx(0.01)
+    assert series.t[0] == 0.0 and series.x[0] == pytest.approx(1.0)
+
+
+def test_unperturbed_large_rotation_keeps_tau_a_near_tau() -> None:
+    params = dmp.learn(*synthetic_demo(1.5 * math.pi))
+    series = offline.simulate(params, 4.0)
+    assert np.max(series.tau_a) / series.tau < 1.01
