@@ -18,6 +18,7 @@ __all__ = [
     "ModelError",
     "ProtocolError",
     "SafetyLimitExceeded",
+    "SessionLogError",
 ]
 
 
@@ -105,3 +106,17 @@ class SafetyLimitExceeded(EgmDmpError):
 
 class ModelError(EgmDmpError):
     """The robot model is missing a joint or frame, or is inconsistent."""
+
+
+class SessionLogError(EgmDmpError, ValueError):
+    """A session log (MCAP) is missing, unreadable or not an MCAP file.
+
+    Attributes:
+        path: The file.
+        reason: What was wrong.
+    """
+
+    def __init__(self, path: str, reason: str) -> None:
+        self.path = path
+        self.reason = reason
+        super().__init__(f"{path}: {reason}")

@@ -1,16 +1,20 @@
-"""Regenerate the Python protobuf code for ABB's EGM schema.
+"""Regenerate the Python protobuf code for the project's two schemas.
 
 Runs the pinned generator ``python -m grpc_tools.protoc`` (grpcio-tools 1.86.0,
-which stamps "Protobuf Python Version: 7.35.1") on ``proto/egm.proto`` and
-writes ``egm_pb2.py`` and ``egm_pb2.pyi`` into ``egm_dmp/egm/`` (or ``--out``).
+which stamps "Protobuf Python Version: 7.35.1") on
 
-The include root is ``proto/`` so that the file registered in the descriptor
-pool is ``egm.proto``, whatever Python package the output lands in.
+- ``proto/egm.proto`` (ABB's EGM schema) into ``egm_dmp/egm/egm_pb2.py{,i}``;
+- ``proto/egm_dmp_log.proto`` (our session-log schema) into
+  ``egm_dmp/logschema/egm_dmp_log_pb2.py{,i}``.
+
+The include root is ``proto/`` so that the files registered in the descriptor
+pool are ``egm.proto`` and ``egm_dmp_log.proto``, whatever Python package the
+output lands in.
 
 Usage::
 
     python proto/generate.py            # rewrite the committed files
-    python proto/generate.py --out DIR  # write elsewhere (used by the tests)
+    python proto/generate.py --out DIR  # write DIR/egm_dmp/... instead (the tests)
 """
 
 from __future__ import annotations
@@ -22,43 +26,52 @@ from pathlib import Path
 
 PROTO_DIR = Path(__file__).resolve().parent
 REPO_ROOT = PROTO_DIR.parent
-DEFAULT_OUT = REPO_ROOT / "egm_dmp" / "egm"
-PROTO_FILE = "egm.proto"
+#: schema file -> output package directory, relative to the output root
+SCHEMAS: dict[str, Path] = {
+    "egm.proto": Path("egm_dmp") / "egm",
+    "egm_dmp_log.proto": Path("egm_dmp") / "logschema",
+}
 
 
-def generate(out_dir: Path) -> list[Path]:
-    """Run protoc on ``egm.proto``.
+def generate(out_root: Path = REPO_ROOT) -> list[Path]:
+    """Run protoc on every schema of :data:`SCHEMAS`.
 
     Args:
-        out_dir: Directory that receives ``egm_pb2.py`` and ``egm_pb2.pyi``.
+        out_root: Root that receives ``egm_dmp/egm/egm_pb2.py{,i}`` and
+            ``egm_dmp/logschema/egm_dmp_log_pb2.py{,i}``.
 
     Returns:
-        The two generated files.
+        The generated files.
 
     Raises:
         subprocess.CalledProcessError: If protoc fails.
     """
-    out_dir.mkdir(parents=True, exist_ok=True)
-    subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "grpc_tools.protoc",
-            f"--proto_path={PROTO_DIR}",
-            f"--python_out={out_dir}",
-            f"--pyi_out={out_dir}",
-            PROTO_FILE,
-        ],
-        check=True,
-        cwd=PROTO_DIR,
-    )
-    return [out_dir / "egm_pb2.py", out_dir / "egm_pb2.pyi"]
+    written: list[Path] = []
+    for proto_file, package_dir in SCHEMAS.items():
+        out_dir = out_root / package_dir
+        out_dir.mkdir(parents=True, exist_ok=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "grpc_tools.protoc",
+                f"--proto_path={PROTO_DIR}",
+                f"--python_out={out_dir}",
+                f"--pyi_out={out_dir}",
+                proto_file,
+            ],
+            check=True,
+            cwd=PROTO_DIR,
+        )
+        stem = proto_file.removesuffix(".proto")
+        written += [out_dir / f"{stem}_pb2.py", out_dir / f"{stem}_pb2.pyi"]
+    return written
 
 
 def main() -> None:
     """Command-line entry point."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output directory")
+    parser.add_argument("--out", type=Path, default=REPO_ROOT, help="output root")
     args = parser.parse_args()
     for path in generate(args.out):
         print(path)

@@ -21,7 +21,11 @@ from google.protobuf.message import EncodeError
 from egm_dmp.egm import egm_pb2
 
 REPO = Path(__file__).resolve().parents[1]
-GENERATED = [REPO / "egm_dmp" / "egm" / "egm_pb2.py", REPO / "egm_dmp" / "egm" / "egm_pb2.pyi"]
+GENERATED = [
+    REPO / "egm_dmp" / package / f"{stem}_pb2.{suffix}"
+    for package, stem in (("egm", "egm"), ("logschema", "egm_dmp_log"))
+    for suffix in ("py", "pyi")
+]
 
 D, U32, U64, B = "double", "uint32", "uint64", "bool"
 OPT, REQ, REP = "opt", "req", "rep"
@@ -240,7 +244,7 @@ def test_committed_code_is_freshly_generated(tmp_path: Path) -> None:
         timeout=60,
     )
     for committed in GENERATED:
-        fresh = tmp_path / committed.name
+        fresh = tmp_path / committed.relative_to(REPO)
         assert fresh.read_bytes() == committed.read_bytes(), (
             f"{committed.name} is stale: run `python proto/generate.py`"
         )

@@ -1,0 +1,646 @@
+"""MCAP session recorder that never stalls the control loop.
+
+Real-time contract (STYLE.md habit 9, ecosystem.md §5.3-5.4): closing a 1 MiB
+ZSTD chunk stalls for about 20 ms, and a writer *thread* would delay the loop by
+as much through the GIL. So the MCAP writer runs in a **separate process**, and
+the loop side does only this per cycle:
+
+* :meth:`SessionRecorder.record_cycle` copies the raw EgmRobot datagram, the
+  EgmSensor reply and the telemetry vector (:mod:`egm_dmp.telemetry`) into the
+  next fixed-size slot of a shared-memory ring, then publishes the slot by
+  advancing a write index. No pickling, no allocation beyond two small slices,
+  no system call, no lock.
+* If the ring is full the record is **dropped and counted**; the call never
+  blocks and never raises after construction.
+
+Single producer: call ``record_cycle`` and ``record_event`` from one thread
+(the control loop). The ring relies on the store order of x86-64 (total store
+order): the slot is written before the index that publishes it.
+
+The writer process drains the ring, writes the MCAP file with the low-level
+``mcap.writer.Writer`` (ZSTD chunks), flushes about once per ``flush_interval``
+so that a SIGKILL of the whole session loses at most the last interval
+(recover with :func:`egm_dmp.session_log.recover`), and finishes the file on
+close, SIGTERM, or when its parent dies. Storage failures (unwritable path,
+disk full) are reported in :meth:`SessionRecorder.stats` and every record that
+could not be stored is counted as lost; control continues.
+
+Topics (``<arm>`` from ``arm_names``):
+
+==========================  =============================  ======================
+topic                       schema                         rate
+==========================  =============================  ======================
+/egm/<arm>/robot            abb.egm.EgmRobot (raw bytes)   every cycle
+/egm/<arm>/sensor           abb.egm.EgmSensor (raw bytes)  every cycle with a reply
+/<arm>/telemetry            egm_dmp.log.CycleTelemetry     every cycle
+/<arm>/tcp_pose             foxglove.PoseInFrame           every cycle (y_a, q_a)
+/<arm>/coupled_pose         foxglove.PoseInFrame           every cycle (y_c, q_c)
+/tf                         foxglove.FrameTransforms       ``tf_rate``
+/events                     egm_dmp.log.Event              on event
+/log                        foxglove.Log                   on event
+/recorder/stats             egm_dmp.log.RecorderStats      every flush and at the end
+==========================  =============================  ======================
+
+``log_time`` of every message is the loop's monotonic clock in ns.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+import signal
+import struct
+import time
+import weakref
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+from multiprocessing.context import ForkServerContext, SpawnContext
+from multiprocessing.shared_memory import SharedMemory
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from egm_dmp.errors import ConfigError
+from egm_dmp.telemetry import ARM_NAMES, LAYOUT, TelemetryLayout
+
+__all__ = [
+    "EventKind",
+    "Level",
+    "RecorderStats",
+    "SessionRecorder",
+    "Topics",
+]
+
+_log = logging.getLogger(__name__)
+
+
+class Level(IntEnum):
+    """Event levels; same numbers as ``foxglove.Log.Level`` and ``egm_dmp.log.Event.Level``."""
+
+    DEBUG = 1
+    INFO = 2
+    WARNING = 3
+    ERROR = 4
+    FATAL = 5
+
+
+class EventKind(IntEnum):
+    """Event kinds; same numbers as ``egm_dmp.log.Event.Kind``."""
+
+    GENERIC = 0
+    MODE_CHANGE = 1
+    REJECTION = 2
+    WATCHDOG = 3
+    SESSION = 4
+    SAFETY = 5
+    RECORDER = 6
+
+
+@dataclass(frozen=True)
+class Topics:
+    """Topic names of one arm (see the module docstring)."""
+
+    arm: str
+
+    @property
+    def robot(self) -> str:
+        return f"/egm/{self.arm}/robot"
+
+    @property
+    def sensor(self) -> str:
+        return f"/egm/{self.arm}/sensor"
+
+    @property
+    def telemetry(self) -> str:
+        return f"/{self.arm}/telemetry"
+
+    @property
+    def tcp_pose(self) -> str:
+        return f"/{self.arm}/tcp_pose"
+
+    @property
+    def coupled_pose(self) -> str:
+        return f"/{self.arm}/coupled_pose"
+
+
+TF_TOPIC = "/tf"
+EVENTS_TOPIC = "/events"
+LOG_TOPIC = "/log"
+STATS_TOPIC = "/recorder/stats"
+
+
+@dataclass(frozen=True)
+class RecorderStats:
+    """Counters of a :class:`SessionRecorder` (all counts are records, i.e. cycles or events).
+
+    Attributes:
+        recorded: Records accepted into the ring.
+        written: Records in the file as of the writer's last successful flush.
+        dropped: Records dropped because the ring was full.
+        rejected: Records refused (datagram longer than its slot, wrong telemetry shape).
+        lost: Records accepted but never stored (storage failure or writer death).
+        pending: Records accepted, not yet written nor lost (in the ring or unflushed).
+        ring_high_water: Most slots in use at once.
+        flushes: Successful flushes of the writer.
+        max_flush_time: Longest flush in the writer process [s].
+        writer_alive: The writer process is running.
+        finished: The writer finished the file (summary and footer written).
+        last_error: The last storage or writer error, "" if none.
+    """
+
+    recorded: int
+    written: int
+    dropped: int
+    rejected: int
+    lost: int
+    pending: int
+    ring_high_water: int
+    flushes: int
+    max_flush_time: float
+    writer_alive: bool
+    finished: bool
+    last_error: str
+
+
+# --- shared-memory layout --------------------------------------------------------------------
+# Control block: int64 words, then the UTF-8 text of the last error.
+_W, _R, _STOP, _STATE, _WRITTEN, _LOST, _ERRSEQ, _ERRLEN = range(8)
+_FLUSHES, _HIGH, _DROPPED, _REJECTED, _MAXFLUSH_NS = range(8, 13)
+_N_WORDS = 32
+_ERR_OFFSET = _N_WORDS * 8
+_ERR_MAX = 1024
+_CTRL_BYTES = 2048
+_STARTING, _READY, _FAILED, _FINISHED = range(4)
+
+# Slot: header, robot datagram (or event text), sensor datagram, telemetry vector.
+# header = log_time_ns, kind, robot_len, sensor_len, level, event_kind, arm, mode_from, mode_to
+_HEADER = struct.Struct("<qiiiiiiii")
+_HEADER_BYTES = 64
+_KIND_CYCLE, _KIND_EVENT = 1, 2
+
+
+def _round_up(n: int, k: int) -> int:
+    return (n + k - 1) // k * k
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """Byte layout of the ring, shared by both processes."""
+
+    capacity: int
+    max_robot_bytes: int
+    max_sensor_bytes: int
+    telemetry_size: int
+
+    @property
+    def robot_offset(self) -> int:
+        return _HEADER_BYTES
+
+    @property
+    def sensor_offset(self) -> int:
+        return _HEADER_BYTES + _round_up(self.max_robot_bytes, 8)
+
+    @property
+    def telemetry_offset(self) -> int:
+        return self.sensor_offset + _round_up(self.max_sensor_bytes, 8)
+
+    @property
+    def slot_bytes(self) -> int:
+        return _round_up(self.telemetry_offset + 8 * self.telemetry_size, 64)
+
+    @property
+    def total_bytes(self) -> int:
+        return _CTRL_BYTES + self.capacity * self.slot_bytes
+
+
+class _Ring:
+    """Views on the shared memory; owns nothing but the mapping."""
+
+    def __init__(self, shm: SharedMemory, geometry: _Geometry) -> None:
+        self.shm = shm
+        self.geometry = geometry
+        buf = shm.buf
+        assert buf is not None  # an open mapping always has a buffer
+        self.buf: memoryview = buf
+        self.ctrl: npt.NDArray[np.int64] = np.ndarray((_N_WORDS,), np.int64, buffer=shm.buf)
+        self.telemetry: npt.NDArray[np.float64] = np.ndarray(
+            (geometry.capacity, geometry.telemetry_size),
+            np.float64,
+            buffer=shm.buf,
+            offset=_CTRL_BYTES + geometry.telemetry_offset,
+            strides=(geometry.slot_bytes, 8),
+        )
+
+    def slot_base(self, index: int) -> int:
+        return _CTRL_BYTES + (index % self.geometry.capacity) * self.geometry.slot_bytes
+
+    def set_error(self, text: str) -> None:
+        data = text.encode("utf-8", "replace")[:_ERR_MAX]
+        self.buf[_ERR_OFFSET : _ERR_OFFSET + len(data)] = data
+        self.ctrl[_ERRLEN] = len(data)
+        self.ctrl[_ERRSEQ] += 1
+
+    def error(self) -> str:
+        n = int(self.ctrl[_ERRLEN])
+        return bytes(self.buf[_ERR_OFFSET : _ERR_OFFSET + n]).decode("utf-8", "replace")
+
+    def release(self) -> None:
+        """Drop the views so that the mapping can be closed."""
+        del self.ctrl, self.telemetry
+        self.buf.release()
+        self.shm.close()
+
+
+@dataclass(frozen=True)
+class _WriterConfig:
+    """Everything the writer process needs; pickled once at start."""
+
+    path: str
+    shm_name: str
+    geometry: _Geometry
+    layout_json: str
+    arm_names: tuple[str, ...]
+    metadata: dict[str, str]
+    attachments: tuple[tuple[str, str, bytes], ...]
+    flush_interval: float
+    chunk_size: int
+    tf_rate: float
+    base_frame: str
+    ignore_sigint: bool
+    parent_pid: int
+    cpus: tuple[int, ...] | None
+    nice: int = 0
+    poll_interval: float = 0.002
+
+
+class SessionRecorder:
+    """Record EGM cycles and events to an MCAP file from a separate writer process.
+
+    Args:
+        path: Output file (``.mcap``). Storage errors on it are reported in
+            :meth:`stats`, not raised.
+        metadata: Session metadata (e.g. ``{"config": <json>, "dmp": <json>}``),
+            written as the MCAP metadata record ``"session"``. Versions of the
+            packages are added as the record ``"versions"``.
+        attachments: ``(name, media_type, data)`` files to embed (URDF, DMP file).
+        flush_interval: Writer flush period [s]; bounds the loss on a crash.
+        capacity: Ring slots; one slot per cycle of one arm or per event.
+        layout: Telemetry layout of the vectors given to :meth:`record_cycle`.
+        arm_names: Arm index (telemetry slot ``arm``) -> topic prefix.
+        chunk_size: MCAP chunk size [bytes] (ZSTD); only affects the writer process.
+        tf_rate: Rate of ``/tf`` messages [Hz].
+        base_frame: Foxglove frame id of the robot base.
+        max_robot_bytes: Largest EgmRobot datagram accepted [bytes].
+        max_sensor_bytes: Largest EgmSensor datagram accepted [bytes].
+        ignore_sigint: The writer ignores SIGINT, so that Ctrl-C reaches only
+            the parent, which then calls :meth:`close`.
+        writer_cpus: CPUs to pin the writer process to (None = no pinning).
+        writer_nice: Niceness increment of the writer process, so that it yields
+            the CPU to a control loop that does not run with a real-time policy.
+        start_method: ``"spawn"`` or ``"forkserver"`` (never fork a threaded process).
+            As for any spawned process, the parent's ``__main__`` is re-imported
+            in the writer: it must be a file (not stdin) with a
+            ``if __name__ == "__main__":`` guard, as the ``egm-dmp`` script is.
+        start_timeout: How long the constructor waits for the writer to open the file [s].
+
+    Raises:
+        ConfigError: If an argument is invalid (the only exception, at construction).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        metadata: Mapping[str, str] | None = None,
+        attachments: Sequence[tuple[str, str, bytes]] = (),
+        flush_interval: float = 1.0,
+        capacity: int = 2048,
+        layout: TelemetryLayout = LAYOUT,
+        arm_names: Sequence[str] = ARM_NAMES,
+        chunk_size: int = 1024 * 1024,
+        tf_rate: float = 25.0,
+        base_frame: str = "yumi_base_link",
+        max_robot_bytes: int = 2048,
+        max_sensor_bytes: int = 1024,
+        ignore_sigint: bool = True,
+        writer_cpus: Sequence[int] | None = None,
+        writer_nice: int = 10,
+        start_method: str = "spawn",
+        start_timeout: float = 30.0,
+    ) -> None:
+        meta = dict(metadata or {})
+        for key, value in meta.items():
+            if not isinstance(key, str) or not isinstance(value, str):
+                raise ConfigError("recording.metadata", key, "keys and values must be str")
+        for item in attachments:
+            if len(item) != 3 or not isinstance(item[2], bytes | bytearray):
+                raise ConfigError("recording.attachments", item, "expected (name, type, bytes)")
+        if not flush_interval > 0.0:
+            raise ConfigError("recording.flush_interval", flush_interval, "must be > 0 s")
+        if capacity < 2:
+            raise ConfigError("recording.capacity", capacity, "must be >= 2 slots")
+        if not tf_rate > 0.0:
+            raise ConfigError("recording.tf_rate", tf_rate, "must be > 0 Hz")
+        if start_method not in ("spawn", "forkserver"):
+            raise ConfigError("recording.start_method", start_method, "spawn or forkserver")
+        if max_robot_bytes < 64 or max_sensor_bytes < 64:
+            raise ConfigError("recording.max_bytes", (max_robot_bytes, max_sensor_bytes), ">= 64")
+
+        self._path = str(path)
+        self._layout = layout
+        self._geometry = _Geometry(capacity, max_robot_bytes, max_sensor_bytes, layout.size)
+        shm = SharedMemory(create=True, size=self._geometry.total_bytes)
+        self._ring = _Ring(shm, self._geometry)
+        # Touch every page now, so that no record pays for a first-touch page fault.
+        np.frombuffer(self._ring.buf, dtype=np.uint8)[:] = 0
+        self._shm_name = shm.name
+
+        config = _WriterConfig(
+            path=self._path,
+            shm_name=shm.name,
+            geometry=self._geometry,
+            layout_json=layout.to_json(),
+            arm_names=tuple(arm_names),
+            metadata=meta,
+            attachments=tuple((str(n), str(t), bytes(d)) for n, t, d in attachments),
+            flush_interval=float(flush_interval),
+            chunk_size=int(chunk_size),
+            tf_rate=float(tf_rate),
+            base_frame=base_frame,
+            ignore_sigint=ignore_sigint,
+            parent_pid=os.getpid(),
+            cpus=None if writer_cpus is None else tuple(writer_cpus),
+            nice=int(writer_nice),
+        )
+        ctx: SpawnContext | ForkServerContext = (
+            mp.get_context("spawn") if start_method == "spawn" else mp.get_context("forkserver")
+        )
+        self._process = ctx.Process(
+            target=_writer_main, args=(config,), name="egm-dmp-recorder", daemon=True
+        )
+        self._start_process(ignore_sigint)
+
+        # Hot-path state, kept as plain attributes for cheap access.
+        self._capacity = capacity
+        self._write_index = 0
+        self._dropped = 0
+        self._rejected = 0
+        self._lost_dead = 0
+        self._writer_dead = False
+        self._death_logged = False
+        self._closed = False
+        self._final: RecorderStats | None = None
+        self._seen_error_seq = 0
+        self._finalizer = weakref.finalize(self, _emergency_close, self._ring, self._process)
+
+        deadline = time.monotonic() + start_timeout
+        while int(self._ring.ctrl[_STATE]) == _STARTING and time.monotonic() < deadline:
+            if not self._process.is_alive():
+                break
+            time.sleep(0.005)
+        if int(self._ring.ctrl[_STATE]) == _STARTING and self._process.is_alive():
+            self._ring.set_error(f"writer did not start within {start_timeout} s")
+        self.stats()  # log a start-up error once, now
+
+    def _start_process(self, ignore_sigint: bool) -> None:
+        # An ignored SIGINT survives exec, and CPython then installs no
+        # KeyboardInterrupt handler: Ctrl-C during the child's imports cannot kill it.
+        import threading
+
+        if not (ignore_sigint and threading.current_thread() is threading.main_thread()):
+            self._process.start()
+            return
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            self._process.start()
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+    @property
+    def path(self) -> str:
+        """The output file."""
+        return self._path
+
+    @property
+    def writer_pid(self) -> int | None:
+        """Process id of the writer process."""
+        pid: int | None = self._process.pid
+        return pid
+
+    @property
+    def layout(self) -> TelemetryLayout:
+        """The telemetry layout this recorder expects."""
+        return self._layout
+
+    def record_cycle(
+        self,
+        log_time_ns: int,
+        robot_bytes: bytes,
+        sensor_bytes: bytes,
+        telemetry: npt.NDArray[np.float64],
+    ) -> bool:
+        """Record one control cycle of one arm. Never blocks, never raises.
+
+        Args:
+            log_time_ns: The loop's monotonic clock [ns] (``time.monotonic_ns()``).
+            robot_bytes: The EgmRobot datagram as received (b"" if none).
+            sensor_bytes: The EgmSensor datagram as sent (b"" if no reply).
+            telemetry: Telemetry vector, shape (layout.size,), float64; its
+                ``arm`` slot selects the topics.
+
+        Returns:
+            True if the record was queued; False if it was dropped (ring full),
+            rejected (oversize datagram, wrong shape) or the recorder is closed.
+        """
+        if self._closed:
+            return False
+        w = self._write_index
+        ring = self._ring
+        if w - int(ring.ctrl[_R]) >= self._capacity:
+            self._count_full()
+            return False
+        n_robot = len(robot_bytes)
+        n_sensor = len(sensor_bytes)
+        geometry = self._geometry
+        if (
+            n_robot > geometry.max_robot_bytes
+            or n_sensor > geometry.max_sensor_bytes
+            or telemetry.shape != ring.telemetry.shape[1:]
+        ):
+            self._rejected += 1
+            ring.ctrl[_REJECTED] = self._rejected
+            return False
+        base = ring.slot_base(w)
+        buf = ring.buf
+        _HEADER.pack_into(buf, base, log_time_ns, _KIND_CYCLE, n_robot, n_sensor, 0, 0, 0, 0, 0)
+        start = base + geometry.robot_offset
+        buf[start : start + n_robot] = robot_bytes
+        start = base + geometry.sensor_offset
+        buf[start : start + n_sensor] = sensor_bytes
+        ring.telemetry[w % self._capacity] = telemetry
+        self._write_index = w + 1
+        ring.ctrl[_W] = w + 1  # publish: after the slot is complete
+        return True
+
+    def record_event(
+        self,
+        log_time_ns: int,
+        level: int,
+        text: str,
+        *,
+        kind: int = EventKind.GENERIC,
+        arm: int = -1,
+        mode_from: int = 0,
+        mode_to: int = 0,
+    ) -> bool:
+        """Record an event (mode change, rejection, watchdog...). Never blocks, never raises.
+
+        Args:
+            log_time_ns: The loop's monotonic clock [ns].
+            level: A :class:`Level`.
+            text: Human-readable text (truncated to ``max_robot_bytes`` UTF-8 bytes).
+            kind: An :class:`EventKind`.
+            arm: Arm index, -1 if not arm specific.
+            mode_from: Previous mode (``EventKind.MODE_CHANGE``).
+            mode_to: New mode (``EventKind.MODE_CHANGE``).
+
+        Returns:
+            True if queued, False if dropped or closed.
+        """
+        if self._closed:
+            return False
+        w = self._write_index
+        ring = self._ring
+        if w - int(ring.ctrl[_R]) >= self._capacity:
+            self._count_full()
+            return False
+        data = text.encode("utf-8", "replace")[: self._geometry.max_robot_bytes]
+        data = data.decode("utf-8", "ignore").encode("utf-8")  # no split character
+        base = ring.slot_base(w)
+        _HEADER.pack_into(
+            ring.buf,
+            base,
+            int(log_time_ns),
+            _KIND_EVENT,
+            len(data),
+            0,
+            int(level),
+            int(kind),
+            int(arm),
+            int(mode_from),
+            int(mode_to),
+        )
+        start = base + self._geometry.robot_offset
+        ring.buf[start : start + len(data)] = data
+        self._write_index = w + 1
+        ring.ctrl[_W] = w + 1
+        return True
+
+    def _count_full(self) -> None:
+        # Only reached when the ring is full, so the liveness check costs nothing normally.
+        if self._writer_dead or not self._process.is_alive():
+            self._writer_dead = True
+            self._lost_dead += 1
+        else:
+            self._dropped += 1
+            self._ring.ctrl[_DROPPED] = self._dropped
+
+    def stats(self) -> RecorderStats:
+        """Current counters. Not for the hot path (one ``waitpid``); logs a new error once."""
+        if self._final is not None:
+            return self._final
+        ctrl = self._ring.ctrl
+        state = int(ctrl[_STATE])
+        alive = self._process.is_alive()
+        written = int(ctrl[_WRITTEN])
+        error = self._ring.error() if int(ctrl[_ERRSEQ]) else ""
+        if not alive and state != _FINISHED:
+            # Everything accepted but not confirmed by a flush is gone.
+            lost_in_writer = self._write_index - written
+            if self._process.exitcode is not None:
+                died = f"writer process exited unexpectedly (exit code {self._process.exitcode})"
+                error = f"{error}; {died}" if error else died
+        else:
+            lost_in_writer = int(ctrl[_LOST])
+        seq = int(ctrl[_ERRSEQ])
+        if seq != self._seen_error_seq:
+            self._seen_error_seq = seq
+            _log.error("session recorder %s: %s", self._path, self._ring.error())
+        if not alive and state != _FINISHED and not self._death_logged:
+            self._death_logged = True
+            _log.error("session recorder %s: %s", self._path, error)
+        return RecorderStats(
+            recorded=self._write_index,
+            written=written,
+            dropped=self._dropped,
+            rejected=self._rejected,
+            lost=lost_in_writer + self._lost_dead,
+            pending=max(0, self._write_index - written - lost_in_writer),
+            ring_high_water=int(ctrl[_HIGH]),
+            flushes=int(ctrl[_FLUSHES]),
+            max_flush_time=int(ctrl[_MAXFLUSH_NS]) * 1e-9,
+            writer_alive=alive,
+            finished=state == _FINISHED,
+            last_error=error,
+        )
+
+    def close(self, timeout: float = 10.0) -> RecorderStats:
+        """Stop the writer, which drains the ring and finishes the file. Idempotent.
+
+        Args:
+            timeout: How long to wait for the writer [s]; then SIGTERM, then SIGKILL.
+
+        Returns:
+            The final counters.
+        """
+        if self._final is not None:
+            return self._final
+        self._closed = True
+        self._ring.ctrl[_STOP] = 1
+        self._process.join(timeout)
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join(2.0)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join(2.0)
+        final = self.stats()
+        self._final = final
+        self._finalizer.detach()
+        self._ring.release()
+        _unlink(self._shm_name)
+        return final
+
+    def __enter__(self) -> SessionRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _unlink(name: str) -> None:
+    try:
+        shm = SharedMemory(name=name)
+    except FileNotFoundError:
+        return
+    shm.close()
+    shm.unlink()
+
+
+def _emergency_close(ring: _Ring, process: Any) -> None:
+    """Finaliser for a recorder that was never closed: let the writer finish the file."""
+    ring.ctrl[_STOP] = 1
+    process.join(10.0)
+    name = ring.shm.name
+    ring.release()
+    _unlink(name)
+
+
+def _writer_main(config: _WriterConfig) -> None:
+    """Entry point of the writer process."""
+    from egm_dmp.recording_writer import run_writer
+
+    run_writer(config)
