@@ -132,6 +132,7 @@ class ArmPlant:
         self._fc = np.asarray(config.coulomb, dtype=np.float64)
         self._vs = config.coulomb_speed
         self.tau_m = self.gravity(self.q)
+        self._q_d_prev: FloatArray | None = None
         self._qpin = np.zeros(self._model.nq)
 
     # --- model terms (chain order) -------------------------------------------------
@@ -186,10 +187,21 @@ class ArmPlant:
         """
         if self.ideal:
             self._step_ideal(q_d, v_d, wrench, dt)
-        else:
-            h = dt / self._config.substeps
-            for _ in range(self._config.substeps):
-                self._substep(q_d, v_d, wrench, h)
+            return
+        # Like a real servo, interpolate the reference linearly across the 1 kHz
+        # sub-steps instead of stepping it once per tick, and report the tick mean
+        # of the motor torque (a filtered torque reading). A single end-of-tick
+        # sample of a stiff servo's torque would alias the per-tick reference steps
+        # into a false external torque of several N·m.
+        n = self._config.substeps
+        h = dt / n
+        start = q_d if self._q_d_prev is None else self._q_d_prev
+        tau_sum = np.zeros(7)
+        for i in range(1, n + 1):
+            self._substep(start + (i / n) * (q_d - start), v_d, wrench, h)
+            tau_sum += self.tau_m
+        self.tau_m = tau_sum / n
+        self._q_d_prev = np.array(q_d, dtype=np.float64)
 
     def _substep(self, q_d: FloatArray, v_d: FloatArray, wrench: FloatArray, h: float) -> None:
         q, v = self.q, self.v
@@ -234,6 +246,7 @@ class ArmPlant:
     def brake(self) -> None:
         """Motors off: the brakes hold the arm still and take any external wrench; the
         motors give no torque."""
+        self._q_d_prev = None
         self.v = np.zeros(7)
         self.a = np.zeros(7)
         self.tau_m = np.zeros(7)
