@@ -183,7 +183,9 @@ def exp_difference(d: FloatArray) -> FloatArray:
     return exp_pure(0.5 * np.asarray(d, dtype=np.float64))
 
 
-def difference(q1: FloatArray, q2: FloatArray, fallback_axis: FloatArray | None = None) -> FloatArray:
+def difference(
+    q1: FloatArray, q2: FloatArray, fallback_axis: FloatArray | None = None
+) -> FloatArray:
     """``d(q1 ⊗ q̄2)``: the rotation [rad] that takes ``q2`` to ``q1`` (world frame)."""
     return log_difference(multiply(q1, conjugate(q2)), fallback_axis)
 
