@@ -133,6 +133,12 @@ class DaemonSection:
         convergence_tolerance: ‖ξ‖ component bound for "converged".
         restart_tolerance: Pose error [m, rad] beyond which a resumed session
             restarts the DMP from the measured pose instead of continuing.
+        velocity_cutoff: Low-pass cut-off of the finite-difference joint speed
+            estimate [Hz]; 0 uses the raw difference (exact for an ideal robot).
+        dmp_substeps: RK4 sub-steps of the coupled DMP per EGM cycle.
+        start_converged: Begin with the DMP converged at its goal (x = 0) instead
+            of re-anchoring its start at the robot: the arm is regulated to the
+            goal (the paper's Setup 1).
     """
 
     watchdog_timeout: float = 0.1
@@ -145,6 +151,9 @@ class DaemonSection:
     stop_hold_cycles: int = 25
     convergence_tolerance: float = 1e-3
     restart_tolerance: float = 0.05
+    velocity_cutoff: float = 0.0
+    dmp_substeps: int = 1
+    start_converged: bool = False
 
     def __post_init__(self) -> None:
         _positive("watchdog_timeout", self.watchdog_timeout)
@@ -153,6 +162,9 @@ class DaemonSection:
         _non_negative("hold_before_start", self.hold_before_start)
         _positive("convergence_tolerance", self.convergence_tolerance)
         _positive("restart_tolerance", self.restart_tolerance)
+        _non_negative("velocity_cutoff", self.velocity_cutoff)
+        if not 1 <= self.dmp_substeps <= 16:
+            raise ConfigError("dmp_substeps", self.dmp_substeps, "must be in 1..16")
         if self.stop_hold_cycles < 1:
             raise ConfigError("stop_hold_cycles", self.stop_hold_cycles, "must be >= 1")
 
@@ -336,7 +348,9 @@ def build_dataclass(cls: type[Any], table: Mapping[str, Any], prefix: str) -> An
 _SECTIONS = ("daemon", "realtime", "limits", "recording", "coupling", "ik", "wrench", "arms")
 
 
-def load_config(path: str | Path | None = None, data: Mapping[str, Any] | None = None) -> DaemonConfig:
+def load_config(
+    path: str | Path | None = None, data: Mapping[str, Any] | None = None
+) -> DaemonConfig:
     """Load and validate a configuration.
 
     Args:

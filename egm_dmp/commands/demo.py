@@ -1,0 +1,329 @@
+"""``egm-dmp demo --setup 1|2|3 [--out DIR]``: a paper setup on the bundled simulator.
+
+Starts ``egm-sim`` (package ``sim_server``) and ``egm-dmp run`` as two separate
+processes talking EGM over loopback UDP, with the simulator's scripted human
+pushes (scenarios ``setup1``…``setup3``), then checks the session log:
+
+* the DMPs come from :mod:`egm_dmp.setups` and are written to ``DIR``;
+* the simulated arm starts at the DMP's start pose (Setup 1: at its goal, the
+  DMP converged), found by inverse kinematics of our model. The right arm's
+  wrist (ABB axis 6, ±229°) cannot turn the tool 1.5π about the vertical from
+  the default wrist configuration, so the start uses the flipped wrist
+  (axes 4 and 6 turned by π, axis 5 negated);
+* ``DIR/session.mcap`` is the daemon's log; figures go to ``DIR`` via
+  ``egm-dmp plot``; the summary is printed and the exit code is 0 only if the
+  goal was reached (final pose error ≤ 1 mm and 0.01 rad) and every state
+  converged.
+
+``--lockstep`` runs the simulator as fast as the daemon answers (simulated time);
+the default is real time at 250 Hz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from egm_dmp import dmp
+from egm_dmp import quaternion as quat
+from egm_dmp.kinematics import ArmModel
+
+__all__ = [
+    "DaemonSetup",
+    "SessionCheck",
+    "check_session",
+    "daemon_setup",
+    "free_udp_port",
+    "joint_pose",
+    "register",
+    "run",
+    "run_setup",
+    "sim_command",
+]
+
+FloatArray = NDArray[np.float64]
+
+# The simulator is launched as a separate process; egm_dmp itself never imports
+# sim_server (STYLE.md). The launcher injects the arm's start configuration into
+# the simulator's own configuration, because egm-sim has no --home flag (yet).
+_SIM_LAUNCHER = """
+import dataclasses, json, sys
+from sim_server import cli
+home = json.loads(sys.argv[1])
+build = cli.build_config
+def with_home(args):
+    cfg = build(args)
+    arms = tuple(dataclasses.replace(a, home=tuple(home)) if home else a for a in cfg.arms)
+    return dataclasses.replace(cfg, arms=arms)
+cli.build_config = with_home
+sys.exit(cli.main(sys.argv[2:]))
+"""
+
+#: Seed of the flipped-wrist configuration of the right arm, chain order [deg].
+_FLIPPED_WRIST_SEED = (43.0, -66.5, -106.6, 47.4, 16.9, -42.2, 79.2)
+
+
+def joint_pose(
+    model: ArmModel, position: FloatArray, orientation: FloatArray, seed: FloatArray
+) -> FloatArray:
+    """Joint configuration (7,) [rad] placing tool0 at a pose, by damped Newton steps.
+
+    Raises:
+        ValueError: if the pose is not reached within 1e-9 (unreachable).
+    """
+    q = np.array(seed, dtype=np.float64)
+    lower, upper = np.asarray(model.lower) + 0.05, np.asarray(model.upper) - 0.05
+    target = quat.as_quaternion(orientation)
+    err_norm = math.inf
+    for _ in range(300):
+        p, q_now = model.fk(q)
+        if float(q_now @ target) < 0.0:
+            q_now = -q_now
+        err = np.concatenate([position - p, quat.difference(target, q_now)])
+        err_norm = float(np.linalg.norm(err))
+        if err_norm < 1e-11:
+            return q
+        jac = model.jacobian(q)
+        q = np.clip(q + jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(6), err), lower, upper)
+    if err_norm > 1e-9:
+        raise ValueError(f"pose not reachable (residual {err_norm:.3g})")
+    return q
+
+
+@dataclass(frozen=True)
+class DaemonSetup:
+    """A paper setup prepared for the daemon and the simulator.
+
+    Attributes:
+        number: 1, 2 or 3.
+        title: Description.
+        params: The DMP to execute.
+        q_start: Simulated arm's start configuration (7,) [rad].
+        scenario: egm-sim scenario with the pushes.
+        duration: Simulated time to run [s].
+    """
+
+    number: int
+    title: str
+    params: dmp.DmpParameters
+    q_start: FloatArray
+    scenario: str
+    duration: float
+
+
+def daemon_setup(number: int) -> DaemonSetup:
+    """Build setup ``number`` from :mod:`egm_dmp.setups` for a loopback run."""
+    from egm_dmp import setups
+
+    setup = setups.get_setup(number)
+    params = setup.params
+    model = ArmModel("right")
+    seed = np.deg2rad(np.array(_FLIPPED_WRIST_SEED))
+    if number == 1:
+        # The DMP has converged: the arm rests at the goal and is pushed away.
+        q_start = joint_pose(model, params.goal_position, params.goal_orientation, seed)
+        duration = 12.0
+    else:
+        q_start = joint_pose(model, params.start_position, params.start_orientation, seed)
+        duration = setup.duration + 12.0
+    return DaemonSetup(number, setup.title, params, q_start, f"setup{number}", duration)
+
+
+def free_udp_port() -> int:
+    """A currently free UDP port on 127.0.0.1."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def sim_command(
+    port: int,
+    *,
+    q_start: FloatArray | None = None,
+    scenario: str = "hold",
+    seconds: float | None = None,
+    lockstep: bool = False,
+    ideal: bool = False,
+    extra: tuple[str, ...] = (),
+) -> list[str]:
+    """argv that starts the simulator for the right arm, streaming to 127.0.0.1:port."""
+    home = [] if q_start is None else [float(v) for v in q_start]
+    argv = ["--sensor", f"127.0.0.1:{port}", "--scenario", scenario]
+    if seconds is not None:
+        argv += ["--seconds", f"{seconds:g}"]
+    if lockstep:
+        argv += ["--lockstep", "--reply-timeout", "0.5"]
+    if ideal:
+        argv.append("--ideal")
+    return [sys.executable, "-c", _SIM_LAUNCHER, json.dumps(home), *argv, *extra]
+
+
+def daemon_command(
+    port: int, dmp_path: Path, log: Path, *, config: Path | None = None, seconds: float = 0.0
+) -> list[str]:
+    """argv of ``egm-dmp run`` for one right arm on 127.0.0.1:port."""
+    argv = [sys.executable, "-m", "egm_dmp.cli", "run", "--arm", "right", "--port", str(port)]
+    argv += ["--dmp", str(dmp_path), "--log", str(log), "--quiet"]
+    if config is not None:
+        argv += ["--config", str(config)]
+    if seconds > 0:
+        argv += ["--seconds", f"{seconds:g}"]
+    return argv
+
+
+@dataclass(frozen=True)
+class SessionCheck:
+    """Verdict on a session log.
+
+    Attributes:
+        cycles: Recorded cycles of the right arm.
+        final_position_error: ‖y_a − g‖ at the end [m].
+        final_orientation_error: angle(q_a, q_g) at the end [rad].
+        max_xi: Largest ξ component norm over the last cycle.
+        max_tau_ratio: Largest τ_a/τ while running.
+        max_rotation: Largest ‖d_cg‖ seen [rad] (Setup 3: > π).
+        converged: Every state converged and the goal was reached.
+    """
+
+    cycles: int
+    final_position_error: float
+    final_orientation_error: float
+    max_xi: float
+    max_tau_ratio: float
+    max_rotation: float
+    converged: bool
+
+
+def check_session(log: Path, params: dmp.DmpParameters, tolerance: float = 1e-3) -> SessionCheck:
+    """Read the daemon's log and judge convergence to the goal."""
+    from egm_dmp.session_log import read_session
+    from egm_dmp.telemetry import XI_COMPONENTS
+
+    data = read_session(log)
+    arm = data.telemetry["right"]
+    running = arm.series("mode") >= 2
+    if not running.any():
+        return SessionCheck(len(arm), math.inf, math.inf, math.inf, 0.0, 0.0, False)
+    last = np.flatnonzero(running)[-1]
+    y_a = arm.series("y_a")[last]
+    q_a = arm.series("q_a")[last]
+    pos_err = float(np.linalg.norm(y_a - params.goal_position))
+    ori_err = quat.so3_angle(q_a, params.goal_orientation)
+    row = arm.data[last]
+    xi = max(float(np.linalg.norm(row[arm.layout.slice(c)])) for c in XI_COMPONENTS)
+    tau = arm.series("tau_a")[running] / params.tau
+    rotation = float(np.linalg.norm(arm.series("d_cg")[running], axis=1).max())
+    ok = pos_err <= 1e-3 and ori_err <= 0.01 and xi < tolerance
+    return SessionCheck(len(arm), pos_err, ori_err, xi, float(tau.max()), rotation, ok)
+
+
+def run_setup(
+    setup: DaemonSetup,
+    out_dir: Path,
+    *,
+    lockstep: bool = False,
+    config: Path | None = None,
+    timeout: float = 120.0,
+    ideal: bool = False,
+) -> tuple[Path, int, int]:
+    """Run one setup: simulator and daemon as separate processes over loopback.
+
+    Returns:
+        ``(session log, simulator exit code, daemon exit code)``.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    dmp_path = out_dir / f"setup{setup.number}.json"
+    dmp.save(setup.params, dmp_path)
+    log = out_dir / "session.mcap"
+    port = free_udp_port()
+    env = dict(os.environ)
+    daemon = subprocess.Popen(
+        daemon_command(port, dmp_path, log, config=config),
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    sim: subprocess.Popen[str] | None = None
+    try:
+        _wait_for_port(port, daemon, timeout=30.0)
+        sim = subprocess.Popen(
+            sim_command(
+                port,
+                q_start=setup.q_start,
+                scenario=setup.scenario,
+                seconds=setup.duration,
+                lockstep=lockstep,
+                ideal=ideal,
+            ),
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        _sim_out, sim_err = sim.communicate(timeout=timeout)
+        daemon.send_signal(2)  # SIGINT: graceful stop, the log is finalised
+        daemon.communicate(timeout=30.0)
+        if sim.returncode != 0:
+            print(sim_err, file=sys.stderr)
+        return log, sim.returncode, daemon.returncode
+    finally:
+        for proc in (sim, daemon):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+
+
+def _wait_for_port(port: int, daemon: subprocess.Popen[str], timeout: float) -> None:
+    """Wait until the daemon has bound its port (the port is no longer free)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if daemon.poll() is not None:
+            raise RuntimeError(f"the daemon exited early: {daemon.communicate()[1]}")
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError:
+                return
+        time.sleep(0.05)
+    raise RuntimeError("the daemon did not bind its port in time")
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``egm-dmp demo``."""
+    parser.add_argument("--setup", type=int, choices=(1, 2, 3), default=2)
+    parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output directory")
+    parser.add_argument("--lockstep", action="store_true", help="simulated time (fast)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the figures")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``egm-dmp demo``; returns the exit code."""
+    setup = daemon_setup(args.setup)
+    print(
+        f"egm-dmp demo: {setup.title}; {setup.duration:.1f} s "
+        f"{'simulated (lock-step)' if args.lockstep else 'real time'}",
+        flush=True,
+    )
+    log, sim_rc, daemon_rc = run_setup(setup, args.out, lockstep=args.lockstep)
+    check = check_session(log, setup.params)
+    if not args.no_plots:
+        subprocess.run(
+            [sys.executable, "-m", "egm_dmp.cli", "plot", str(log), "-o", str(args.out)],
+            check=False,
+        )
+    print(json.dumps(check.__dict__, indent=2))
+    ok = check.converged and sim_rc == 0 and daemon_rc == 0
+    print(f"egm-dmp demo: {'goal reached, every state converged' if ok else 'FAILED'}")
+    return 0 if ok else 1

@@ -1,0 +1,180 @@
+"""``egm-dmp run --config FILE``: run the EGM daemon against a robot or ``egm-sim``.
+
+Flags override the configuration file::
+
+    egm-dmp run --config FILE [--dmp DMP.json] [--port P] [--arm left|right]
+                [--log SESSION.mcap] [--seconds S] [--quiet] [--robot HOST[:PORT]]
+
+``--arm`` restricts the daemon to one arm (adding it with its default port if
+the file does not list it); ``--port``, ``--robot`` and ``--dmp`` apply to the
+selected arm, or to the only arm. Relative DMP paths in the file are taken
+relative to the file. Exit codes: 0 after a graceful stop (SIGINT, SIGTERM or
+``--seconds``), 2 for a configuration, DMP or port error (one line on stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from egm_dmp.config import DEFAULT_PORTS, ArmChannelConfig, DaemonConfig, load_config, parse_address
+from egm_dmp.errors import ConfigError, EgmDmpError
+
+__all__ = ["add_common_arguments", "build_config", "open_recorder", "register", "run"]
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments shared by ``run`` and ``record``."""
+    parser.add_argument("--config", type=Path, default=None, help="TOML configuration")
+    parser.add_argument("--port", type=int, default=None, help="UDP port of the arm")
+    parser.add_argument("--arm", choices=("right", "left"), default=None, help="serve one arm")
+    parser.add_argument("--seconds", type=float, default=None, help="stop after S seconds")
+    parser.add_argument("--quiet", action="store_true", help="no status line")
+    parser.add_argument("--robot", default=None, help="HOST[:PORT] allowed to talk to the daemon")
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``egm-dmp run``."""
+    add_common_arguments(parser)
+    parser.add_argument("--dmp", type=Path, default=None, help="DMP JSON to execute")
+    parser.add_argument("--log", type=Path, default=None, help="MCAP session log to write")
+
+
+def build_config(args: argparse.Namespace) -> DaemonConfig:
+    """The configuration file with the command-line overrides applied.
+
+    Raises:
+        ConfigError: naming the offending field or flag.
+    """
+    config = load_config(args.config)
+    arms = dict(config.arms)
+    if args.arm is not None:
+        arms = {args.arm: arms.get(args.arm, ArmChannelConfig(port=DEFAULT_PORTS[args.arm]))}
+    if len(arms) > 1 and (args.port is not None or getattr(args, "dmp", None) is not None):
+        raise ConfigError("--arm", None, "--port/--dmp need --arm when two arms are configured")
+    base = Path(args.config).parent if args.config is not None else Path.cwd()
+    for name, arm in list(arms.items()):
+        changes: dict[str, Any] = {}
+        if args.port is not None:
+            changes["port"] = args.port
+        if args.robot is not None:
+            parse_address(args.robot, "--robot")
+            changes["robot"] = args.robot
+        dmp_flag = getattr(args, "dmp", None)
+        if dmp_flag is not None:
+            changes["dmp"] = str(dmp_flag)
+        elif arm.dmp and not Path(arm.dmp).is_absolute():
+            changes["dmp"] = str(base / arm.dmp)
+        try:
+            arms[name] = dataclasses.replace(arm, **changes)
+        except ConfigError as exc:
+            raise ConfigError(f"arms.{name}.{exc.field}", exc.value, exc.reason) from None
+    daemon = config.daemon
+    daemon_changes: dict[str, Any] = {}
+    if args.seconds is not None:
+        daemon_changes["seconds"] = args.seconds
+    if args.quiet:
+        daemon_changes["quiet"] = True
+    log_flag = getattr(args, "log", None)
+    if log_flag is not None:
+        daemon_changes["log"] = str(log_flag)
+    try:
+        daemon = dataclasses.replace(daemon, **daemon_changes)
+    except ConfigError as exc:
+        raise ConfigError(f"daemon.{exc.field}", exc.value, exc.reason) from None
+    return dataclasses.replace(config, arms=arms, daemon=daemon)
+
+
+def _config_json(config: DaemonConfig) -> str:
+    def plain(value: Any) -> Any:
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, dict):
+            return {k: plain(v) for k, v in value.items()}
+        if isinstance(value, tuple | list):
+            return [plain(v) for v in value]
+        return value
+
+    return json.dumps(plain(config), default=str, sort_keys=True)
+
+
+def open_recorder(config: DaemonConfig, path: str, extra: dict[str, str] | None = None) -> Any:
+    """A :class:`~egm_dmp.recording.SessionRecorder` with config, DMPs and URDF attached."""
+    import robot_description
+    from egm_dmp.recording import SessionRecorder
+
+    metadata = {"config": _config_json(config), "command": " ".join(sys.argv)}
+    metadata.update(extra or {})
+    attachments: list[tuple[str, str, bytes]] = [
+        ("yumi.urdf", "application/xml", robot_description.urdf_text().encode())
+    ]
+    for name, arm in config.arms.items():
+        if arm.dmp:
+            data = Path(arm.dmp).read_bytes()
+            metadata[f"dmp_{name}"] = data.decode("utf-8", "replace")
+            attachments.append((f"dmp_{name}.json", "application/json", data))
+    return SessionRecorder(
+        path,
+        metadata=metadata,
+        attachments=attachments,
+        flush_interval=config.recording.flush_interval,
+        capacity=config.recording.capacity,
+    )
+
+
+def serve(config: DaemonConfig, *, hold_only: bool) -> int:
+    """Build the daemon (and recorder), run it until stopped, close everything."""
+    from egm_dmp.daemon import Daemon
+    from egm_dmp.dmp import load
+
+    dmps = {}
+    if not hold_only:
+        for name, arm in config.arms.items():
+            dmps[name] = load(arm.dmp) if arm.dmp else None
+    recorder = open_recorder(config, config.daemon.log) if config.daemon.log else None
+    try:
+        daemon = Daemon(config, dmps, recorder=recorder, hold_only=hold_only)
+    except BaseException:
+        if recorder is not None:
+            recorder.close()
+        raise
+    try:
+        daemon.install_signal_handlers()
+        for runtime in daemon.arms:
+            host, port = runtime.channel.local_address
+            robot_ip, robot_port = runtime.channel.robot_filter
+            what = "hold only" if runtime.control.params is None else "DMP loaded"
+            print(
+                f"egm-dmp: {runtime.name} arm on {host}:{port}, robot "
+                f"{robot_ip}:{robot_port or '*'}, {what}",
+                file=sys.stderr,
+                flush=True,
+            )
+        summary = daemon.run()
+    finally:
+        daemon.close()
+        stats = recorder.close() if recorder is not None else None
+    print(summary.to_json(), flush=True)
+    if stats is not None:
+        print(
+            f"egm-dmp: log {config.daemon.log}: {stats.written} records written, "
+            f"{stats.dropped} dropped, {stats.lost} lost"
+            + (f", error: {stats.last_error}" if stats.last_error else ""),
+            file=sys.stderr,
+            flush=True,
+        )
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``egm-dmp run``; returns the exit code."""
+    try:
+        config = build_config(args)
+        return serve(config, hold_only=False)
+    except (EgmDmpError, OSError) as exc:
+        print(f"egm-dmp run: {exc}", file=sys.stderr)
+        return 2

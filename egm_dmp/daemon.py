@@ -1,0 +1,563 @@
+"""The EGM daemon: one process, one UDP socket per arm, the robot as the clock.
+
+Real-time contract (the entry point of the product; STYLE.md habit 3):
+
+* Every valid ``EgmRobot`` gets exactly one ``EgmSensor`` reply, at once, to
+  its source address; nothing waits for a timer. When several datagrams are
+  queued, the socket is drained, ONE control cycle is computed from the newest
+  valid message, and every queued valid message is answered (oldest first)
+  with that reference, each reply with its own ``seqno``.
+* Invalid datagrams (:class:`~egm_dmp.errors.ProtocolError` in the codec) get
+  no reply, are counted per reason and produce at most one log line per second
+  per reason. Datagrams from another address than the configured robot are
+  dropped in the transport, counted and never answered.
+* The first message of a session is answered by holding the measured joints
+  (no jump); see :mod:`egm_dmp.egm.session` for session and mode rules and
+  :mod:`egm_dmp.step` for the cycle.
+* A ``select`` timeout is the watchdog: silence longer than
+  ``daemon.watchdog_timeout`` sets the arm to WAITING and records an event;
+  the robot's return starts a new session.
+* SIGINT/SIGTERM (or ``daemon.seconds``) stops gracefully: hold references for
+  ``daemon.stop_hold_cycles`` replies per arm (or until the robot is silent),
+  then the session log is finalised. Exit code 0.
+* The hot path does not log; it records (``SessionRecorder`` in a separate
+  process). Latency is ``perf_counter_ns`` from the return of ``recvfrom`` to
+  after the last ``sendto``; compute time spans decode to encode.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import selectors
+import signal
+import sys
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+from types import FrameType
+from typing import Any, Protocol, TextIO
+
+import numpy as np
+
+from egm_dmp.config import DaemonConfig
+from egm_dmp.dmp import DmpParameters
+from egm_dmp.egm.codec import RobotDecoder, RobotMessage, SensorEncoder
+from egm_dmp.egm.session import (
+    ModeInputs,
+    SessionStart,
+    SessionState,
+    is_silent,
+    next_mode,
+    observe,
+)
+from egm_dmp.egm.transport import Datagram, UdpChannel
+from egm_dmp.errors import ProtocolError
+from egm_dmp.kinematics import ArmModel
+from egm_dmp.realtime import GcGuard, apply_policy
+from egm_dmp.step import ControlCycle, CycleResult, robot_ready
+from egm_dmp.telemetry import ARM_NAMES, LAYOUT, Mode
+
+__all__ = ["ArmRuntime", "Daemon", "DaemonSummary"]
+
+_LATENCY_WINDOW = 4096
+_REJECT_LOG_INTERVAL = 1.0
+
+
+class _Recorder(Protocol):
+    """The subset of :class:`egm_dmp.recording.SessionRecorder` the daemon uses."""
+
+    def record_cycle(
+        self, log_time_ns: int, robot_bytes: bytes, sensor_bytes: bytes, telemetry: Any
+    ) -> bool: ...
+
+    def record_event(
+        self,
+        log_time_ns: int,
+        level: int,
+        text: str,
+        *,
+        kind: int = 0,
+        arm: int = -1,
+        mode_from: int = 0,
+        mode_to: int = 0,
+    ) -> bool: ...
+
+
+# Event levels and kinds (numbers of egm_dmp.recording.Level / EventKind).
+_INFO, _WARNING = 2, 3
+_KIND_MODE, _KIND_REJECTION, _KIND_WATCHDOG, _KIND_SESSION, _KIND_SAFETY = 1, 2, 3, 4, 5
+
+
+@dataclass
+class ArmRuntime:
+    """Everything the loop keeps for one arm (mutable, owned by the daemon)."""
+
+    name: str
+    index: int
+    channel: UdpChannel
+    decoder: RobotDecoder
+    encoder: SensorEncoder
+    control: ControlCycle
+    mode: Mode = Mode.WAITING
+    session: SessionState = field(default_factory=SessionState)
+    last_result: CycleResult | None = None
+    rejections: dict[str, int] = field(default_factory=dict)
+    last_reject_log: dict[str, float] = field(default_factory=dict)
+    cycles: int = 0
+    replies: int = 0
+    stale: int = 0
+    missed: int = 0
+    watchdogs: int = 0
+    sessions: int = 0
+    stop_replies: int = 0
+    last_recv_ns: int = 0
+    modes_seen: set[Mode] = field(default_factory=set)
+    latencies_ns: Any = field(default_factory=lambda: np.zeros(_LATENCY_WINDOW, dtype=np.int64))
+    n_latencies: int = 0
+    max_latency_ns: int = 0
+    foreign_logged: int = 0
+
+
+@dataclass(frozen=True)
+class DaemonSummary:
+    """What a finished run did, per arm and overall."""
+
+    cycles: dict[str, int]
+    replies: dict[str, int]
+    rejections: dict[str, dict[str, int]]
+    transport: dict[str, dict[str, int]]
+    sessions: dict[str, int]
+    watchdogs: dict[str, int]
+    final_mode: dict[str, str]
+    modes_seen: dict[str, list[str]]
+    safety_events: dict[str, int]
+    max_latency_ms: float
+    gc_collections: int
+    gc_pause_max_ms: float
+
+    def to_json(self) -> str:
+        """The summary as JSON."""
+        return json.dumps(asdict(self), indent=2, sort_keys=True)
+
+
+class Daemon:
+    """The EGM control loop over one or two arms.
+
+    Args:
+        config: Validated configuration (``config.arms`` selects the arms).
+        dmps: DMP per arm name; an arm without one only holds.
+        recorder: A :class:`egm_dmp.recording.SessionRecorder`, or None.
+        hold_only: Never run a DMP (``egm-dmp record``).
+        status_stream: Where the status line goes (None = quiet).
+        models: Prebuilt arm models (tests); built from the URDF otherwise.
+
+    Raises:
+        OSError: when a port cannot be bound.
+    """
+
+    def __init__(
+        self,
+        config: DaemonConfig,
+        dmps: Mapping[str, DmpParameters | None],
+        *,
+        recorder: Any = None,
+        hold_only: bool = False,
+        status_stream: TextIO | None = sys.stderr,
+        models: Mapping[str, ArmModel] | None = None,
+    ) -> None:
+        self.config = config
+        self.recorder: _Recorder | None = recorder
+        self.status_stream = None if config.daemon.quiet else status_stream
+        self.arms: list[ArmRuntime] = []
+        self._stop_requested = False
+        self._stop_reason = ""
+        self._selector = selectors.DefaultSelector()
+        try:
+            for name, channel_config in config.arms.items():
+                model = models[name] if models and name in models else ArmModel(name)  # type: ignore[arg-type]
+                params = None if hold_only else dmps.get(name)
+                index = ARM_NAMES.index(name)
+                control = ControlCycle(
+                    model,
+                    config,
+                    params,
+                    arm_index=index,
+                    velocity_cutoff=config.daemon.velocity_cutoff,
+                    substeps=config.daemon.dmp_substeps,
+                )
+                channel = UdpChannel(
+                    name,
+                    channel_config.bind,
+                    channel_config.port,
+                    robot_host=channel_config.robot_host,
+                    robot_port=channel_config.robot_port,
+                    max_datagram=channel_config.max_datagram,
+                )
+                arm = ArmRuntime(
+                    name=name,
+                    index=index,
+                    channel=channel,
+                    decoder=RobotDecoder(7, max_datagram=channel_config.max_datagram),
+                    encoder=SensorEncoder(7),
+                    control=control,
+                )
+                self.arms.append(arm)
+                self._selector.register(channel.fileno(), selectors.EVENT_READ, arm)
+        except BaseException:
+            self.close()
+            raise
+        self._gc = GcGuard(config.realtime.gc_freeze)
+
+    # -- control ---------------------------------------------------------------------------
+
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """Ask for a graceful stop (safe from a signal handler)."""
+        if not self._stop_requested:
+            self._stop_requested = True
+            self._stop_reason = reason
+
+    def install_signal_handlers(self) -> None:
+        """SIGINT and SIGTERM request a graceful stop (main thread only)."""
+
+        def handler(signum: int, _frame: FrameType | None) -> None:
+            self.request_stop(signal.Signals(signum).name)
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+    def local_address(self, arm: str) -> tuple[str, int]:
+        """Bound address of an arm's channel."""
+        for a in self.arms:
+            if a.name == arm:
+                return a.channel.local_address
+        raise KeyError(arm)
+
+    def close(self) -> None:
+        """Close the sockets (idempotent)."""
+        for arm in self.arms:
+            arm.channel.close()
+        self._selector.close()
+
+    # -- the loop --------------------------------------------------------------------------
+
+    def run(
+        self, seconds: float | None = None, *, should_stop: Callable[[], bool] | None = None
+    ) -> DaemonSummary:
+        """Serve until stopped; returns the summary (the caller closes the recorder).
+
+        Args:
+            seconds: Stop after this long [s]; None uses ``daemon.seconds`` (0 = forever).
+            should_stop: Polled once per loop iteration (tests, embedding).
+        """
+        cfg = self.config.daemon
+        duration = cfg.seconds if seconds is None else seconds
+        report = apply_policy(self.config.realtime)
+        for refusal in report.refusals:
+            self._log(f"real-time request not granted: {refusal}")
+        start = time.monotonic()
+        deadline = start + duration if duration > 0 else math.inf
+        next_status = start + cfg.status_interval
+        status_from = time.monotonic()
+        watchdog = cfg.watchdog_timeout
+        poll_timeout = min(watchdog / 2.0, 0.05)
+        select = self._selector.select
+        with self._gc:
+            while True:
+                events = select(poll_timeout)
+                for key, _mask in events:
+                    self._serve(key.data)
+                now = time.monotonic()
+                if not self._stop_requested:
+                    if now >= deadline:
+                        self.request_stop(f"run time of {duration:g} s reached")
+                    elif should_stop is not None and should_stop():
+                        self.request_stop("stop requested")
+                if self._stop_requested:
+                    if self._stop_reason:
+                        self._event(-1, _INFO, f"stopping: {self._stop_reason}", _KIND_SESSION)
+                        self._stop_reason = ""
+                    if self._stop_done(now):
+                        break
+                self._check_watchdog(now)
+                if now >= next_status:
+                    self._status(now - status_from)
+                    status_from = now
+                    next_status = now + cfg.status_interval
+                if not events:
+                    self._gc.collect_if_idle(now)
+        return self._summary()
+
+    def _stop_done(self, now: float) -> bool:
+        need = self.config.daemon.stop_hold_cycles
+        for arm in self.arms:
+            if arm.mode is Mode.WAITING or arm.session.last_receive is None:
+                continue
+            silent = is_silent(arm.session, now, self.config.daemon.watchdog_timeout)
+            if arm.stop_replies < need and not silent:
+                return False
+        return True
+
+    def _check_watchdog(self, now: float) -> None:
+        timeout = self.config.daemon.watchdog_timeout
+        for arm in self.arms:
+            if arm.mode is not Mode.WAITING and is_silent(arm.session, now, timeout):
+                if arm.mode is Mode.STOPPING:
+                    continue
+                silence = now - (arm.session.last_receive or now)
+                arm.watchdogs += 1
+                self._set_mode(arm, next_mode(arm.mode, ModeInputs(silent=True)))
+                self._event(
+                    arm.index,
+                    _WARNING,
+                    f"{arm.name}: robot silent for {silence * 1e3:.0f} ms (watchdog)",
+                    _KIND_WATCHDOG,
+                )
+
+    def _serve(self, arm: ArmRuntime) -> None:
+        """Drain one arm's socket, run one cycle from the newest valid message, reply to all."""
+        batch = arm.channel.drain()
+        if not batch:
+            return
+        t_compute = time.perf_counter_ns()
+        decoder = arm.decoder
+        valid: list[tuple[Datagram, RobotMessage]] = []
+        newest: tuple[Datagram, RobotMessage] | None = None
+        start_msg: RobotMessage | None = None
+        started = SessionStart.NONE
+        watchdog = self.config.daemon.watchdog_timeout
+        for dgram in batch:
+            try:
+                msg = decoder.decode(dgram.data)
+            except ProtocolError as exc:
+                self._reject(arm, exc, dgram)
+                continue
+            obs = observe(arm.session, msg.seqno, dgram.recv_ns * 1e-9, watchdog)
+            arm.session = obs.state
+            arm.missed += obs.missed
+            if obs.start:
+                started = obs.start
+                start_msg = msg
+                newest = (dgram, msg)
+            elif obs.current:
+                newest = (dgram, msg)
+            else:
+                arm.stale += 1
+            valid.append((dgram, msg))
+        if not valid:
+            return
+        if start_msg is not None:
+            arm.sessions += 1
+            arm.control.start_session(start_msg)
+            self._event(
+                arm.index,
+                _INFO,
+                f"{arm.name}: session {arm.session.index} started ({started.name.lower()}, "
+                f"seqno {start_msg.seqno})",
+                _KIND_SESSION,
+            )
+        control = arm.control
+        result: CycleResult | None
+        if newest is not None:
+            dgram, msg = newest
+            last = arm.last_result
+            inputs = ModeInputs(
+                message=True,
+                session_started=start_msg is not None,
+                robot_ready=robot_ready(msg),
+                hold_elapsed=control.session_time >= self.config.daemon.hold_before_start,
+                has_motion=control.params is not None,
+                converged=last is not None and last.converged,
+                diverged=last is not None and last.diverged,
+                stop_requested=self._stop_requested,
+            )
+            self._set_mode(arm, next_mode(arm.mode, inputs))
+            result = control.cycle(msg, arm.mode)
+            arm.last_result = result
+            arm.cycles += 1
+            if self._share_tau():
+                self._update_shared_tau()
+        else:
+            result = arm.last_result
+            if result is None:  # only stale messages and no reference yet: nothing to send
+                return
+        q_ref, qd_ref = result.q_ref, result.qd_ref
+        encoder = arm.encoder
+        tm_ms = time.monotonic_ns() // 1_000_000
+        replies: list[bytes] = []
+        for dgram, _msg in valid:
+            data = encoder.encode(q_ref, qd_ref, tm_ms)
+            arm.channel.send(data, dgram.source)
+            replies.append(data)
+        t_sent = time.perf_counter_ns()
+        arm.replies += len(valid)
+        if arm.mode is Mode.STOPPING:
+            arm.stop_replies += len(valid)
+        ref_dgram = newest[0] if newest is not None else valid[-1][0]
+        latency = t_sent - ref_dgram.recv_ns
+        self._note_latency(arm, latency)
+        if self.recorder is not None:
+            self._record(arm, valid, replies, latency, t_sent - t_compute, ref_dgram)
+        arm.last_recv_ns = ref_dgram.recv_ns
+
+    def _record(
+        self,
+        arm: ArmRuntime,
+        valid: list[tuple[Datagram, RobotMessage]],
+        replies: list[bytes],
+        latency_ns: int,
+        compute_ns: int,
+        ref_dgram: Datagram,
+    ) -> None:
+        assert self.recorder is not None
+        buf = arm.control.telemetry
+        lay = LAYOUT
+        buf[lay.index("cycle")] = arm.cycles
+        buf[lay.index("latency")] = latency_ns * 1e-9
+        buf[lay.index("compute_time")] = compute_ns * 1e-9
+        buf[lay.index("rx_interval")] = (
+            (ref_dgram.recv_ns - arm.last_recv_ns) * 1e-9 if arm.last_recv_ns else 0.0
+        )
+        buf[lay.index("rejected_count")] = sum(arm.rejections.values())
+        buf[lay.index("late_count")] = arm.missed + arm.stale
+        buf[lay.index("watchdog_count")] = arm.watchdogs
+        log_ns = time.monotonic_ns()
+        seq_index = lay.index("seqno")
+        computed_seqno = buf[seq_index]
+        for (dgram, msg), reply in zip(valid, replies, strict=True):
+            buf[seq_index] = msg.seqno
+            self.recorder.record_cycle(log_ns, dgram.data, reply, buf)
+        buf[seq_index] = computed_seqno
+
+    def _share_tau(self) -> bool:
+        return self.config.daemon.shared_tau and len(self.arms) == 2
+
+    def _update_shared_tau(self) -> None:
+        gains = [a.control.gains for a in self.arms]
+        terms = [
+            g.k_c * a.control.last_error_sq[0] + g.k_c_o * a.control.last_error_sq[1]
+            for g, a in zip(gains, self.arms, strict=True)
+        ]
+        self.arms[0].control.tau_extra = terms[1]
+        self.arms[1].control.tau_extra = terms[0]
+
+    def _set_mode(self, arm: ArmRuntime, mode: Mode) -> None:
+        if mode is arm.mode:
+            return
+        old = arm.mode
+        arm.mode = mode
+        arm.modes_seen.add(mode)
+        self._event(
+            arm.index,
+            _INFO,
+            f"{arm.name}: mode {old.name.lower()} -> {mode.name.lower()}",
+            _KIND_MODE,
+            old,
+            mode,
+        )
+
+    def _reject(self, arm: ArmRuntime, exc: ProtocolError, dgram: Datagram) -> None:
+        reason = exc.reason
+        count = arm.rejections.get(reason, 0) + 1
+        arm.rejections[reason] = count
+        now = time.monotonic()
+        if now - arm.last_reject_log.get(reason, -math.inf) >= _REJECT_LOG_INTERVAL:
+            arm.last_reject_log[reason] = now
+            self._event(
+                arm.index,
+                _WARNING,
+                f"{arm.name}: rejected datagram from {dgram.source[0]}:{dgram.source[1]} "
+                f"({len(dgram.data)} bytes): {reason}: {exc.detail} [{count} so far]",
+                _KIND_REJECTION,
+            )
+
+    def _note_latency(self, arm: ArmRuntime, latency_ns: int) -> None:
+        arm.latencies_ns[arm.n_latencies % _LATENCY_WINDOW] = latency_ns
+        arm.n_latencies += 1
+        if latency_ns > arm.max_latency_ns:
+            arm.max_latency_ns = latency_ns
+
+    # -- reporting -------------------------------------------------------------------------
+
+    def _event(
+        self,
+        arm_index: int,
+        level: int,
+        text: str,
+        kind: int,
+        mode_from: Mode | None = None,
+        mode_to: Mode | None = None,
+    ) -> None:
+        if self.recorder is not None:
+            self.recorder.record_event(
+                time.monotonic_ns(),
+                level,
+                text,
+                kind=kind,
+                arm=arm_index,
+                mode_from=int(mode_from or 0),
+                mode_to=int(mode_to or 0),
+            )
+        if kind == _KIND_MODE and self.status_stream is None:
+            return  # --quiet hides mode changes; warnings and rejections still show
+        self._log(text)
+
+    def _log(self, text: str) -> None:
+        stream = self.status_stream if self.status_stream is not None else sys.stderr
+        print(f"egm-dmp: {text}", file=stream, flush=True)
+
+    def _status(self, interval: float) -> None:
+        for arm in self.arms:
+            ch = arm.channel.counters
+            dropped = ch.foreign + ch.oversized
+            if dropped > arm.foreign_logged:
+                new = dropped - arm.foreign_logged
+                arm.foreign_logged = dropped
+                who = ch.last_foreign
+                where = f", last from {who[0]}:{who[1]}" if who else ""
+                self._event(
+                    arm.index,
+                    _WARNING,
+                    f"{arm.name}: dropped {new} datagram(s) (foreign {ch.foreign}, oversized "
+                    f"{ch.oversized}{where})",
+                    _KIND_REJECTION,
+                )
+        if self.status_stream is None:
+            for arm in self.arms:
+                arm.n_latencies = 0
+            return
+        parts = []
+        for arm in self.arms:
+            n = min(arm.n_latencies, _LATENCY_WINDOW)
+            lat = arm.latencies_ns[:n]
+            p50 = float(np.median(lat)) * 1e-6 if n else 0.0
+            mx = float(lat.max()) * 1e-6 if n else 0.0
+            rate = arm.n_latencies / interval if interval > 0 else 0.0
+            res = arm.last_result
+            tau = arm.control.run_params.tau if arm.control.run_params else 0.0
+            tau_ratio = res.tau_a / tau if res is not None and tau > 0 and res.tau_a else 0.0
+            err = res.pose_error if res is not None else 0.0
+            drops = sum(arm.rejections.values()) + arm.channel.counters.foreign
+            parts.append(
+                f"[{arm.name}] {rate:5.1f} Hz lat p50 {p50:.2f} max {mx:.2f} ms "
+                f"{arm.mode.name.lower():9s} |e| {err * 1e3:6.2f} mm "
+                f"tau_a/tau {tau_ratio:5.2f} drops {drops}"
+            )
+            arm.n_latencies = 0
+        print("egm-dmp: " + "  ".join(parts), file=self.status_stream, flush=True)
+
+    def _summary(self) -> DaemonSummary:
+        return DaemonSummary(
+            cycles={a.name: a.cycles for a in self.arms},
+            replies={a.name: a.replies for a in self.arms},
+            rejections={a.name: dict(a.rejections) for a in self.arms},
+            transport={a.name: a.channel.counters.as_dict() for a in self.arms},
+            sessions={a.name: a.sessions for a in self.arms},
+            watchdogs={a.name: a.watchdogs for a in self.arms},
+            final_mode={a.name: a.mode.name.lower() for a in self.arms},
+            modes_seen={a.name: sorted(m.name.lower() for m in a.modes_seen) for a in self.arms},
+            safety_events={a.name: a.control.safety_events for a in self.arms},
+            max_latency_ms=max((a.max_latency_ns for a in self.arms), default=0) * 1e-6,
+            gc_collections=self._gc.collections,
+            gc_pause_max_ms=self._gc.pause_ns_max * 1e-6,
+        )

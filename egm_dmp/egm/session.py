@@ -1,0 +1,244 @@
+"""EGM session detection and the daemon's mode machine, as pure functions.
+
+EGM has no connect or disconnect message (``reference/egm.md`` §1, §4.4): a
+session is simply the stream of ``EgmRobot`` messages that follows the first
+one. We start a new session
+
+* on the first message ever seen,
+* on ``seqno == 0`` (what LIBEGM does, the robot's counter restarted),
+* on a ``seqno`` decrease that is not a uint32 wrap and is larger than the
+  reordering window (the controller restarted with another counter), and
+* after a silence longer than the watchdog timeout.
+
+A small decrease (at most ``reorder_window``) is a late, reordered datagram and
+a repeated ``seqno`` a duplicate: both are answered, but no control cycle is
+computed from them, because they carry an older state than the one we have.
+
+The mode machine (:func:`next_mode`) decides what the daemon sends:
+
+=========  ================================================================
+waiting    no robot (before the first message, or after a silence)
+holding    session started: send the measured joints with zero speed; also
+           while motors are off, RAPID is stopped or EGM (MCI) is not running
+running    the DMP executes (coupled loop, IK, joint references)
+converged  the state ξ is below tolerance: keep regulating at the goal
+stopping   SIGINT/SIGTERM: send hold references, then exit
+=========  ================================================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+from egm_dmp.telemetry import Mode
+
+__all__ = [
+    "UINT32_MODULUS",
+    "Mode",
+    "ModeInputs",
+    "SeqnoKind",
+    "SessionObservation",
+    "SessionStart",
+    "SessionState",
+    "classify_seqno",
+    "is_silent",
+    "next_mode",
+    "observe",
+]
+
+UINT32_MODULUS = 1 << 32
+_HALF_RANGE = 1 << 31
+
+
+class SeqnoKind(IntEnum):
+    """How a message's ``seqno`` relates to the last one of the session."""
+
+    FIRST = 0
+    """No previous message in this session."""
+    NEXT = 1
+    """Previous + 1 (modulo 2³²)."""
+    GAP = 2
+    """Forward by more than 1: messages were lost."""
+    DUPLICATE = 3
+    """Same ``seqno`` as the last one."""
+    STALE = 4
+    """Backward within the reordering window: a late datagram."""
+    RESTART = 5
+    """Backward beyond the window (not a wrap), or back to 0: a new counter."""
+
+
+class SessionStart(IntEnum):
+    """Why a session started (0 = it did not)."""
+
+    NONE = 0
+    FIRST_MESSAGE = 1
+    SEQNO_ZERO = 2
+    SEQNO_DECREASE = 3
+    AFTER_SILENCE = 4
+
+
+def classify_seqno(last: int | None, seqno: int, reorder_window: int = 8) -> tuple[SeqnoKind, int]:
+    """Classify a ``seqno`` against the previous one, handling the uint32 wrap.
+
+    Args:
+        last: Previous ``seqno`` of the session, or None for the first message.
+        seqno: This message's ``seqno`` (uint32).
+        reorder_window: Largest backward step still taken as reordering.
+
+    Returns:
+        ``(kind, missed)``; ``missed`` is the number of skipped ``seqno`` values
+        for :attr:`SeqnoKind.GAP` and 0 otherwise.
+    """
+    if last is None:
+        return SeqnoKind.FIRST, 0
+    forward = (seqno - last) % UINT32_MODULUS
+    if forward == 0:
+        return SeqnoKind.DUPLICATE, 0
+    if seqno == 0:
+        # A wrap from 2³²-1 lands on 0 as well; LIBEGM restarts there too, which costs
+        # one held cycle every 199 days and catches every real counter reset.
+        return SeqnoKind.RESTART, 0
+    if forward < _HALF_RANGE:
+        return (SeqnoKind.NEXT, 0) if forward == 1 else (SeqnoKind.GAP, forward - 1)
+    backward = UINT32_MODULUS - forward
+    if backward <= reorder_window:
+        return SeqnoKind.STALE, 0
+    return SeqnoKind.RESTART, 0
+
+
+@dataclass(frozen=True, slots=True)
+class SessionState:
+    """Session bookkeeping of one channel.
+
+    Attributes:
+        index: Number of sessions started so far (0 = none yet).
+        last_seqno: Newest ``seqno`` accepted as current, or None.
+        last_receive: Receive time of the last valid message [s], or None.
+        start_time: Receive time of the session's first message [s].
+    """
+
+    index: int = 0
+    last_seqno: int | None = None
+    last_receive: float | None = None
+    start_time: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class SessionObservation:
+    """Result of :func:`observe`.
+
+    Attributes:
+        state: The updated session state.
+        kind: The message's ``seqno`` class (FIRST for a new session).
+        start: Why a new session starts with this message (NONE if it does not).
+        missed: ``seqno`` values skipped before this message.
+        current: True if the message is newer than everything seen, so that a
+            control cycle may be computed from it (not a duplicate or stale one).
+    """
+
+    state: SessionState
+    kind: SeqnoKind
+    start: SessionStart
+    missed: int
+    current: bool
+
+
+def observe(
+    state: SessionState,
+    seqno: int,
+    now: float,
+    watchdog_timeout: float,
+    reorder_window: int = 8,
+) -> SessionObservation:
+    """Account for one valid message (pure).
+
+    Args:
+        state: Session state before the message.
+        seqno: The message's ``seqno``.
+        now: Its receive time [s] (any monotonic clock).
+        watchdog_timeout: Silence that ends a session [s].
+        reorder_window: See :func:`classify_seqno`.
+    """
+    start = SessionStart.NONE
+    if state.last_seqno is None:
+        start = SessionStart.FIRST_MESSAGE
+    elif state.last_receive is not None and now - state.last_receive > watchdog_timeout:
+        start = SessionStart.AFTER_SILENCE
+    kind, missed = classify_seqno(
+        None if start else state.last_seqno, seqno, reorder_window=reorder_window
+    )
+    if kind is SeqnoKind.RESTART:
+        start = SessionStart.SEQNO_ZERO if seqno == 0 else SessionStart.SEQNO_DECREASE
+        kind = SeqnoKind.FIRST
+    if start:
+        new_state = SessionState(
+            index=state.index + 1, last_seqno=seqno, last_receive=now, start_time=now
+        )
+        return SessionObservation(new_state, SeqnoKind.FIRST, start, 0, True)
+    current = kind in (SeqnoKind.NEXT, SeqnoKind.GAP)
+    new_state = SessionState(
+        index=state.index,
+        last_seqno=seqno if current else state.last_seqno,
+        last_receive=now,
+        start_time=state.start_time,
+    )
+    return SessionObservation(new_state, kind, SessionStart.NONE, missed, current)
+
+
+def is_silent(state: SessionState, now: float, watchdog_timeout: float) -> bool:
+    """True if a session exists and no valid message came for ``watchdog_timeout`` [s]."""
+    return state.last_receive is not None and now - state.last_receive > watchdog_timeout
+
+
+@dataclass(frozen=True, slots=True)
+class ModeInputs:
+    """What the mode machine looks at, once per cycle.
+
+    Attributes:
+        message: A valid, current message arrived in this cycle.
+        session_started: That message starts a new session.
+        silent: The watchdog fired (no valid message for too long).
+        robot_ready: Motors on, EGM running and RAPID not stopped.
+        hold_elapsed: The session's initial hold time has passed.
+        has_motion: A DMP is loaded (False: hold-only, e.g. ``egm-dmp record``).
+        converged: The state ξ is below the convergence tolerance.
+        diverged: The state left the converged set (a push at the goal).
+        stop_requested: SIGINT/SIGTERM arrived.
+    """
+
+    message: bool = False
+    session_started: bool = False
+    silent: bool = False
+    robot_ready: bool = True
+    hold_elapsed: bool = False
+    has_motion: bool = True
+    converged: bool = False
+    diverged: bool = False
+    stop_requested: bool = False
+
+
+def next_mode(mode: Mode, inputs: ModeInputs) -> Mode:
+    """One transition of the mode machine (pure).
+
+    Stopping is absorbing; silence always leads to waiting; a new session
+    always starts by holding, so that its first reply repeats the measured
+    joints and nothing jumps.
+    """
+    if mode is Mode.STOPPING or inputs.stop_requested:
+        return Mode.STOPPING
+    if inputs.silent and not inputs.message:
+        return Mode.WAITING
+    if not inputs.message:
+        return mode
+    if inputs.session_started or mode is Mode.WAITING:
+        return Mode.HOLDING
+    if not inputs.robot_ready or not inputs.has_motion:
+        return Mode.HOLDING
+    if mode is Mode.HOLDING:
+        return Mode.RUNNING if inputs.hold_elapsed else Mode.HOLDING
+    if mode is Mode.RUNNING:
+        return Mode.CONVERGED if inputs.converged else Mode.RUNNING
+    if mode is Mode.CONVERGED:
+        return Mode.RUNNING if inputs.diverged else Mode.CONVERGED
+    return mode
