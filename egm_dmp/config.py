@@ -24,7 +24,9 @@ Layout of the file (all sections and keys optional)::
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 import math
+import re
 import tomllib
 import types
 import typing
@@ -43,6 +45,7 @@ __all__ = [
     "RealtimeConfig",
     "RecordingConfig",
     "build_dataclass",
+    "check_ports",
     "load_config",
     "parse_address",
 ]
@@ -52,21 +55,45 @@ ArmName = Literal["right", "left"]
 #: Sensor-side UDP ports used by ABB's YuMi examples (egm.md §1).
 DEFAULT_PORTS: dict[str, int] = {"left": 6511, "right": 6512}
 
+_HOST_LABEL = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?")
+
+
+def _is_ipv4(text: str) -> bool:
+    try:
+        ipaddress.IPv4Address(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _is_host_name(text: str) -> bool:
+    """RFC 1123 host name (letters, digits, hyphens; labels of 1..63 characters)."""
+    if len(text) > 253 or text.replace(".", "").isdigit():
+        return False
+    return all(_HOST_LABEL.fullmatch(label) for label in text.rstrip(".").split("."))
+
 
 def parse_address(text: str, field_name: str) -> tuple[str, int | None]:
     """Parse ``HOST`` or ``HOST:PORT`` (IPv4 dotted quad or a host name).
+
+    Only the syntax is checked (no name resolution when loading a file); a
+    name is resolved when the channel is opened.
 
     Returns:
         ``(host, port)``, with ``port`` None when absent.
 
     Raises:
-        ConfigError: for an empty host or a port outside 1..65535.
+        ConfigError: for an empty or malformed host, or a port outside 1..65535.
     """
+    if not isinstance(text, str):
+        raise ConfigError(field_name, text, "expected a string HOST or HOST:PORT")
     host, sep, port_text = text.rpartition(":")
     if not sep:
         host, port_text = text, ""
     if not host:
         raise ConfigError(field_name, text, "expected HOST or HOST:PORT")
+    if not (_is_ipv4(host) or _is_host_name(host)):
+        raise ConfigError(field_name, text, "host is neither an IPv4 address nor a host name")
     if not port_text:
         return host, None
     try:
@@ -100,6 +127,8 @@ class ArmChannelConfig:
     def __post_init__(self) -> None:
         if not 1 <= self.port <= 65535:
             raise ConfigError("port", self.port, "must be in 1..65535")
+        if not _is_ipv4(self.bind):
+            raise ConfigError("bind", self.bind, "expected a local IPv4 address, e.g. 0.0.0.0")
         parse_address(self.robot, "robot")
         if not 64 <= self.max_datagram <= 65507:
             raise ConfigError("max_datagram", self.max_datagram, "must be in 64..65507")
@@ -139,6 +168,18 @@ class DaemonSection:
         start_converged: Begin with the DMP converged at its goal (x = 0) instead
             of re-anchoring its start at the robot: the arm is regulated to the
             goal (the paper's Setup 1).
+        torque_alignment: How a ``torqueRef`` reading relates to the cycle:
+            ``"tick_mean"`` (mean over the last tick; averaged with the previous
+            reading so that it spans the same interval as the finite-difference
+            momentum, see :mod:`egm_dmp.step`) or ``"sample"`` (consistent with
+            the end of the tick, as egm-sim ``--ideal`` reports it).
+        pd_state: The "actual" state the Cartesian PD and the error filter close
+            on: ``"reference"`` (FK and J q̇ of the joint reference the daemon
+            integrates: the paper's double-integrator robot; contact enters only
+            as the estimated load disturbance; the measured pose is supervised)
+            or ``"measured"`` (FK of the measured joints and J q̇ of their
+            filtered finite difference: the loop closes through the robot's
+            servo lag). See :mod:`egm_dmp.step` for the evidence.
     """
 
     watchdog_timeout: float = 0.1
@@ -154,8 +195,16 @@ class DaemonSection:
     velocity_cutoff: float = 0.0
     dmp_substeps: int = 1
     start_converged: bool = False
+    torque_alignment: Literal["tick_mean", "sample"] = "tick_mean"
+    pd_state: Literal["reference", "measured"] = "reference"
 
     def __post_init__(self) -> None:
+        if self.torque_alignment not in ("tick_mean", "sample"):
+            raise ConfigError(
+                "torque_alignment", self.torque_alignment, "must be 'tick_mean' or 'sample'"
+            )
+        if self.pd_state not in ("reference", "measured"):
+            raise ConfigError("pd_state", self.pd_state, "must be 'reference' or 'measured'")
         _positive("watchdog_timeout", self.watchdog_timeout)
         _positive("status_interval", self.status_interval)
         _non_negative("seconds", self.seconds)
@@ -345,6 +394,24 @@ def build_dataclass(cls: type[Any], table: Mapping[str, Any], prefix: str) -> An
         raise ConfigError(prefix, dict(table), str(exc)) from None
 
 
+def check_ports(arms: Mapping[str, ArmChannelConfig]) -> None:
+    """Each arm needs its own local port (one UDP socket per arm).
+
+    Raises:
+        ConfigError: ``arms.<arm>.port`` of the second arm using a port.
+    """
+    owner: dict[tuple[str, int], str] = {}
+    for name, arm in arms.items():
+        # 0.0.0.0 overlaps every local address.
+        keys = [(arm.bind, arm.port), ("0.0.0.0", arm.port)]
+        clash = next((owner[k] for k in keys if k in owner), None)
+        if clash is None and arm.bind == "0.0.0.0":
+            clash = next((o for (_, p), o in owner.items() if p == arm.port), None)
+        if clash is not None:
+            raise ConfigError(f"arms.{name}.port", arm.port, f"already used by arms.{clash}")
+        owner[(arm.bind, arm.port)] = name
+
+
 _SECTIONS = ("daemon", "realtime", "limits", "recording", "coupling", "ik", "wrench", "arms")
 
 
@@ -388,11 +455,11 @@ def load_config(
     for name, table in arms_table.items():
         if name not in DEFAULT_PORTS:
             raise ConfigError(f"arms.{name}", table, "arm must be 'right' or 'left'")
+        if not isinstance(table, Mapping):
+            raise ConfigError(f"arms.{name}", table, "expected a table")
         merged = {"port": DEFAULT_PORTS[name], **dict(table)}
         arms[name] = build_dataclass(ArmChannelConfig, merged, f"arms.{name}")
-    ports = [a.port for a in arms.values()]
-    if len(set(ports)) != len(ports):
-        raise ConfigError("arms", ports, "each arm needs its own port")
+    check_ports(arms)
     return DaemonConfig(
         daemon=build_dataclass(DaemonSection, data.get("daemon", {}), "daemon"),
         realtime=build_dataclass(RealtimeConfig, data.get("realtime", {}), "realtime"),

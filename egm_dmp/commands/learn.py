@@ -32,6 +32,7 @@ __all__ = ["READERS", "read_demonstration", "register", "run"]
 #: Lower-case file suffix -> ``"module:function"`` of its demonstration reader.
 READERS: dict[str, str] = {
     ".csv": "egm_dmp.trajectory_io:read_demo_csv",
+    ".mcap": "egm_dmp.demo_recording:read_demonstration_mcap",
 }
 
 

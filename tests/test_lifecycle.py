@@ -1,0 +1,142 @@
+"""Lifecycle of ``egm-dmp run`` against ``egm-sim`` (separate processes, real time, 250 Hz).
+
+SIGINT and SIGTERM in the middle of a movement stop gracefully: the last
+replies hold the reference (the simulator's ground truth shows the arm
+stopping where it was, without a jump), the MCAP log is finalised, the exit
+code is 0. ``--seconds`` stops by itself; the status line shows rate, latency,
+mode, ‖e‖ and τ_a unless ``--quiet``.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from lead_through_robot import sensor_joints
+from mcap.reader import make_reader
+from processes import egm_dmp, egm_sim, free_udp_port, running
+
+from egm_dmp import dmp
+from egm_dmp.config import DaemonSection
+from egm_dmp.kinematics import HOME_CONFIGURATION, ArmModel
+from egm_dmp.session_log import read_session
+from egm_dmp.telemetry import Mode
+
+pytestmark = pytest.mark.timeout(60)
+
+MOVE_TIME = 2.0
+STOP_HOLD = DaemonSection().stop_hold_cycles
+
+
+@pytest.fixture(scope="module")
+def dmp_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An 8 cm reach of the right arm from its home pose (re-anchored by the daemon anyway)."""
+    y0, q0 = ArmModel("right").fk(np.array(HOME_CONFIGURATION["right"]))
+    t = np.arange(0.0, MOVE_TIME + 1e-9, 0.004)
+    s = np.clip(t / MOVE_TIME, 0.0, 1.0)
+    blend = s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+    positions = y0 + blend[:, None] * np.array([0.0, 0.08, 0.0])
+    params = dmp.learn(t, positions, np.tile(q0, (len(t), 1)))
+    path = tmp_path_factory.mktemp("dmp") / "reach.json"
+    dmp.save(params, path)
+    return path
+
+
+def _truth(path: Path) -> dict[str, np.ndarray]:
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    rows = [r for r in rows if r["arm"] == "right"]
+    return {k: np.array([r[k] for r in rows]) for k in ("t", "q", "q_ref", "position")}
+
+
+def _sensor_replies(log: Path) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    with open(log, "rb") as handle:
+        reader = make_reader(handle)
+        assert reader.get_summary() is not None  # finalised: summary and footer written
+        return [
+            sensor_joints(message.data)
+            for _, _, message in reader.iter_messages(topics=["/egm/right/sensor"])
+        ]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_signal_stops_gracefully_holding_the_arm(
+    signum: signal.Signals, dmp_file: Path, tmp_path: Path
+) -> None:
+    port = free_udp_port()
+    log, truth_log = tmp_path / "session.mcap", tmp_path / "truth.jsonl"
+    daemon_argv = egm_dmp(
+        "run", "--arm", "right", "--port", str(port), "--dmp", str(dmp_file), "--log", str(log)
+    )
+    with running([*daemon_argv, "--quiet"]) as daemon:
+        daemon.wait_for_stderr("DMP loaded")
+        sim_argv = egm_sim("--sensor", f"127.0.0.1:{port}", "--seconds", "3.5")
+        with running([*sim_argv, "--truth-log", str(truth_log)]) as sim:
+            daemon.wait_for_stderr("session 1 started")
+            time.sleep(0.2 + 0.4 * MOVE_TIME)  # hold_before_start, then mid-movement
+            daemon.signal(signum)
+            assert daemon.finish() == 0, daemon.stderr_lines
+            assert sim.finish() == 0, sim.stderr_lines
+    assert f"stopping: {signum.name}" in "\n".join(daemon.stderr_lines)
+    assert not any(" Hz " in line for line in daemon.stderr_lines)  # --quiet: no status line
+
+    # The log is finished; the last replies are hold references of the last command.
+    replies = _sensor_replies(log)
+    data = read_session(log)
+    assert data.complete
+    arm = data.telemetry["right"]
+    mode = arm.series("mode")
+    stopping = np.flatnonzero(mode == Mode.STOPPING)
+    # At least stop_hold_cycles hold replies (one more when the last read was a batch of two).
+    assert STOP_HOLD <= len(stopping) <= STOP_HOLD + 2
+    assert stopping[0] == len(arm) - len(stopping)
+    assert mode[stopping[0] - 1] == Mode.RUNNING  # it was stopped mid-movement
+    q_ref, qd_ref = arm.series("q_ref"), arm.series("qd_ref")
+    held = q_ref[stopping[0] - 1]
+    assert np.max(np.abs(qd_ref[stopping[0] - 1])) > 1e-3  # the arm was moving
+    assert np.allclose(q_ref[stopping], held, atol=0.0) and not qd_ref[stopping].any()
+    assert len(replies) == len(arm)
+    for _, q_wire, qd_wire in replies[-len(stopping) :]:
+        assert np.max(np.abs(q_wire - held)) < 1e-9 and not qd_wire.any()
+
+    # The simulated arm comes to rest at the held reference, without a jump.
+    truth = _truth(truth_log)
+    holding = np.flatnonzero(np.all(np.abs(truth["q_ref"] - held) < 1e-9, axis=1))
+    assert holding.size > 0
+    first = int(holding[0])
+    assert np.all(np.abs(truth["q_ref"][first:] - held) < 1e-9)  # held until the end
+    steps = np.linalg.norm(np.diff(truth["position"], axis=0), axis=1)
+    assert float(steps.max()) < 1e-3  # < 1 mm per 4 ms tick over the whole run
+    drift = np.linalg.norm(truth["position"][first:] - truth["position"][first], axis=1)
+    assert float(drift.max()) < 5e-3  # it stops where it was
+    assert np.max(np.abs(truth["q"][-1] - held)) < 2e-3  # and settles on the reference
+
+
+def test_seconds_stops_by_itself_with_a_status_line(dmp_file: Path, tmp_path: Path) -> None:
+    port = free_udp_port()
+    log = tmp_path / "session.mcap"
+    daemon_argv = egm_dmp(
+        "run", "--arm", "right", "--port", str(port), "--dmp", str(dmp_file), "--log", str(log)
+    )
+    with running([*daemon_argv, "--seconds", "2.5"]) as daemon:
+        daemon.wait_for_stderr("DMP loaded")
+        with running(egm_sim("--sensor", f"127.0.0.1:{port}", "--seconds", "3.5")) as sim:
+            assert daemon.finish(timeout=20.0) == 0, daemon.stderr_lines
+            assert sim.finish() == 0
+    text = "\n".join(daemon.stderr_lines)
+    assert "stopping: run time of 2.5 s reached" in text
+    status = [line for line in daemon.stderr_lines if " Hz " in line]
+    assert len(status) >= 3, daemon.stderr_lines
+    running_lines = [line for line in status if " running " in line]
+    assert running_lines, status
+    line = running_lines[-1]
+    for part in ("[right]", "Hz", "lat p50", "max", "ms", "|e|", "mm", "tau_a/tau"):
+        assert part in line, line
+    rate = float(line.split("]")[1].split("Hz")[0])
+    assert 200.0 < rate < 300.0, line  # the robot's 250 Hz
+    data = read_session(log)
+    assert data.complete
+    assert Mode.RUNNING in set(data.telemetry["right"].series("mode"))
