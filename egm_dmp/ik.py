@@ -32,8 +32,12 @@ the second (``reference/wrench_and_servo.md`` §4):
   is kept within the position limits minus ``limit_margin``; a joint stopped
   at a limit gets zero speed. Either event sets ``saturated``.
 
-One ``ik_step`` costs about 37 µs on the project VM (one 6×6 eigen
-decomposition gives both σ_min and the damped inverse; no SVD, pinv or lstsq).
+One ``ik_step`` costs about a third less than a numpy.linalg version (measured with
+``scripts/bench_cycle.py``): the eigenvalues of the
+6×6 ``J_s J_sᵀ`` give σ_min, one Cholesky factorisation of ``J_s J_sᵀ + λ² I``
+gives the damped inverse (both Eigen, through eigenpy, which ships with
+Pinocchio: a third of numpy.linalg's call overhead), and the per-joint
+clamps run on Python floats, which beats numpy ufuncs on seven values.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import eigenpy  # ships with pin
 import numpy as np
 from numpy.typing import NDArray
 
@@ -52,6 +57,10 @@ __all__ = ["IkConfig", "IkResult", "JointReference", "ik_step"]
 FloatArray = NDArray[np.float64]
 
 _ROT = slice(3, 6)
+_EIGENVALUES_ONLY = eigenpy.DecompositionOptions.EigenvaluesOnly
+_SUCCESS = eigenpy.ComputationInfo.Success
+_EYE6 = np.eye(6)
+_EYE6.setflags(write=False)
 
 
 @dataclass(frozen=True)
@@ -176,46 +185,71 @@ def ik_step(
     err = np.asarray(xdd_r, dtype=np.float64) - drift
     err[_ROT] *= length
 
-    # One eigen decomposition of J_s J_sᵀ gives σ_min and the damped inverse.
-    eigval, eigvec = np.linalg.eigh(jac @ jac.T)
+    # σ_min² is the smallest eigenvalue of J_s J_sᵀ (Eigen sorts them increasingly).
+    gram = jac @ jac.T
+    eigval = eigenpy.SelfAdjointEigenSolver(gram, _EIGENVALUES_ONLY).eigenvalues()
     sigma2_min = max(float(eigval[0]), 0.0)
     eps2 = config.singular_threshold**2
     lam2 = config.damping_max**2 * (1.0 - sigma2_min / eps2) if sigma2_min < eps2 else 0.0
-    inv_diag = 1.0 / (np.maximum(eigval, 0.0) + lam2)
 
-    lower, upper = model.lower, model.upper
-    span = upper - lower
-    mid = 0.5 * (lower + upper)
-    qdd0 = (
-        config.posture_gain * (q_pref - q)
-        - config.posture_damping * qd
-        - (config.limit_gain / 7.0) * (q - mid) / (span * span)
+    q_list: list[float] = q.tolist()
+    qd_list: list[float] = qd.tolist()
+    kp, kd, kh = config.posture_gain, config.posture_damping, config.limit_gain / 7.0
+    qdd0 = np.array(
+        [
+            kp * (r - p) - kd * v - kh * (p - m) / s
+            for r, p, v, m, s in zip(
+                np.asarray(q_pref, dtype=np.float64).tolist(),
+                q_list,
+                qd_list,
+                model.mid_range.tolist(),
+                model.range_span_sq.tolist(),
+                strict=True,
+            )
+        ]
     )
-    # q̈ = q̈₀ + J_sᵀ (J_s J_sᵀ + λ²)⁻¹ (e_s − J_s q̈₀): Eq. (1) with one solve.
+    # q̈ = q̈₀ + J_sᵀ (J_s J_sᵀ + λ²)⁻¹ (e_s − J_s q̈₀): Eq. (1) with one solve. The matrix
+    # is positive definite (σ_min² ≥ ε² when λ = 0), so a Cholesky factorisation applies.
     rhs = err - jac @ qdd0
-    qdd = qdd0 + jac.T @ (eigvec @ (inv_diag * (eigvec.T @ rhs)))
-    if not np.isfinite(qdd).all():
+    llt = eigenpy.LLT(gram + lam2 * _EYE6 if lam2 > 0.0 else gram)
+    if llt.info() != _SUCCESS:
+        raise SafetyLimitExceeded("ik.qdd", float("nan"), math.inf)
+    qdd = qdd0 + jac.T @ llt.solve(rhs)
+    qdd_list: list[float] = qdd.tolist()
+    total = sum(qdd_list)
+    if total - total != 0.0:  # NaN or ±inf somewhere (or an overflow: no valid q̈ either)
         raise SafetyLimitExceeded("ik.qdd", float("nan"), math.inf)
 
-    qd_new = qd + qdd * dt
-    vmax = config.speed_scale * model.velocity_limit
-    ratio = float(np.max(np.abs(qd_new) / vmax))
+    # Integration and clamps per joint on floats: the same operations as the vector form,
+    # at a third of the cost of numpy ufuncs on seven values.
+    qd_new = [v + a * dt for v, a in zip(qd_list, qdd_list, strict=True)]
+    scale = config.speed_scale
+    ratio = max(
+        [abs(v) / (scale * vl) for v, vl in zip(qd_new, model.velocity_limit.tolist(), strict=True)]
+    )
     saturated = ratio > 1.0
     if saturated:
-        qd_new /= ratio
-    q_new = q + qd_new * dt
+        qd_new = [v / ratio for v in qd_new]
+    q_new = [p + v * dt for p, v in zip(q_list, qd_new, strict=True)]
 
-    # Keep q within [lo, hi]; a reference already outside may not move further out.
-    lo = np.minimum(lower + config.limit_margin, q)
-    hi = np.maximum(upper - config.limit_margin, q)
-    below = q_new < lo
-    above = q_new > hi
-    if below.any() or above.any():
-        saturated = True
-        q_new = np.clip(q_new, lo, hi)
-        qd_new[below | above] = 0.0
+    # Keep q within [lo, hi], lo = min(lower + margin, q), hi = max(upper − margin, q):
+    # a reference already outside may not move further out.
+    margin = config.limit_margin
+    lower, upper = model.lower.tolist(), model.upper.tolist()
+    for i in range(7):
+        x, p = q_new[i], q_list[i]
+        lo = lower[i] + margin
+        hi = upper[i] - margin
+        if x < lo and x < p:
+            q_new[i] = lo if lo < p else p
+            qd_new[i] = 0.0
+            saturated = True
+        elif x > hi and x > p:
+            q_new[i] = hi if hi > p else p
+            qd_new[i] = 0.0
+            saturated = True
     return IkResult(
-        ref=JointReference(q_new, qd_new),
+        ref=JointReference(np.array(q_new), np.array(qd_new)),
         qdd=qdd,
         saturated=saturated,
         sigma_min=math.sqrt(sigma2_min),

@@ -103,6 +103,8 @@ class ArmModel:
         lower, upper: Position limits (7,) [rad].
         velocity_limit: Speed limits (7,) [rad/s].
         effort_limit: Torque limits (7,) [N·m] (estimates, see the URDF README).
+        mid_range: ``(lower + upper) / 2`` (7,) [rad].
+        range_span_sq: ``(upper − lower)²`` (7,) [rad²] (Liégeois' joint-range criterion).
     """
 
     def __init__(self, side: Side, urdf_xml: str | None = None) -> None:
@@ -143,7 +145,18 @@ class ArmModel:
         self.upper: FloatArray = self._from_pin(model.upperPositionLimit)
         self.velocity_limit: FloatArray = self._from_pin(model.velocityLimit)
         self.effort_limit: FloatArray = self._from_pin(model.effortLimit)
-        for arr in (self.lower, self.upper, self.velocity_limit, self.effort_limit):
+        # Constants of the IK's joint-range criterion, computed once instead of per cycle.
+        self.mid_range: FloatArray = 0.5 * (self.lower + self.upper)
+        span = self.upper - self.lower
+        self.range_span_sq: FloatArray = span * span
+        for arr in (
+            self.lower,
+            self.upper,
+            self.velocity_limit,
+            self.effort_limit,
+            self.mid_range,
+            self.range_span_sq,
+        ):
             arr.setflags(write=False)
 
     # -- conversions -------------------------------------------------------------------------
@@ -299,6 +312,25 @@ class ArmModel:
         except _PIN_ERRORS as exc:
             raise ModelError(f"coriolis_matrix failed: {exc}") from exc
         return c if self._perm is None else c[np.ix_(self._perm, self._perm)]
+
+    def momentum_terms(self, q: FloatArray, v: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Momentum ``p = M(q) q̇`` and ``β = g(q) − C(q, q̇)ᵀ q̇`` (the momentum observer's
+        terms) in one call, without the per-method copies (7,) [kg·m²/s], [N·m].
+        """
+        m, d = self._model, self._data
+        try:
+            qp, vp = self._to_pin(q), self._to_pin(v)
+            # Each product is taken before the next algorithm reuses Pinocchio's Data.
+            momentum = pin.crba(m, d, qp) @ vp
+            beta = (
+                pin.computeGeneralizedGravity(m, d, qp)
+                - pin.computeCoriolisMatrix(m, d, qp, vp).T @ vp
+            )
+        except _PIN_ERRORS as exc:
+            raise ModelError(f"momentum_terms failed: {exc}") from exc
+        if self._perm is None:
+            return momentum, beta
+        return momentum[self._perm], beta[self._perm]
 
     def rnea(self, q: FloatArray, v: FloatArray, a: FloatArray) -> FloatArray:
         """Inverse dynamics ``M q̈ + C q̇ + g`` (7,) [N·m], without friction."""

@@ -111,10 +111,7 @@ class MomentumObserver:
         if not self._initialised or dt > self._max_gap:
             self.reset(q, qd)
             return False
-        model = self._model
-        # p_k first: the model's arrays may share Pinocchio's Data, which the next calls reuse.
-        momentum = model.mass_matrix(q) @ qd
-        beta = model.gravity(q) - model.coriolis_matrix(q, qd).T @ qd
+        momentum, beta = self._model.momentum_terms(q, qd)
         step = self._step
         # τ̃_k − r_{k−1}: the raw momentum-balance torque minus what r already explains.
         np.subtract(momentum, self._momentum_prev, out=step)

@@ -34,6 +34,7 @@ import enum
 import math
 from dataclasses import dataclass, field
 
+import eigenpy  # ships with pin
 import numpy as np
 from numpy.typing import NDArray
 
@@ -52,6 +53,8 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+_SUCCESS = eigenpy.ComputationInfo.Success
 
 
 def _seven(value: float) -> tuple[float, ...]:
@@ -206,6 +209,28 @@ def _frozen(values: FloatArray) -> FloatArray:
     return out
 
 
+def _frozen_list(values: list[float]) -> FloatArray:
+    out = np.array(values)
+    out.setflags(write=False)
+    return out
+
+
+def _deadzone_scale(norm: float, radius: float) -> float:
+    """Factor of :func:`soft_deadzone_norm`: ``(‖v‖ − r) / ‖v‖`` outside, 0 inside."""
+    return 0.0 if norm <= radius else (norm - radius) / norm
+
+
+def _saturate(values: list[float], start: int, limit: float) -> bool:
+    """:func:`saturate_norm` in place on ``values[start : start + 3]``; True if scaled."""
+    x, y, z = values[start], values[start + 1], values[start + 2]
+    norm = math.sqrt(x * x + y * y + z * z)
+    if norm <= limit:
+        return False
+    scale = limit / norm
+    values[start : start + 3] = [x * scale, y * scale, z * scale]
+    return True
+
+
 def friction_torque(
     qd: FloatArray, viscous: FloatArray, coulomb: FloatArray, speed_scale: float
 ) -> FloatArray:
@@ -282,6 +307,7 @@ class ContactEstimator:
         self._accel_gain = np.array(config.axis_mask, dtype=np.float64) * np.array(
             [1.0 / config.virtual_mass] * 3 + [1.0 / config.virtual_inertia] * 3
         )
+        self._accel_gain_list: list[float] = self._accel_gain.tolist()
         self._tau = np.empty(7)
         self._tau_ext = np.empty(7)
         self._wrench_lowpass = np.zeros(6)
@@ -371,9 +397,13 @@ class ContactEstimator:
         if q_arr.shape != (7,) or qd_arr.shape != (7,) or tau_arr.shape != (7,):
             return self._reject()
         # One finiteness test for all inputs: a NaN or ±inf anywhere makes the sum non-finite
-        # (so does an overflow from |x| ~ 1e308, which is no valid input either).
+        # (so does an overflow from |x| ~ 1e308, which is no valid input either). Python's
+        # sum over tolist() is cheaper than three numpy reductions on seven values.
         if not (
-            dt_f > 0.0 and math.isfinite(dt_f + float(q_arr.sum() + qd_arr.sum() + tau_arr.sum()))
+            dt_f > 0.0
+            and math.isfinite(
+                dt_f + sum(q_arr.tolist()) + sum(qd_arr.tolist()) + sum(tau_arr.tolist())
+            )
         ):
             return self._reject()
         cfg = self._config
@@ -407,12 +437,8 @@ class ContactEstimator:
             tau_ext *= np.sign(residual)
         else:
             tau_ext[:] = residual
-        try:
-            wrench = np.asarray(
-                np.linalg.solve(jac @ jac.T + self._damping_sq_eye, jac @ tau_ext),
-                dtype=np.float64,
-            )
-        except np.linalg.LinAlgError:
+        wrench = self._solve_wrench(jac, tau_ext)
+        if wrench is None:
             return self._reject()
         misfit = tau_ext - jac.T @ wrench
         fit_error = math.sqrt(float(misfit @ misfit))
@@ -422,34 +448,56 @@ class ContactEstimator:
             lowpass += alpha * (wrench - lowpass)
         else:
             lowpass[:] = wrench
-        force, moment = lowpass[:3], lowpass[3:]
-        force_norm = math.sqrt(float(force @ force))
-        moment_norm = math.sqrt(float(moment @ moment))
+        # The rest is per-axis arithmetic on six floats: soft dead zones on ‖force‖ and
+        # ‖moment‖ (as soft_deadzone_norm), the gain, and the saturations (as saturate_norm).
+        fx, fy, fz, mx, my, mz = lowpass.tolist()
+        force_norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        moment_norm = math.sqrt(mx * mx + my * my + mz * mz)
         self._update_contact(force_norm, moment_norm)
-        filtered = np.empty(6)
-        filtered[:3] = soft_deadzone_norm(force, cfg.force_deadzone)
-        filtered[3:] = soft_deadzone_norm(moment, cfg.moment_deadzone)
-        accel = filtered * self._accel_gain
-        linear, sat_lin = saturate_norm(accel[:3], cfg.max_linear_accel)
-        angular, sat_ang = saturate_norm(accel[3:], cfg.max_angular_accel)
-        if sat_lin:
-            accel[:3] = linear
-        if sat_ang:
-            accel[3:] = angular
+        f_scale = _deadzone_scale(force_norm, cfg.force_deadzone)
+        m_scale = _deadzone_scale(moment_norm, cfg.moment_deadzone)
+        filtered = [
+            fx * f_scale,
+            fy * f_scale,
+            fz * f_scale,
+            mx * m_scale,
+            my * m_scale,
+            mz * m_scale,
+        ]
+        accel = [f * g for f, g in zip(filtered, self._accel_gain_list, strict=True)]
+        sat_lin = _saturate(accel, 0, cfg.max_linear_accel)
+        sat_ang = _saturate(accel, 3, cfg.max_angular_accel)
         wrench.setflags(write=False)
-        filtered.setflags(write=False)
-        accel.setflags(write=False)
         self._last = ContactEstimate(
             wrench=wrench,
-            wrench_filtered=filtered,
+            wrench_filtered=_frozen_list(filtered),
             tau_external=_frozen(tau_ext),
             in_contact=self._in_contact,
             residual=fit_error,
-            accel_disturbance=accel,
+            accel_disturbance=_frozen_list(accel),
             saturated=sat_lin or sat_ang,
             status=EstimateStatus.OK,
         )
         return self._last
+
+    def _solve_wrench(self, jac: FloatArray, tau_ext: FloatArray) -> FloatArray | None:
+        """``F̂ = (J Jᵀ + λ² I₆)⁻¹ J τ̂_ext``, or None if the system is singular.
+
+        A Cholesky factorisation (Eigen, through Pinocchio's eigenpy) is a fifth of the
+        cost of ``np.linalg.solve``; the matrix is positive definite for λ > 0. When it
+        is not (λ = 0 at a singularity), the LU solve decides as before.
+        """
+        gram = jac @ jac.T
+        gram += self._damping_sq_eye
+        rhs = jac @ tau_ext
+        llt = eigenpy.LLT(gram)
+        if llt.info() == _SUCCESS:
+            solved: FloatArray = llt.solve(rhs)
+            return solved
+        try:
+            return np.asarray(np.linalg.solve(gram, rhs), dtype=np.float64)
+        except np.linalg.LinAlgError:
+            return None
 
     def _update_contact(self, force_norm: float, moment_norm: float) -> None:
         cfg = self._config

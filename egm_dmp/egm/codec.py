@@ -28,9 +28,8 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Sequence
-from dataclasses import dataclass
 from enum import IntEnum
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from google.protobuf.internal import api_implementation
@@ -130,9 +129,10 @@ _MCI_STATES = tuple(MciState)
 _RAPID_STATES = tuple(RapidState)
 
 
-@dataclass(frozen=True, slots=True)
-class TcpPose:
+class TcpPose(NamedTuple):
     """A tool pose as reported by the robot (active tool in the active work object).
+
+    Immutable (a named tuple: building one costs a quarter of a frozen dataclass).
 
     Attributes:
         position: (3,) TCP position [m].
@@ -143,9 +143,11 @@ class TcpPose:
     quaternion: FloatArray
 
 
-@dataclass(frozen=True, slots=True)
-class RobotMessage:
+class RobotMessage(NamedTuple):
     """One decoded ``EgmRobot`` in SI units and chain order (read-only arrays).
+
+    Immutable: a named tuple, because a frozen dataclass of 18 fields costs ≈ 1.5 µs
+    more to build per cycle. The arrays are read-only views of one buffer per message.
 
     Attributes:
         seqno: Robot's sequence number (uint32).
@@ -213,9 +215,7 @@ def _frozen(values: Sequence[float], field: str) -> FloatArray:
     """Read-only float array of ``values``; ProtocolError("not_finite") on NaN/Inf."""
     if not _all_finite(values):
         raise _not_finite(values, field)
-    arr = np.array(values, dtype=np.float64)
-    arr.flags.writeable = False
-    return arr
+    return _read_only(list(values))
 
 
 def _wire_to_chain_rad(
@@ -282,24 +282,29 @@ def _chain_to_wire_deg(arr: FloatArray, field: str, n_axes: int) -> tuple[list[f
     return deg, []
 
 
-def _joint_vector(part: Any, name: str, n_axes: int) -> FloatArray:
-    """Joints of an EgmFeedBack/EgmPlanned in chain order [rad] (hot path, no f-strings)."""
+def _add_joints(values: list[float], part: Any, name: str, n_axes: int) -> None:
+    """Append the joints of an EgmFeedBack/EgmPlanned in chain order [rad] (hot path)."""
     joints = part.joints.joints
     if len(joints) != _ABB_JOINTS:
         raise ProtocolError("joint_count", f"{name}.joints has {len(joints)} values, expected 6")
     external = part.externalJoints.joints
-    if n_axes == 7 and len(external) < 1:
-        raise ProtocolError("joint_count", f"{name}.externalJoints is empty, need axis 7")
-    values = _wire_to_chain_rad(joints, external, n_axes)
-    if not _all_finite(values):
-        raise _not_finite(values, name + ".joints (chain order)")
-    arr = np.array(values)
-    arr.flags.writeable = False
-    return arr
+    k = _DEG_TO_RAD
+    if n_axes == 7:
+        if len(external) < 1:
+            raise ProtocolError("joint_count", f"{name}.externalJoints is empty, need axis 7")
+        # A slice copies the upb container into a list once; indexing the list is cheaper.
+        j = joints[:]
+        chain = [j[0] * k, j[1] * k, external[0] * k, j[2] * k, j[3] * k, j[4] * k, j[5] * k]
+    else:
+        chain = [v * k for v in joints]
+    total = sum(chain)
+    if total - total != 0.0 and not _all_finite(chain):
+        raise _not_finite(chain, name + ".joints (chain order)")
+    values += chain
 
 
-def _tcp_pose(pose: Any, name: str, tolerance: float) -> TcpPose:
-    """EgmPose (mm, u0..u3) to TcpPose (m, w-first normalised quaternion)."""
+def _add_tcp_pose(values: list[float], pose: Any, name: str, tolerance: float) -> None:
+    """Append an EgmPose (mm, u0..u3) as position [m] and normalised w-first quaternion."""
     if not (pose.HasField("pos") and pose.HasField("orient")):
         raise ProtocolError("missing", name + (".orient" if pose.HasField("pos") else ".pos"))
     pos = pose.pos
@@ -311,11 +316,21 @@ def _tcp_pose(pose: Any, name: str, tolerance: float) -> TcpPose:
     norm = math.sqrt(w * w + i * i + j * j + k * k)
     if not abs(norm - 1.0) <= tolerance:
         raise ProtocolError("bad_quaternion", f"{name}.orient has norm {norm:.6g}")
-    position = np.array((x * _MM_TO_M, y * _MM_TO_M, z * _MM_TO_M))
-    position.flags.writeable = False
-    quaternion = np.array((w / norm, i / norm, j / norm, k / norm))
-    quaternion.flags.writeable = False
-    return TcpPose(position, quaternion)
+    values += (x * _MM_TO_M, y * _MM_TO_M, z * _MM_TO_M, w / norm, i / norm, j / norm, k / norm)
+
+
+def _read_only(values: list[float]) -> FloatArray:
+    """One read-only float64 array of ``values``: a view of immutable bytes.
+
+    ``np.frombuffer`` over ``bytes`` is read-only by construction, which costs half of
+    ``np.array`` followed by clearing the writeable flag.
+    """
+    arr: FloatArray = np.frombuffer(_PACK_DOUBLES[len(values)](*values))  # float64 by default
+    return arr
+
+
+#: ``struct`` packers of n native doubles, n = 0 .. 63 (a decoded message holds at most 41).
+_PACK_DOUBLES = tuple(struct.Struct(f"{n}d").pack for n in range(64))
 
 
 def _clock_seconds(part: Any) -> float | None:
@@ -354,13 +369,18 @@ def _incomplete(part: Any, name: str) -> ProtocolError:
 
 
 def _convert(msg: Any, length: int, n_axes: int, tolerance: float) -> RobotMessage:
-    """Validate a parsed EgmRobot and convert it (see :class:`RobotDecoder`)."""
+    """Validate a parsed EgmRobot and convert it (see :class:`RobotDecoder`).
+
+    Every converted value goes into one list, in the order of the checks; the arrays of
+    the result are read-only views of one buffer made from that list at the end.
+    """
     if not msg.HasField("header"):
         raise ProtocolError("missing", "header")
     header = msg.header
-    if header.mtype != _MSGTYPE_DATA:
+    mtype = header.mtype
+    if mtype != _MSGTYPE_DATA:
         raise ProtocolError(
-            "wrong_type", f"header.mtype = {header.mtype}, expected MSGTYPE_DATA ({_MSGTYPE_DATA})"
+            "wrong_type", f"header.mtype = {mtype}, expected MSGTYPE_DATA ({_MSGTYPE_DATA})"
         )
     if not header.HasField("seqno"):
         raise ProtocolError("missing", "header.seqno")
@@ -375,40 +395,48 @@ def _convert(msg: Any, length: int, n_axes: int, tolerance: float) -> RobotMessa
         raise _incomplete(feedback, "feedBack")
     if not feedback.HasField("joints"):
         raise ProtocolError("missing", "feedBack.joints")
-    q = _joint_vector(feedback, "feedBack", n_axes)
-    pose = (
-        _tcp_pose(feedback.cartesian, "feedBack.cartesian", tolerance)
-        if feedback.HasField("cartesian")
-        else None
-    )
+    values: list[float] = []
+    _add_joints(values, feedback, "feedBack", n_axes)
+    # Offsets into ``values`` of the optional parts (-1: absent).
+    at_pose = at_q_planned = at_pose_planned = at_torques = at_force = -1
+    if feedback.HasField("cartesian"):
+        at_pose = len(values)
+        _add_tcp_pose(values, feedback.cartesian, "feedBack.cartesian", tolerance)
     time_s = _clock_seconds(feedback)
 
-    q_planned = pose_planned = planned_time_s = None
+    planned_time_s = None
     if msg.HasField("planned"):
         planned = msg.planned
         if not planned.IsInitialized():
             raise _incomplete(planned, "planned")
         if planned.HasField("joints"):
-            q_planned = _joint_vector(planned, "planned", n_axes)
+            at_q_planned = len(values)
+            _add_joints(values, planned, "planned", n_axes)
         if planned.HasField("cartesian"):
-            pose_planned = _tcp_pose(planned.cartesian, "planned.cartesian", tolerance)
+            at_pose_planned = len(values)
+            _add_tcp_pose(values, planned.cartesian, "planned.cartesian", tolerance)
         planned_time_s = _clock_seconds(planned)
 
-    torques = None
     if msg.HasField("torqueRef"):
-        t = msg.torqueRef.joints
+        t = msg.torqueRef.joints[:]
         if len(t) == n_axes:
             # Project extension: axis 7 is the 7th element (EGM axis order), see module doc.
-            order = [t[0], t[1], t[6], t[2], t[3], t[4], t[5]] if n_axes == 7 else list(t)
-            torques = _frozen(order, "torqueRef")
+            order = [t[0], t[1], t[6], t[2], t[3], t[4], t[5]] if n_axes == 7 else t
+            if not _all_finite(order):
+                raise _not_finite(order, "torqueRef")
+            at_torques = len(values)
+            values += order
 
-    measured_force = fc_active = None
+    fc_active = None
     if msg.HasField("measuredForce"):
         force_msg = msg.measuredForce
         fc_active = force_msg.fcActive if force_msg.HasField("fcActive") else None
-        force = list(force_msg.force) or _legacy_force(force_msg)
+        force = force_msg.force[:] or _legacy_force(force_msg)
         if len(force) == 6:
-            measured_force = _frozen(force, "measuredForce.force")
+            if not _all_finite(force):
+                raise _not_finite(force, "measuredForce.force")
+            at_force = len(values)
+            values += force
 
     utilization_rate = None
     if msg.HasField("utilizationRate"):
@@ -416,25 +444,33 @@ def _convert(msg: Any, length: int, n_axes: int, tolerance: float) -> RobotMessa
         if not math.isfinite(utilization_rate):
             raise ProtocolError("not_finite", "utilizationRate")
 
+    buf = _read_only(values)
     return RobotMessage(
-        seqno=header.seqno,
-        tm_ms=header.tm if header.HasField("tm") else None,
-        mtype=header.mtype,
-        q=q,
-        q_planned=q_planned,
-        pose=pose,
-        pose_planned=pose_planned,
-        time_s=time_s,
-        planned_time_s=planned_time_s,
-        motor_state=_MOTOR_STATES[msg.motorState.state],
-        mci_state=_MCI_STATES[msg.mciState.state],
-        rapid_state=_RAPID_STATES[msg.rapidExecState.state],
-        mci_convergence_met=msg.mciConvergenceMet if msg.HasField("mciConvergenceMet") else None,
-        torques=torques,
-        measured_force=measured_force,
-        fc_active=fc_active,
-        utilization_rate=utilization_rate,
-        raw_length=length,
+        header.seqno,
+        header.tm if header.HasField("tm") else None,
+        mtype,
+        buf[:n_axes],
+        None if at_q_planned < 0 else buf[at_q_planned : at_q_planned + n_axes],
+        None
+        if at_pose < 0
+        else TcpPose(buf[at_pose : at_pose + 3], buf[at_pose + 3 : at_pose + 7]),
+        None
+        if at_pose_planned < 0
+        else TcpPose(
+            buf[at_pose_planned : at_pose_planned + 3],
+            buf[at_pose_planned + 3 : at_pose_planned + 7],
+        ),
+        time_s,
+        planned_time_s,
+        _MOTOR_STATES[msg.motorState.state],
+        _MCI_STATES[msg.mciState.state],
+        _RAPID_STATES[msg.rapidExecState.state],
+        msg.mciConvergenceMet if msg.HasField("mciConvergenceMet") else None,
+        None if at_torques < 0 else buf[at_torques : at_torques + n_axes],
+        None if at_force < 0 else buf[at_force : at_force + 6],
+        fc_active,
+        utilization_rate,
+        length,
     )
 
 
@@ -541,6 +577,11 @@ class SensorEncoder:
         self._shape = (n_axes,)
         self._msg = egm_pb2.EgmSensor()
         self._msg.header.mtype = _MSGTYPE_CORRECTION
+        # Sub-messages and containers that are never cleared, fetched once.
+        self._header = self._msg.header
+        self._planned_joints = self._msg.planned.joints.joints
+        self._planned_external = self._msg.planned.externalJoints.joints
+        self._has_speed = False
         self._next_seqno = 0
 
     @property
@@ -555,12 +596,23 @@ class SensorEncoder:
         self._next_seqno = next_seqno
 
     def _wire(self, values: ArrayLike, field: str) -> tuple[list[float], list[float]]:
-        arr = np.asarray(values, dtype=np.float64)
+        arr = values if type(values) is np.ndarray else np.asarray(values, dtype=np.float64)
         if arr.shape != self._shape:
             raise ProtocolError(
                 "joint_count", f"{field} has shape {arr.shape}, expected {self._shape}"
             )
-        return _chain_to_wire_deg(arr, field, self._n_axes)
+        if arr.dtype != np.float64:
+            arr = arr.astype(np.float64)
+        # tolist() then float arithmetic: cheaper than numpy ufuncs on 7 values.
+        k = _RAD_TO_DEG
+        deg = [v * k for v in arr.tolist()]
+        total = sum(deg)
+        if total - total != 0.0 and not all(math.isfinite(v) for v in deg):
+            index = next(i for i, v in enumerate(deg) if not math.isfinite(v))
+            raise ProtocolError("not_finite", f"{field}[{index}]")
+        if self._n_axes == 7:
+            return [deg[0], deg[1], deg[3], deg[4], deg[5], deg[6]], [deg[2]]
+        return deg, []
 
     def encode(self, q_ref: ArrayLike, qd_ref: ArrayLike | None, tm_ms: int | None) -> bytes:
         """Build the next datagram.
@@ -586,25 +638,27 @@ class SensorEncoder:
             raise ValueError(f"tm_ms must be >= 0, got {tm_ms}")
 
         msg = self._msg
-        header = msg.header
+        header = self._header
         header.seqno = self._next_seqno
         if tm_ms is None:
             header.ClearField("tm")
         else:
             header.tm = tm_ms & _UINT32
-        planned = msg.planned
-        if not planned.IsInitialized():
-            raise _incomplete(planned, "planned")
-        planned.joints.joints[:] = joints
+        # planned holds nothing but joints (set only here), so it is always initialised.
+        self._planned_joints[:] = joints
         if external:
-            planned.externalJoints.joints[:] = external
+            self._planned_external[:] = external
         if speed is None:
-            msg.ClearField("speedRef")
+            if self._has_speed:
+                msg.ClearField("speedRef")
+                self._has_speed = False
         else:
+            # Fetched per call: ClearField detaches previously fetched sub-containers.
             speed_ref = msg.speedRef
             speed_ref.joints.joints[:] = speed[0]
             if speed[1]:
                 speed_ref.externalJoints.joints[:] = speed[1]
+            self._has_speed = True
         data = msg.SerializeToString()
         self._next_seqno = (self._next_seqno + 1) & _UINT32
         return data

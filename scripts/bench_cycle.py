@@ -1,0 +1,217 @@
+"""Per-stage compute time of the daemon's control cycle, in process, unloaded.
+
+One realistic cycle is what :meth:`egm_dmp.daemon.Daemon._serve` does per datagram:
+decode an ``EgmRobot`` (built by the simulator's own wire module, with feedback,
+planned, states and a 7-value ``torqueRef``), run :meth:`ControlCycle.cycle` in
+RUNNING mode (FK + Jacobian, contact estimator, coupled DMP step, IK, limits,
+telemetry) and encode the ``EgmSensor`` reply. The robot is ideal with a one-cycle
+lag (it reports the previous reference); its torques are gravity plus a small
+noise, plus ``Jᵀ F`` during two 0.2 s pushes per episode so that the estimator's
+contact path runs. An episode is Setup 2's 4 s reaching motion plus 1 s at the goal;
+each episode starts a new session at the home posture.
+
+Two passes over the same cycles:
+
+* ``total``: decode + cycle + encode with nothing patched (the real cost);
+* ``stages``: the same, with timing shims around ``ArmModel.fk``/``jacobian``,
+  ``ContactEstimator.update``, ``coupling.step`` and ``ik_step``; ``glue`` is the
+  cycle minus those stages (step.py's own work, plus the shims' ~0.1 µs each).
+
+Usage::
+
+    /work/venv/bin/python scripts/bench_cycle.py [--cycles 5000] [--warmup 500] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import importlib
+import json
+import math
+import shlex
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from egm_dmp import coupling
+from egm_dmp.config import load_config
+from egm_dmp.egm import egm_pb2
+from egm_dmp.egm.codec import RobotDecoder, SensorEncoder
+from egm_dmp.kinematics import HOME_CONFIGURATION, ArmModel
+from egm_dmp.setups import setup2
+from egm_dmp.step import NOMINAL_PERIOD, ControlCycle
+from egm_dmp.telemetry import Mode
+from sim_server.wire import RobotMessage as WireRobotMessage
+from sim_server.wire import RobotStatus
+
+step_module: Any = importlib.import_module("egm_dmp.step")  # patched by the shims
+
+EPISODE_CYCLES = 1250  # 5 s at 250 Hz
+PUSHES = (
+    (1.0, 1.2, np.array([0.0, 15.0, 0.0, 0.0, 0.0, 1.0])),
+    (3.0, 3.2, np.array([-8.0, 0.0, -10.0, 0.5, 0.0, 0.0])),
+)  # [s], [s], F on robot [N, N·m]
+
+
+class _Timer:
+    """Accumulates per-call durations of one stage [ns] for the current cycle."""
+
+    def __init__(self) -> None:
+        self.current = 0
+
+    def wrap(self, fn: Callable[..., Any]) -> Callable[..., Any]:
+        clock = time.perf_counter_ns
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.current += clock() - t0
+
+        return timed
+
+
+def _run(cycles: int, warmup: int, seed: int, staged: bool) -> dict[str, list[float]]:
+    config = load_config(data={})
+    model = ArmModel("right")
+    params = setup2().params
+    home = np.array(HOME_CONFIGURATION["right"])
+    rng = np.random.default_rng(seed)
+    wire = WireRobotMessage(epoch=1.7e9)
+    status = RobotStatus(True, egm_pb2.EgmMCIState.MCI_RUNNING, True, False)
+    decoder = RobotDecoder(7)
+    encoder = SensorEncoder(7)
+    # A second model for the simulated robot, so that the cycle's model Data is its own.
+    plant = ArmModel("right")
+
+    timers: dict[str, _Timer] = {}
+    restore: list[tuple[Any, str, Any]] = []
+    if staged:
+        timers = {name: _Timer() for name in ("fk_jacobian", "wrench", "coupling", "ik")}
+        restore.append((coupling, "step", coupling.step))
+        coupling.step = timers["coupling"].wrap(coupling.step)
+        restore.append((step_module, "ik_step", step_module.ik_step))
+        step_module.ik_step = timers["ik"].wrap(step_module.ik_step)
+        model.fk = timers["fk_jacobian"].wrap(model.fk)  # type: ignore[method-assign]
+        model.jacobian = timers["fk_jacobian"].wrap(model.jacobian)  # type: ignore[method-assign]
+
+    names = ["decode", "cycle", "encode", "total", *timers]
+    samples: dict[str, list[float]] = {n: [] for n in names}
+    clock = time.perf_counter_ns
+    control: ControlCycle | None = None
+    q_robot = home.copy()
+    t_robot = 0.0
+    seqno = 0
+    gc.collect()
+    gc.freeze()
+    try:
+        for k in range(warmup + cycles):
+            tick = k % EPISODE_CYCLES
+            if tick == 0:
+                control = ControlCycle(model, config, params)
+                if staged and control.estimator is not None:
+                    est = control.estimator
+                    est.update = timers["wrench"].wrap(est.update)  # type: ignore[method-assign]
+                q_robot = home.copy()
+                seqno = 0
+            assert control is not None
+            t_episode = tick * NOMINAL_PERIOD
+            tau = plant.gravity(q_robot) + 0.02 * rng.standard_normal(7)
+            for start, end, wrench in PUSHES:
+                if start <= t_episode < end:
+                    tau -= plant.jacobian(q_robot).T @ wrench  # τ_m balances g − Jᵀ F
+            pose = plant.fk(q_robot)
+            data = wire.build(
+                seqno=seqno,
+                t=t_robot,
+                q_measured=q_robot,
+                pose_measured=pose,
+                q_planned=q_robot,
+                pose_planned=pose,
+                torque=tau,
+                status=status,
+                utilization=10.0,
+            )
+            for timer in timers.values():
+                timer.current = 0
+            t0 = clock()
+            msg = decoder.decode(data)
+            t1 = clock()
+            if tick == 0:
+                control.start_session(msg)
+            result = control.cycle(msg, Mode.RUNNING)
+            t2 = clock()
+            encoder.encode(result.q_ref, result.qd_ref, seqno * 4)
+            t3 = clock()
+            q_robot = np.array(result.q_ref)
+            t_robot += NOMINAL_PERIOD
+            seqno += 1
+            if k < warmup:
+                continue
+            samples["decode"].append((t1 - t0) * 1e-3)
+            samples["cycle"].append((t2 - t1) * 1e-3)
+            samples["encode"].append((t3 - t2) * 1e-3)
+            samples["total"].append((t3 - t0) * 1e-3)
+            for name, timer in timers.items():
+                samples[name].append(timer.current * 1e-3)
+    finally:
+        gc.unfreeze()
+        for owner, attr, value in restore:
+            setattr(owner, attr, value)
+    if staged:
+        stage_sum = np.sum([samples[n] for n in timers], axis=0)
+        samples["glue"] = list(np.array(samples["cycle"]) - stage_sum)
+    return samples
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    arr = np.sort(np.array(values))
+    return {
+        "median_us": float(statistics.median(values)),
+        "p99_us": float(arr[min(len(arr) - 1, math.ceil(0.99 * len(arr)) - 1)]),
+        "max_us": float(arr[-1]),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--cycles", type=int, default=5000, help="timed cycles per pass")
+    parser.add_argument("--warmup", type=int, default=500, help="untimed cycles first")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    args = parser.parse_args(argv)
+    command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])])
+
+    plain = _run(args.cycles, args.warmup, args.seed, staged=False)
+    staged = _run(args.cycles, args.warmup, args.seed, staged=True)
+    rows: list[tuple[str, dict[str, float]]] = [
+        ("decode", _stats(staged["decode"])),
+        ("fk + jacobian", _stats(staged["fk_jacobian"])),
+        ("wrench estimator", _stats(staged["wrench"])),
+        ("coupling.step", _stats(staged["coupling"])),
+        ("ik_step", _stats(staged["ik"])),
+        ("glue (step.py)", _stats(staged["glue"])),
+        ("encode", _stats(staged["encode"])),
+        ("cycle, shimmed", _stats(staged["cycle"])),
+        ("cycle (step.py)", _stats(plain["cycle"])),
+        ("TOTAL decode+cycle+encode", _stats(plain["total"])),
+    ]
+    if args.json:
+        print(json.dumps({"command": command, "cycles": args.cycles, "stages": dict(rows)}))
+        return 0
+    print(f"command: {command}")
+    print(f"{args.cycles} timed cycles per pass after {args.warmup} warm-up, gc frozen, unloaded")
+    print(f"{'stage':<28}{'median µs':>11}{'p99 µs':>10}{'max µs':>10}")
+    for name, s in rows:
+        print(f"{name:<28}{s['median_us']:>11.1f}{s['p99_us']:>10.1f}{s['max_us']:>10.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
