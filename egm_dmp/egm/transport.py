@@ -40,9 +40,12 @@ def resolve_host(host: str) -> str:
     """Resolve a host name or dotted quad to an IPv4 dotted quad.
 
     Raises:
-        OSError: when the name does not resolve.
+        OSError: when the name does not resolve; the message names the host.
     """
-    return socket.gethostbyname(host)
+    try:
+        return socket.gethostbyname(host)
+    except OSError as exc:
+        raise OSError(exc.errno, f"cannot resolve robot host {host!r}: {exc.strerror}") from None
 
 
 @dataclass(frozen=True, slots=True)
