@@ -5,7 +5,8 @@ Implements Eqs. ``cartesian_entire_control_a`` … ``_last`` of Karlsson et al.
 
     τ_a ẋ = −α_x x                    τ_a ẏ_c = z,   τ_a ż = α_z(β_z(g − y_c) − z) + f_p(x)
     ė_p = α_e(y_a − y_c − e_p)         ė_o = α_e(d_ac − e_o)
-    τ_a = τ(1 + k_c‖e_p‖² + k_c,o‖e_o‖²)        (k_c,o = k_c is the paper exactly)
+    τ_a = τ(1 + k_c‖e_p‖² + k_c,o‖e_o‖² + c)    (k_c,o = k_c is the paper exactly;
+                                                  c = 0 unless shared, see step())
     ÿ_r = k_p(y_c − y_a) + k_v(ẏ_c − ẏ_a) + ÿ_c            (Eq. our_ddoty)
     ω̇_r = −k_p,o d_ac − k_v,o(ω_a − ω_c) + ω̇_c             (Eq. our_dotomega)
 
@@ -251,7 +252,7 @@ def _exp_half(e: tuple[float, ...]) -> tuple[float, float, float, float]:
 # because Python function calls and attribute look-ups dominate at this size.
 
 
-def _pack(c: StepConstants, gains: CouplingGains) -> tuple[Any, ...]:
+def _pack(c: StepConstants, gains: CouplingGains, extra: float) -> tuple[Any, ...]:
     g = c.goal_position
     sp = c.position_scale
     so = c.orientation_scale
@@ -274,6 +275,7 @@ def _pack(c: StepConstants, gains: CouplingGains) -> tuple[Any, ...]:
         so[2],
         *c.goal_orientation,
         c.table.evaluate,
+        extra,
     )
 
 
@@ -307,9 +309,12 @@ def _rhs_log_linear(
         gy,
         gz,
         table,
+        extra,
     ) = k
     x, y0, y1, y2, z0, z1, z2, c0, c1, c2, n0, n1, n2, p0, p1, p2, e0, e1, e2 = s
-    tau_a = tau * (1.0 + kc * (p0 * p0 + p1 * p1 + p2 * p2) + kco * (e0 * e0 + e1 * e1 + e2 * e2))
+    tau_a = tau * (
+        1.0 + extra + kc * (p0 * p0 + p1 * p1 + p2 * p2) + kco * (e0 * e0 + e1 * e1 + e2 * e2)
+    )
     inv = 1.0 / tau_a
     a0, a1, a2, a3, a4, a5 = table(x)
     # q_c = exp(ε_c/2) ⊗ q_g
@@ -378,9 +383,12 @@ def _rhs_paper(
         gy,
         gz,
         table,
+        extra,
     ) = k
     x, y0, y1, y2, z0, z1, z2, qw, qx, qy, qz, o0, o1, o2, p0, p1, p2, e0, e1, e2 = s
-    tau_a = tau * (1.0 + kc * (p0 * p0 + p1 * p1 + p2 * p2) + kco * (e0 * e0 + e1 * e1 + e2 * e2))
+    tau_a = tau * (
+        1.0 + extra + kc * (p0 * p0 + p1 * p1 + p2 * p2) + kco * (e0 * e0 + e1 * e1 + e2 * e2)
+    )
     inv = 1.0 / tau_a
     a0, a1, a2, a3, a4, a5 = table(x)
     d_cg = _log(_mul_conj((qw, qx, qy, qz), (gw, gx, gy, gz)))
@@ -482,6 +490,8 @@ def step(
     substeps: int = 1,
     integrator: Integrator = "midpoint",
     robot_model: RobotModel = "double_integrator",
+    tau_extra: float = 0.0,
+    tau_extra_rate: float = 0.0,
 ) -> StepOutput:
     """One control tick of the coupled loop (pure; see the module docstring).
 
@@ -496,6 +506,12 @@ def step(
         robot_model: How the robot pose is extrapolated inside the tick for the
             error filter: ``"double_integrator"`` (default; y_a + v_a s + ½ÿ_r s²
             and the same for q_a with ω_a, ω̇_r) or ``"hold"`` (constant pose).
+        tau_extra: An external, dimensionless term ``c`` added inside the
+            coupling, ``τ_a = τ(1 + k_c e_pᵀe_p + k_c,o e_oᵀe_o + c)``, held over
+            the tick; the shared τ_a of two arms passes the other arm's
+            ``k_c eᵀe`` here (>= 0).
+        tau_extra_rate: ``ċ`` [1/s], so that the feedforward's τ̇_a includes
+            ``τ ċ`` (Eqs. our_ddoty, our_dotomega stay consistent).
 
     Returns:
         The reference accelerations and coupled quantities at ``state``, and the
@@ -503,7 +519,7 @@ def step(
     """
     c = params.step_constants
     ll = c.log_linear
-    k = _pack(c, gains)
+    k = _pack(c, gains, tau_extra)
     ya = tuple(measured.y_a.tolist())
     qa = tuple(measured.q_a.tolist())
     qc0 = state.q_c.tolist()
@@ -517,10 +533,10 @@ def step(
     inv = 1.0 / tau_a
     p0, p1, p2, e0, e1, e2 = s0[-6:]
     q0, q1, q2, q3, q4, q5 = first[-6:]
-    tau_dot = (
+    tau_dot = c.tau * (
         2.0
-        * c.tau
         * (gains.k_c * (p0 * q0 + p1 * q1 + p2 * q2) + gains.k_c_o * (e0 * q3 + e1 * q4 + e2 * q5))
+        + tau_extra_rate
     )
     r = tau_dot * inv * inv
     z0, z1, z2 = s0[4], s0[5], s0[6]

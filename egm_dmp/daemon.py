@@ -117,6 +117,7 @@ class ArmRuntime:
     n_latencies: int = 0
     max_latency_ns: int = 0
     foreign_logged: int = 0
+    last_drop_log: float = -math.inf
 
 
 @dataclass(frozen=True)
@@ -329,6 +330,7 @@ class Daemon:
         for dgram in batch:
             try:
                 msg = decoder.decode(dgram.data)
+                arm.control.check_plausible(msg)
             except ProtocolError as exc:
                 self._reject(arm, exc, dgram)
                 continue
@@ -510,7 +512,9 @@ class Daemon:
         for arm in self.arms:
             ch = arm.channel.counters
             dropped = ch.foreign + ch.oversized
-            if dropped > arm.foreign_logged:
+            now = time.monotonic()
+            if dropped > arm.foreign_logged and now - arm.last_drop_log >= _REJECT_LOG_INTERVAL:
+                arm.last_drop_log = now
                 new = dropped - arm.foreign_logged
                 arm.foreign_logged = dropped
                 who = ch.last_foreign

@@ -14,6 +14,14 @@ disturbance acceleration to the reference. This module runs exactly that loop:
   the orientation is integrated on S³ with world-frame ω (``q̇ = ½ ω ⊗ q``) and
   its sign is never re-canonicalised.
 
+With ``arm=JointArm(...)`` the ideal robot is instead the one egm-sim ``--ideal``
+and the daemon (``daemon.pd_state = "reference"``) see: the references go through
+the same acceleration-level IK (:func:`egm_dmp.ik.ik_step`, semi-implicit Euler in
+joint space, from the same start joints), and the robot pose and twist are
+``FK(q_r)`` and ``J(q_r) q̇_r``. Only this model reproduces a loopback run sample
+by sample; the Cartesian double integrator differs from it by the joint-space
+integration (≈ 0.6 mm mid-way in Setup 2).
+
 Every tick records the state *before* the step (so sample 0 is the initial
 condition) into a :class:`TimeSeries`, including the norms of the paper's
 state vector ξ (Eq. ``cartesian_states_first_time``).
@@ -24,6 +32,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -37,6 +46,7 @@ FloatArray = NDArray[np.float64]
 
 __all__ = [
     "XI_COMPONENTS",
+    "JointArm",
     "LoadDisturbance",
     "RobotState",
     "SimulationDivergedError",
@@ -127,6 +137,27 @@ class RobotState:
     def measured(self) -> coupling.Measured:
         """The robot state as the loop's feedback (ideal, noise-free)."""
         return coupling.Measured(y_a=self.y, q_a=self.q, v_a=self.v, w_a=self.w)
+
+
+@dataclass(frozen=True)
+class JointArm:
+    """The ideal robot seen in joint space: IK-integrated joint references.
+
+    Attributes:
+        model: The arm's kinematic model.
+        q0: Start joints (7,) [rad], chain order (also the null-space posture).
+        ik: IK settings (the daemon's ``[ik]`` section).
+    """
+
+    model: Any
+    q0: FloatArray
+    ik: Any = None
+
+
+def _arm_state(arm: JointArm, q: FloatArray, qd: FloatArray) -> RobotState:
+    y, qa = arm.model.fk(q)
+    twist = arm.model.jacobian(q) @ qd
+    return RobotState(y=y, v=twist[:3].copy(), q=qa, w=twist[3:].copy())
 
 
 def robot_at(position: ArrayLike, orientation: ArrayLike) -> RobotState:
@@ -308,6 +339,7 @@ def simulate(
     dt: float = 0.004,
     substeps: int = 4,
     robot_substeps: int = 4,
+    arm: JointArm | None = None,
 ) -> TimeSeries:
     """Run the temporally coupled loop against the ideal double-integrator robot.
 
@@ -321,6 +353,9 @@ def simulate(
         dt: Control period [s] (EGM: 0.004).
         substeps: DMP integration sub-steps per tick (passed to ``coupling.step``).
         robot_substeps: Robot integration sub-steps per tick.
+        arm: Integrate the robot in joint space through the IK instead of as a
+            Cartesian double integrator (module docstring); ``robot`` is then
+            ignored and the robot starts at rest at ``arm.q0``.
 
     Returns:
         The recorded :class:`TimeSeries`, ``round(duration/dt) + 1`` samples.
@@ -337,6 +372,13 @@ def simulate(
     gains = coupling.CouplingGains() if gains is None else gains
     loop = coupling.initial_state(params) if state is None else state
     rob = robot_at(params.start_position, params.start_orientation) if robot is None else robot
+    joint_ref = None
+    if arm is not None:
+        from egm_dmp.ik import IkConfig, JointReference, ik_step
+
+        ik_config = arm.ik if arm.ik is not None else IkConfig()
+        joint_ref = JointReference.at_rest(np.asarray(arm.q0, dtype=np.float64))
+        rob = _arm_state(arm, joint_ref.q, joint_ref.qd)
     n_ticks = round(duration / dt)
     n = n_ticks + 1
 
@@ -378,7 +420,18 @@ def simulate(
         pushed[k] = float(any(d.active(t_sim - t0) for d in disturbances))
         if k == n_ticks:
             break
-        rob = advance_robot(rob, out.ydd_r, out.wd_r, t_sim - t0, dt, robot_substeps, disturbances)
+        if arm is not None and joint_ref is not None:
+            xdd = np.concatenate((out.ydd_r, out.wd_r))
+            for dist in disturbances:
+                if dist.active(t_sim - t0):
+                    xdd[:3] += dist.linear
+                    xdd[3:] += dist.angular
+            joint_ref = ik_step(arm.model, ik_config, joint_ref, xdd, dt, arm.q0).ref
+            rob = _arm_state(arm, joint_ref.q, joint_ref.qd)
+        else:
+            rob = advance_robot(
+                rob, out.ydd_r, out.wd_r, t_sim - t0, dt, robot_substeps, disturbances
+            )
         loop = out.state
 
     return TimeSeries(

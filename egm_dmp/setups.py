@@ -11,12 +11,20 @@ demonstrations built with :func:`egm_dmp.demos.synthetic_demo`.
   converged (x = 0, y_c = g, q_c = q_g) and the robot is released at rest from
   a random offset, up to 5 cm and 0.3 rad; 100 seeded trials.
 * **Setup 2** (whole system): a reaching movement from a home pose to the work
-  object (0.5π about the vertical), pushed twice on the way: 0.2 s at 2 m/s²
-  with 3 rad/s², then 0.2 s at 2 m/s² with 2 rad/s².
+  object (0.5π about the vertical, clockwise seen from above), pushed twice on
+  the way: 0.2 s at 2 m/s² with 3 rad/s², then 0.2 s at 2 m/s² with 2 rad/s².
 * **Setup 3** (whole system, rotation > π): a hand-over movement rotating the
-  tool by 1.5π about the vertical, pushed first *sideways* (the angular push
-  is perpendicular to the rotation axis) at t = 0.8 s while the remaining
-  rotation ‖d_cg‖ is still above π, then again at t = 3 s.
+  tool by 1.5π about the vertical (clockwise seen from above), pushed first
+  *sideways* (the angular push is perpendicular to the rotation axis) at
+  t = 0.8 s while the remaining rotation ‖d_cg‖ is still above π, then again
+  at t = 3 s.
+
+Both rotate clockwise (−z) so that they fit the right arm: its axis 6 (±229°)
+cannot turn the tool +1.5π from the default wrist configuration, and a +0.5π
+turn from there passes close to the wrist singularity, where the damped IK
+stops realising the Cartesian acceleration exactly. From
+:data:`egm_dmp.kinematics.HOME_CONFIGURATION` the −0.5π and −1.5π turns keep
+σ_min(S J) ≥ 0.088 m (no damping) and ≥ 0.16 rad from every joint limit.
 """
 
 from __future__ import annotations
@@ -39,6 +47,8 @@ __all__ = [
     "GRIPPER_DOWN",
     "SETUP1_MAX_ANGLE",
     "SETUP1_MAX_OFFSET",
+    "SETUP2_ROTATION",
+    "SETUP3_ROTATION",
     "SETUP_NUMBERS",
     "WORKSPACE_ORIGIN",
     "Setup",
@@ -64,6 +74,10 @@ DEMO_DURATION = 4.0
 #: Setup 1: largest position offset [m] and orientation offset [rad].
 SETUP1_MAX_OFFSET = 0.05
 SETUP1_MAX_ANGLE = 0.3
+
+#: Total rotation about world z of Setups 2 and 3 [rad] (module docstring: why negative).
+SETUP2_ROTATION = -0.5 * math.pi
+SETUP3_ROTATION = -1.5 * math.pi
 
 
 @dataclass(frozen=True)
@@ -156,7 +170,7 @@ def _learned(total_rotation: float) -> tuple[dmp.DmpParameters, tuple[FloatArray
 
 def setup2() -> Setup:
     """Setup 2: reaching (0.5π about the vertical), two pushes during the motion."""
-    params, demo = _learned(0.5 * math.pi)
+    params, demo = _learned(SETUP2_ROTATION)
     pushes = (
         LoadDisturbance(1.0, 0.2, np.array([0.0, 2.0, 0.0]), np.array([0.0, 0.0, 3.0])),
         LoadDisturbance(3.0, 0.2, np.array([-1.0, 0.0, -1.7]), np.array([2.0, 0.0, 0.0])),
@@ -175,7 +189,7 @@ def setup2() -> Setup:
 
 def setup3() -> Setup:
     """Setup 3: hand-over rotating 1.5π; a sideways push while ‖d_cg‖ > π."""
-    params, demo = _learned(1.5 * math.pi)
+    params, demo = _learned(SETUP3_ROTATION)
     pushes = (
         # Angular part about world x: perpendicular to the rotation axis (z).
         LoadDisturbance(0.8, 0.2, np.array([0.0, 2.0, 0.0]), np.array([4.0, 0.0, 0.0])),

@@ -5,18 +5,41 @@ tests and any other driver (STYLE.md habit 2); it does no I/O:
 
 1. measured state: ``q`` from the feedback, ``q̇`` by a (optionally low-passed)
    finite difference over the robot's own clock (``feedBack.time``, else the
-   header ``tm``), the TCP pose by our model's FK and the twist ``J q̇``;
+   header ``tm``; snapped to the EgmClock's microseconds), the TCP pose by our
+   model's FK;
 2. contact wrench from ``torqueRef`` (:class:`egm_dmp.wrench.ContactEstimator`)
-   → load-disturbance acceleration;
+   → load-disturbance acceleration. The finite-difference ``q̇`` is the speed
+   at the middle of the last tick, so the observer's momentum difference spans
+   midpoint to midpoint; a tick-mean torque reading is averaged with the
+   previous one to cover the same interval (``daemon.torque_alignment``);
 3. the temporally coupled DMP with PD and feedforward
    (:func:`egm_dmp.coupling.step`) → ``ÿ_r``, ``ω̇_r`` (Eqs. our_ddoty,
-   our_dotomega), plus the disturbance;
+   our_dotomega), plus the disturbance. The PD's "actual" state is chosen by
+   ``daemon.pd_state`` (below);
 4. acceleration-level IK (:func:`egm_dmp.ik.ik_step`) → ``(q_r, q̇_r)``;
 5. safety: the command is finite, within the position limits minus a margin,
    its speed within ``joint_speed_scale`` × the URDF limits and its
    acceleration within ``joint_accel_limit`` (ramped in over ``ramp_in_time``
    after a session start). A violation is clamped, or the cycle holds; it is
    counted, and never reaches the robot.
+
+The PD's actual state (``daemon.pd_state``):
+
+* ``"reference"`` (default): ``y_a, q_a = FK(q_r)`` and ``[ẏ_a; ω_a] = J(q_r) q̇_r``
+  of the joint reference this cycle integrates. This is the paper's model (the
+  robot with its internal controller is a double integrator, ÿ_a = ÿ_r) and its
+  experiment (contact enters only as the estimated load disturbance). The
+  measured pose is supervised: a tracking error above ``limits.max_pose_error``
+  holds the arm. Against egm-sim's dynamic plant (ABB reference handling k = 5,
+  20 Hz low-pass, 20 Hz joint servo) Setups 1–3 converge to ξ < 1e-3 and a
+  measured final error of a few µm; against ``--ideal`` the loop equals
+  :func:`egm_dmp.offline.simulate` with the joint-space arm to 1e-9.
+* ``"measured"``: FK of the measured joints and ``J q̇`` of their finite
+  difference. The loop then closes through the servo's lag: on egm-sim a 9.6 Hz
+  mode grows by ~35 % per second once the motion has converged (0.4 mm and
+  0.025 m/s after 30 s in Setup 2), although the linear phase margin of the PD
+  at its 10 rad/s crossover is ~60°. Offered for robots whose servo lag is
+  negligible or for experiments; not the default.
 
 Modes (chosen by the caller, see :mod:`egm_dmp.egm.session`): HOLDING sends
 the measured joints at zero speed and re-anchors the joint-reference
@@ -43,7 +66,7 @@ from egm_dmp import quaternion as quat
 from egm_dmp.config import DaemonConfig
 from egm_dmp.dmp import DmpParameters
 from egm_dmp.egm.codec import MciState, MotorState, RapidState, RobotMessage
-from egm_dmp.errors import EgmDmpError, SafetyLimitExceeded
+from egm_dmp.errors import EgmDmpError, ProtocolError, SafetyLimitExceeded
 from egm_dmp.ik import IkConfig, JointReference, ik_step
 from egm_dmp.kinematics import ArmModel
 from egm_dmp.telemetry import LAYOUT, Mode, TelemetryLayout
@@ -55,6 +78,8 @@ FloatArray = NDArray[np.float64]
 
 #: EGM's cycle at \SampleRate 4 [s].
 NOMINAL_PERIOD = 0.004
+#: Measured joints beyond the URDF range by more than this are refused [rad].
+_RANGE_SLACK = 0.05
 
 
 def robot_ready(msg: RobotMessage) -> bool:
@@ -112,6 +137,9 @@ class ControlCycle:
         telemetry: The telemetry vector, refilled in place by every cycle.
         safety_events: Commands clamped or replaced by a hold so far.
         fault_holds: Cycles held because the loop produced no valid command.
+        tau_extra: External term ``c`` of the shared τ_a (set by the daemon to the
+            other arm's latest ``k_c e_pᵀe_p + k_c,o e_oᵀe_o``; 0 = not shared).
+        last_error_sq: ``(e_pᵀe_p, e_oᵀe_o)`` after the latest cycle [m², rad²].
     """
 
     def __init__(
@@ -143,6 +171,9 @@ class ControlCycle:
         self._vmax = limits.joint_speed_scale * np.asarray(model.velocity_limit)
         self._lower = np.asarray(model.lower) + limits.position_margin
         self._upper = np.asarray(model.upper) - limits.position_margin
+        # Joints the arm can physically report (URDF range plus calibration slack).
+        self._possible_lo = np.asarray(model.lower) - _RANGE_SLACK
+        self._possible_hi = np.asarray(model.upper) + _RANGE_SLACK
         self._tol = config.daemon.convergence_tolerance
         self.safety_events = 0
         self.fault_holds = 0
@@ -150,6 +181,8 @@ class ControlCycle:
         self._q_prev: FloatArray | None = None
         self._t_prev: float | None = None
         self._qd = np.zeros(7)
+        self._tau_prev: FloatArray | None = None
+        self._tau_mid = np.zeros(7)
         # Joint-reference integrator, DMP and session.
         self._ref = JointReference.at_rest(np.zeros(7))
         self._sent = JointReference.at_rest(np.zeros(7))
@@ -162,6 +195,7 @@ class ControlCycle:
         self._zero7 = np.zeros(7)
         self._zero6 = np.zeros(6)
         self.tau_extra = 0.0
+        self._extra_prev = 0.0
         self.last_error_sq = (0.0, 0.0)
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -186,12 +220,30 @@ class ControlCycle:
         """The last reference produced."""
         return self._sent
 
+    def check_plausible(self, msg: RobotMessage) -> None:
+        """Refuse a message whose measured joints the arm cannot have.
+
+        The codec only knows the wire format; a finite joint far outside the range
+        (corrupted or forged) would otherwise be held, i.e. sent back as a reference.
+
+        Raises:
+            ProtocolError: reason ``out_of_range``.
+        """
+        q = msg.q
+        outside = (q < self._possible_lo) | (q > self._possible_hi)
+        if outside.any():
+            i = int(np.flatnonzero(outside)[0])
+            raise ProtocolError(
+                "out_of_range", f"feedBack joint {i} at {math.degrees(q[i]):.6g} deg"
+            )
+
     def start_session(self, msg: RobotMessage) -> None:
         """Re-anchor on a new session: estimator, velocity filter, joint integrator."""
         q = np.array(msg.q, dtype=np.float64)
         self._q_prev = q
         self._t_prev = _robot_time(msg)
         self._qd = np.zeros(7)
+        self._tau_prev = None
         self._ref = JointReference.at_rest(q)
         self._sent = JointReference.at_rest(q)
         self._session_time = 0.0
@@ -205,7 +257,7 @@ class ControlCycle:
             self._run_params = self.params
             self._state = coupling.converged_state(self.params)
         else:
-            self._run_params = _sharing_table(self.params, self.params.with_start(y_a, q_a))
+            self._run_params = self.params.with_start(y_a, q_a)
             self._state = coupling.initial_state(self._run_params)
         self._q_pref = q.copy()
         self.dmp_restarts += 1
@@ -218,7 +270,9 @@ class ControlCycle:
         t = _robot_time(msg)
         dt = NOMINAL_PERIOD
         if t is not None and self._t_prev is not None:
-            measured_dt = t - self._t_prev
+            # EgmClock counts microseconds; as seconds since 1970 in a double its
+            # difference carries 2.4e-7 s of rounding, so snap it back to the µs grid.
+            measured_dt = round((t - self._t_prev) * 1e6) * 1e-6
             if 0.0 < measured_dt < 0.1:
                 dt = measured_dt
         if self._q_prev is not None:
@@ -249,6 +303,7 @@ class ControlCycle:
         buf[s["mode"]] = int(mode)
         buf[s["q_meas"]] = q
         if mode is Mode.STOPPING:
+            self._record_measured_pose(q)
             self._sent = JointReference(self._sent.q, self._zero7)
             return self._finish(False, False, 0.0, 0.0, False, False)
         running = mode in (Mode.RUNNING, Mode.CONVERGED) and self.params is not None
@@ -262,7 +317,16 @@ class ControlCycle:
             self.safety_events += 1
             return self._hold(q, fault=True)
 
+    def _record_measured_pose(self, q: FloatArray) -> None:
+        """Log the measured TCP pose while no DMP runs (lead-through recording, Foxglove)."""
+        buf, s = self.telemetry, self._s
+        y_m, q_m = self.model.fk(q)
+        buf[s["y_a"]] = y_m
+        # Keep the logged quaternion sign-continuous from cycle to cycle.
+        buf[s["q_a"]] = q_m if float(q_m @ buf[s["q_a"]]) >= 0.0 else -q_m
+
     def _hold(self, q: FloatArray, fault: bool = False) -> CycleResult:
+        self._record_measured_pose(q)
         self._ref = JointReference.at_rest(q)
         self._sent = self._ref
         self.telemetry[self._s["saturated"]] = float(fault)
@@ -286,9 +350,21 @@ class ControlCycle:
 
     def _run(self, msg: RobotMessage, q: FloatArray, qd: FloatArray, dt: float) -> CycleResult:
         model = self.model
-        y_a, q_a = model.fk(q)
-        jac = model.jacobian(q)
-        twist = jac @ qd
+        y_m, q_m = model.fk(q)
+        if self.config.daemon.pd_state == "reference":
+            # The paper's robot model: the loop closes on the reference the joint
+            # integrator holds; the robot's servo tracks it (module docstring).
+            ref = self._ref
+            y_a, q_a = model.fk(ref.q)
+            twist = model.jacobian(ref.q) @ ref.qd
+            tracking = max(_norm3(y_m - y_a), quat.so3_angle(q_m, q_a))
+            if tracking > self.config.limits.max_pose_error:
+                raise SafetyLimitExceeded(
+                    "tracking_error", tracking, self.config.limits.max_pose_error
+                )
+        else:
+            y_a, q_a = y_m, q_m
+            twist = model.jacobian(q) @ qd
         if self._state is None:
             self._restart_dmp(y_a, q_a, q)
         elif self._resume_check:
@@ -306,22 +382,27 @@ class ControlCycle:
         disturbance = self._zero6
         buf, s = self.telemetry, self._s
         if self.estimator is not None and msg.torques is not None:
-            est = self.estimator.update(q, qd, msg.torques, dt)
+            est = self.estimator.update(q, qd, self._aligned_torque(msg.torques), dt)
             disturbance = est.accel_disturbance
             buf[s["wrench"]] = est.wrench_filtered
             buf[s["contact"]] = float(est.in_contact)
         buf[s["disturbance"]] = disturbance
 
-        step_params = params
-        if self.tau_extra > 0.0:
-            # Shared τ_a: the other arm's k_c eᵀe enters this arm's τ_a. coupling.step has no
-            # hook for it, so the nominal τ is scaled such that τ_a takes the summed value.
-            own = self.gains.k_c * float(state.e_p @ state.e_p) + self.gains.k_c_o * float(
-                state.e_o @ state.e_o
-            )
-            scaled = params.with_tau(params.tau * (1.0 + (self.tau_extra / (1.0 + own))))
-            step_params = _sharing_table(params, scaled)
-        out = coupling.step(step_params, self.gains, state, measured, dt, substeps=self.substeps)
+        # Shared τ_a (daemon.shared_tau): the other arm's k_c eᵀe enters this arm's
+        # coupling through coupling.step's hook, with its rate for the feedforward.
+        extra = self.tau_extra
+        extra_rate = (extra - self._extra_prev) / dt
+        self._extra_prev = extra
+        out = coupling.step(
+            params,
+            self.gains,
+            state,
+            measured,
+            dt,
+            substeps=self.substeps,
+            tau_extra=extra,
+            tau_extra_rate=extra_rate,
+        )
         self._state = out.state
         self.last_error_sq = (
             float(out.state.e_p @ out.state.e_p),
@@ -354,8 +435,8 @@ class ControlCycle:
         buf[s["tau_a"]] = out.tau_a
         buf[s["ydd_r"]] = out.ydd_r
         buf[s["wd_r"]] = out.wd_r
-        buf[s["y_a"]] = y_a
-        buf[s["q_a"]] = q_a if float(q_a @ state.q_c) >= 0.0 else -q_a
+        buf[s["y_a"]] = y_m
+        buf[s["q_a"]] = q_m if float(q_m @ state.q_c) >= 0.0 else -q_m
         buf[s["y_c"]] = state.y_c
         buf[s["q_c"]] = state.q_c
         buf[s["saturated"]] = float(limited or ik.saturated)
@@ -375,6 +456,30 @@ class ControlCycle:
         worst = max(norms)
         tol = self._tol
         return self._finish(worst < tol, worst > 10.0 * tol, norms[0], out.tau_a, limited, False)
+
+    def _aligned_torque(self, torques: FloatArray) -> FloatArray:
+        """The torque reading paired with the finite-difference q̇ in the observer.
+
+        The observer differences the momentum ``M q̇`` of consecutive cycles. With
+        ``q̇`` the finite difference over the last tick (the speed at the tick's
+        midpoint), that difference spans midpoint to midpoint, i.e. half of the
+        previous tick and half of the current one. A torque reading that is the mean
+        over its tick (``torque_alignment = "tick_mean"``: egm-sim's dynamic plant,
+        a filtered drive reading) is therefore averaged with the previous one; a
+        reading consistent with the end of the tick (``"sample"``: egm-sim
+        ``--ideal``) is used as it is.
+        """
+        tau = np.asarray(torques, dtype=np.float64)
+        if self.config.daemon.torque_alignment == "sample":
+            return tau
+        prev = self._tau_prev
+        self._tau_prev = tau
+        if prev is None:
+            return tau
+        mid = self._tau_mid
+        np.add(tau, prev, out=mid)
+        mid *= 0.5
+        return mid
 
     def _limit(self, ref: JointReference, dt: float) -> tuple[JointReference, bool]:
         """Clamp the IK output to the daemon's limits (speed, acceleration, position)."""
@@ -409,18 +514,6 @@ class ControlCycle:
             self.safety_events += 1
             return JointReference(q, qd), True
         return ref, False
-
-
-def _sharing_table(source: DmpParameters, derived: DmpParameters) -> DmpParameters:
-    """``derived`` reusing the phase table of ``source`` (same basis and weights).
-
-    ``with_start``/``with_tau`` return a new frozen instance whose cached phase
-    table would be rebuilt on first use, a 20 ms stall inside a 4 ms cycle; the
-    table depends only on the basis and the weights, which are unchanged.
-    """
-    if derived.basis is source.basis and derived.weights_position is source.weights_position:
-        vars(derived).setdefault("phase_table", source.phase_table)
-    return derived
 
 
 def _norm3(v: FloatArray) -> float:

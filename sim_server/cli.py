@@ -8,10 +8,17 @@ Contract (later tools rely on it)::
             [--scenario NAME] [--ideal] [--seconds S] [--seed N] [--truth-log PATH]
             [--faults SPEC] [--comm-timeout S] [--cond-time S]
             [--torque-noise STD] [--joint-noise STD] [--list-scenarios]
+            [--home Q1,...,Q7] [--max-speed-deviation DEG_S] [--epoch S]
+            [--push START,DURATION,FX,FY,FZ,MX,MY,MZ[,RAMP]]...
 
 Without any sensor option the right arm streams to 127.0.0.1:6512 (YuMi convention:
 ROB_R 6512, ROB_L 6511). ``--sensor`` addresses the arm named by ``--arm`` (default
 right); ``--sensor-left`` / ``--sensor-right`` add that arm, so both give two channels.
+``--home`` sets the start configuration of every simulated arm [rad, chain order
+1, 2, 7, 3, 4, 5, 6]. ``--max-speed-deviation`` is RAPID's ``\\MaxSpeedDeviation``
+[deg/s] (ABB default 1). Each ``--push`` adds a scripted TCP wrench (on the robot,
+world axes, [s, N, N·m]; session time; raised-cosine ramps, default 0.25 s) to the
+scenario's own.
 ``--seconds`` is wall time in real-time mode and simulated time with ``--lockstep``;
 without it the simulator runs until SIGINT/SIGTERM. One start-up line goes to stdout,
 session events to stderr, the summary to stdout at the end. Exit status 0, or 2 for a
@@ -21,6 +28,7 @@ bad argument.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 from collections.abc import Sequence
@@ -33,14 +41,18 @@ from .config import (
     REAL_CONTROLLER_PERIOD,
     ArmConfig,
     PlantConfig,
+    ServoConfig,
     SessionConfig,
     SimConfig,
 )
+from .contact import WrenchEvent
 from .faults import parse_fault_spec
 from .robot import SimRobot
-from .scenarios import SCENARIOS
+from .scenarios import SCENARIOS, Scenario
 
-__all__ = ["build_config", "main", "parse_address"]
+_DEFAULT_PUSH_RAMP = 0.25
+
+__all__ = ["build_config", "build_scenario", "main", "parse_address", "parse_floats"]
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -53,6 +65,47 @@ def parse_address(text: str) -> tuple[str, int]:
     if not sep or not host or not port.isdigit():
         raise ConfigError("sensor", text, "expected HOST:PORT")
     return host, int(port)
+
+
+def parse_floats(text: str, name: str, counts: tuple[int, ...]) -> tuple[float, ...]:
+    """``"a,b,c"`` → ``(a, b, c)`` with one of the allowed lengths, all finite.
+
+    Raises:
+        ConfigError: Not numbers, not finite, or a wrong count.
+    """
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(name, text, "expected comma-separated numbers") from None
+    if len(values) not in counts or not all(math.isfinite(v) for v in values):
+        raise ConfigError(name, text, f"expected {' or '.join(map(str, counts))} finite numbers")
+    return values
+
+
+def build_scenario(args: argparse.Namespace) -> Scenario:
+    """The named scenario plus the ``--push`` wrenches.
+
+    Raises:
+        ConfigError: Unknown scenario or a malformed push.
+    """
+    if args.scenario not in SCENARIOS:
+        raise ConfigError("scenario", args.scenario, f"unknown; known: {', '.join(SCENARIOS)}")
+    base = SCENARIOS[args.scenario]
+    if not args.push:
+        return base
+    pushes = []
+    for text in args.push:
+        v = parse_floats(text, "push", (8, 9))
+        ramp = v[8] if len(v) == 9 else _DEFAULT_PUSH_RAMP
+        if v[1] <= 0.0 or ramp < 0.0 or 2.0 * ramp > v[1]:
+            raise ConfigError("push", text, "need DURATION > 0 and 0 <= 2 RAMP <= DURATION")
+        pushes.append(WrenchEvent(start=v[0], duration=v[1], wrench=v[2:8], ramp=ramp))  # type: ignore[arg-type]
+    return Scenario(
+        f"{base.name}+push",
+        f"{base.description} Plus {len(pushes)} scripted push(es) from the command line.",
+        wrenches=base.wrenches + tuple(pushes),
+        events=base.events,
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -85,6 +138,26 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--torque-noise", type=float, default=0.0, help="torque noise std [N·m]")
     p.add_argument("--joint-noise", type=float, default=0.0, help="joint noise std [rad]")
     p.add_argument("--list-scenarios", action="store_true", help="list scenarios and exit")
+    p.add_argument("--home", help="start joints Q1,...,Q7 [rad], chain order (axes 1,2,7,3,4,5,6)")
+    p.add_argument(
+        "--max-speed-deviation",
+        type=float,
+        default=1.0,
+        help="RAPID \\MaxSpeedDeviation [deg/s] (ABB default 1)",
+    )
+    p.add_argument(
+        "--epoch",
+        type=float,
+        help="EgmClock base [s since 1970] (default: wall clock at start); 0 makes every "
+        "tick time an exact number of microseconds",
+    )
+    p.add_argument(
+        "--push",
+        action="append",
+        default=[],
+        metavar="START,DURATION,FX,FY,FZ,MX,MY,MZ[,RAMP]",
+        help="add a TCP wrench [s, N, N·m] in session time (repeatable)",
+    )
     return p
 
 
@@ -114,8 +187,11 @@ def build_config(args: argparse.Namespace) -> SimConfig:
             raise ConfigError("rate", args.rate, "must be > 0")
         period = 1.0 / args.rate
     order = [a for a in ("right", "left") if a in sensors]
+    home = None if not args.home else parse_floats(args.home, "home", (7,))
+    if not (math.isfinite(args.max_speed_deviation) and args.max_speed_deviation > 0.0):
+        raise ConfigError("max_speed_deviation", args.max_speed_deviation, "must be > 0 [deg/s]")
     return SimConfig(
-        arms=tuple(ArmConfig(arm, sensors[arm]) for arm in order),
+        arms=tuple(ArmConfig(arm, sensors[arm], home=home) for arm in order),
         period=period,
         lockstep=args.lockstep,
         reply_timeout=args.reply_timeout,
@@ -125,6 +201,8 @@ def build_config(args: argparse.Namespace) -> SimConfig:
         faults=parse_fault_spec(args.faults),
         truth_log=args.truth_log,
         session=SessionConfig(comm_timeout=args.comm_timeout, cond_time=args.cond_time),
+        servo=ServoConfig(max_speed_deviation_deg_s=args.max_speed_deviation),
+        epoch=args.epoch,
         plant=PlantConfig(torque_noise_std=args.torque_noise, joint_noise_std=args.joint_noise),
     )
 
@@ -162,7 +240,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         config = build_config(args)
-        sim = SimRobot(config, on_event=lambda text: print(f"egm-sim: {text}", file=sys.stderr))
+        scenario = build_scenario(args)
+        sim = SimRobot(
+            config, scenario, on_event=lambda text: print(f"egm-sim: {text}", file=sys.stderr)
+        )
     except (ConfigError, OSError) as exc:
         print(f"egm-sim: error: {exc}", file=sys.stderr)
         return 2

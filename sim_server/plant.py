@@ -15,7 +15,8 @@ Dynamic mode (default), per sub-step of ``T / substeps`` (1 kHz at 4 ms):
   dependent terms (Kd, F_v and the local slope of the Coulomb term) taken implicitly,
   ``q̇⁺ = q̇ + h (M + h D)⁻¹ M q̈``, so the stiff tanh stays stable on light wrist links.
 
-The reported torque is the last sub-step's ``τ_m``: it includes what the motor spends on
+The reported torque is the tick mean of ``τ_m`` (with the servo's damping at the
+sub-step's new speed, as the implicit step applies it): it includes what the motor spends on
 friction, inertia and Coriolis terms, and equals ``g(q) − JᵀF`` at rest.
 
 Ideal mode (``ideal=True``): the arm *is* at its reference. At each tick the joint
@@ -220,7 +221,8 @@ class ArmPlant:
         acc = self._from_pin(pin.aba(model, data, qp, vp, tau))
         # Implicit treatment of the velocity-dependent torques (module docstring).
         sech2 = 1.0 - np.tanh(v / self._vs) ** 2
-        damping = np.where(saturated, 0.0, self.kd) + self._fv + self._fc * sech2 / self._vs
+        kd = np.where(saturated, 0.0, self.kd)
+        damping = kd + self._fv + self._fc * sech2 / self._vs
         mass = self._mass_matrix(q)
         v_new = v + h * np.linalg.solve(mass + h * np.diag(damping), mass @ acc)
         q_new = q + h * v_new
@@ -230,7 +232,10 @@ class ArmPlant:
             q_new = np.clip(q_new, self.lower, self.upper)
             v_new = np.where(hit, 0.0, v_new)
         self.a = (v_new - v) / h
-        self.q, self.v, self.tau_m = q_new, v_new, tau_m
+        # The implicit step applies the servo's damping at the new speed; report the
+        # torque that was applied, −K_d Δq̇ included (≈ h K_d q̈, a quarter of M q̈ at
+        # 20 Hz, which a model-based observer would otherwise read as contact).
+        self.q, self.v, self.tau_m = q_new, v_new, tau_m - kd * (v_new - v)
 
     def _step_ideal(self, q_d: FloatArray, v_d: FloatArray, wrench: FloatArray, dt: float) -> None:
         q = np.clip(np.asarray(q_d, dtype=np.float64), self.lower, self.upper)

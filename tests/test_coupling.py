@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 
@@ -281,3 +282,39 @@ def test_sideways_push_of_q_c_beyond_pi(turns: float) -> None:
         assert float(np.linalg.norm(run.d_cg[-1])) < 1e-4  # both reach the goal eventually
     assert deviations["paper"] > 5.0 * 0.05  # the paper's spring amplifies the push
     assert deviations["log_linear"] < 1.5 * 0.05  # the log-linear spring does not
+
+
+def test_tau_extra_adds_inside_the_coupling_and_its_rate_enters_the_feedforward() -> None:
+    """τ_a = τ(1 + k_c eᵀe + c): with e = 0 a constant c is the same as τ(1 + c); ċ adds
+    −z τ ċ / τ_a² to ÿ_c (the τ̇_a term of the feedforward)."""
+    params = learn(0.5)
+    gains = CouplingGains()
+    state = initial_state(params)
+    for _ in range(100):  # get moving (z != 0)
+        state = step(params, gains, state, measured_at(params, state, gains), 0.004).state
+    state = dataclasses.replace(state, e_p=np.zeros(3), e_o=np.zeros(3))
+    c = 0.7
+    meas = measured_at(params, state, gains)
+    shared = step(params, gains, state, meas, 0.004, tau_extra=c)
+    slower = step(params.with_tau(params.tau * (1.0 + c)), gains, state, meas, 0.004)
+    assert shared.tau_a == pytest.approx(params.tau * (1.0 + c), rel=1e-14)
+    assert np.allclose(shared.yd_c, slower.yd_c, rtol=0, atol=1e-15)
+    assert abs(shared.state.x - slower.state.x) < 1e-15
+    assert np.allclose(shared.state.y_c, slower.state.y_c, rtol=0, atol=1e-15)
+    rate = 3.0
+    moving = step(params, gains, state, meas, 0.004, tau_extra=c, tau_extra_rate=rate)
+    expected = -np.asarray(state.z) * params.tau * rate / shared.tau_a**2
+    assert np.allclose(moving.ydd_c - shared.ydd_c, expected, rtol=1e-12, atol=1e-15)
+    assert np.linalg.norm(expected) > 1e-3
+
+
+def test_derived_parameters_share_the_phase_table() -> None:
+    """with_start / with_goal / with_tau keep the (basis, weights) table: no rebuild in a
+    4 ms control cycle."""
+    params = learn(0.5)
+    table = params.phase_table
+    moved = params.with_start(params.start_position + 0.01, params.start_orientation)
+    assert moved.phase_table is table
+    assert params.with_goal(params.goal_position - 0.01).phase_table is table
+    assert params.with_tau(2.0 * params.tau).phase_table is table
+    assert moved.step_constants.table is table

@@ -1,14 +1,18 @@
 """End to end: egm-sim and egm-dmp run as separate processes over 127.0.0.1 UDP.
 
-The simulator runs in lock-step (simulated time) with the ideal arm (``--ideal``:
-the arm is at the commanded joints, the reported torques are the model's), so
-the suite is fast and the loop under test is the paper's: DMP → PD +
-feedforward → IK → EGM. One real-time 250 Hz smoke run checks the clocked path.
+The paper's three setups run against the DYNAMIC simulated arm (rigid-body plant,
+friction, ABB-style reference handling, servo lag) in lock-step (simulated time),
+with the scripted human pushes as TCP wrenches that the daemon has to estimate
+from the joint torques. The loopback run against ``egm-sim --ideal`` is compared
+sample by sample with the offline simulation of the same ideal robot. One
+real-time 250 Hz smoke run checks the clocked path.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 import subprocess
 import sys
 import time
@@ -16,170 +20,186 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
-from egm_dmp import offline
+from egm_dmp import dmp, offline
+from egm_dmp import quaternion as quat
 from egm_dmp.commands.demo import (
+    DaemonSetup,
     check_session,
     daemon_command,
+    daemon_config_text,
     daemon_setup,
     free_udp_port,
     run_setup,
     sim_command,
 )
-from egm_dmp.config import load_config
-from egm_dmp.egm.codec import MciState, MotorState, RapidState, RobotMessage
-from egm_dmp.egm.session import ModeInputs, next_mode
 from egm_dmp.kinematics import ArmModel
-from egm_dmp.session_log import read_session
-from egm_dmp.step import ControlCycle
-from egm_dmp.telemetry import Mode
+from egm_dmp.session_log import SessionData, read_session
 
 pytestmark = pytest.mark.timeout(120)
 
+#: Push windows of each setup in session time [s] (egm-sim scenarios setup1/setup2 and
+#: demo.SETUP3_PUSHES).
+PUSH_WINDOWS = {1: ((0.5, 3.0),), 2: ((1.5, 2.3), (3.5, 4.3)), 3: ((0.5, 1.3), (3.5, 4.3))}
 
-def _pushed(log: Path, window: tuple[float, float]) -> tuple[float, float]:
-    """Largest τ_a inside a push window and τ_a at its onset (robot time since start)."""
-    arm = read_session(log).telemetry["right"]
-    t = arm.series("t_robot") - arm.series("t_robot")[0]
-    tau = arm.series("tau_a")
-    run = arm.series("mode") >= 2
-    inside = (t >= window[0]) & (t <= window[1] + 0.5) & run
-    onset = int(np.flatnonzero(inside)[0])
-    return float(tau[inside].max()), float(tau[onset])
+
+def _run_dynamic(number: int, tmp_path: Path) -> tuple[DaemonSetup, Path, SessionData]:
+    setup = daemon_setup(number)
+    log, sim_rc, daemon_rc = run_setup(setup, tmp_path, lockstep=True)
+    assert (sim_rc, daemon_rc) == (0, 0)
+    return setup, log, read_session(log)
+
+
+def _session_time(data: SessionData) -> np.ndarray:
+    t = data.telemetry["right"].series("t_robot")
+    return np.asarray(t - t[0])
+
+
+def _assert_reached(setup: DaemonSetup, log: Path) -> None:
+    check = check_session(log, setup.params)
+    assert check.converged, check
+    # The measured TCP (FK of the joints the robot reports), not the reference.
+    assert check.final_position_error <= 1e-3
+    assert check.final_orientation_error <= 0.01
+
+
+def _assert_tau_rises(number: int, data: SessionData, tau: float) -> None:
+    """τ_a inside each push window (plus the observer's settling) exceeds its value at
+    the onset by at least 50 %."""
+    arm = data.telemetry["right"]
+    t = _session_time(data)
+    tau_a = arm.series("tau_a")
+    running = arm.series("mode") >= 2
+    for start, end in PUSH_WINDOWS[number]:
+        inside = (t >= start) & (t <= end + 0.3) & running
+        onset = float(tau_a[np.flatnonzero(inside)[0]])
+        peak = float(tau_a[inside].max())
+        assert peak > 1.5 * max(onset, tau), (number, start, peak / tau, onset / tau)
+
+
+def _assert_log_complete(log: Path, data: SessionData) -> None:
+    """Every cycle is in the log: one telemetry row, one EgmRobot, one EgmSensor each."""
+    assert data.complete
+    n = len(data.telemetry["right"])
+    seq = data.telemetry["right"].series("seqno")
+    assert np.all(np.diff(seq) == 1), "a robot message is missing from the log"
+    with log.open("rb") as handle:
+        reader = make_reader(handle)
+        counts: dict[str, int] = {}
+        for _schema, channel, _message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert counts["/egm/right/robot"] == n
+    assert counts["/egm/right/sensor"] == n
 
 
 def test_setup1_converged_arm_pushed_away_returns(tmp_path: Path) -> None:
-    setup = daemon_setup(1)
-    config = tmp_path / "conv.toml"
-    config.write_text("[daemon]\nstart_converged = true\n")
-    log, sim_rc, daemon_rc = run_setup(setup, tmp_path, lockstep=True, ideal=True, config=config)
-    assert (sim_rc, daemon_rc) == (0, 0)
-    check = check_session(log, setup.params)
-    assert check.converged, check
-    assert check.final_position_error <= 1e-3 and check.final_orientation_error <= 0.01
-    during, before = _pushed(log, (0.5, 3.0))
-    # τ_a rises during the push (scenario setup1: 20 N from 0.5 s to 3.0 s).
-    assert during > 2.0 * before
+    setup, log, data = _run_dynamic(1, tmp_path)
+    _assert_reached(setup, log)
+    _assert_tau_rises(1, data, setup.params.tau)
 
 
 def test_setup2_reaching_with_two_pushes(tmp_path: Path) -> None:
-    setup = daemon_setup(2)
-    log, sim_rc, daemon_rc = run_setup(setup, tmp_path, lockstep=True, ideal=True)
-    assert (sim_rc, daemon_rc) == (0, 0)
-    check = check_session(log, setup.params)
-    assert check.converged, check
-    for window in ((1.5, 2.3), (3.5, 4.3)):
-        during, before = _pushed(log, window)
-        assert during > 1.2 * before, (window, during, before)
-    # The log holds every cycle: one telemetry row and one raw EgmRobot per reply.
-    data = read_session(log)
-    assert data.complete
-    n = len(data.telemetry["right"])
-    assert data.topic_counts["/egm/right/robot"] == n
-    assert data.topic_counts["/egm/right/sensor"] == n
-    seq = data.telemetry["right"].series("seqno")
-    assert np.all(np.diff(seq) == 1), "a robot message is missing from the log"
+    setup, log, data = _run_dynamic(2, tmp_path)
+    _assert_reached(setup, log)
+    _assert_tau_rises(2, data, setup.params.tau)
+    _assert_log_complete(log, data)
+    # The pushes are estimated from the torques: force of the first (15 N along -x).
+    arm = data.telemetry["right"]
+    t = _session_time(data)
+    plateau = (t > 1.85) & (t < 2.0)
+    force = arm.series("wrench")[plateau, :3]
+    assert np.all(force[:, 0] < -8.0), force[:, 0].max()
 
 
-def _message(q: np.ndarray, k: int, t_robot: float) -> RobotMessage:
-    return RobotMessage(
-        seqno=k,
-        tm_ms=4 * k,
-        mtype=2,
-        q=q,
-        q_planned=None,
-        pose=None,
-        pose_planned=None,
-        time_s=t_robot,
-        planned_time_s=None,
-        motor_state=MotorState.ON,
-        mci_state=MciState.RUNNING,
-        rapid_state=RapidState.RUNNING,
-        mci_convergence_met=False,
-        torques=None,
-        measured_force=None,
-        fc_active=None,
-        utilization_rate=None,
-        raw_length=0,
-    )
+def test_setup3_rotates_beyond_pi_with_a_sideways_push(tmp_path: Path) -> None:
+    setup, log, data = _run_dynamic(3, tmp_path)
+    _assert_reached(setup, log)
+    _assert_tau_rises(3, data, setup.params.tau)
+    arm = data.telemetry["right"]
+    t = _session_time(data)
+    d_cg = np.linalg.norm(arm.series("d_cg"), axis=1)
+    running = arm.series("mode") >= 2
+    assert d_cg[running].max() > 1.4 * math.pi
+    # The first push is sideways (a moment about world x) while more than π remains.
+    sideways = (t >= 0.75) & (t <= 1.05)
+    assert np.all(d_cg[sideways] > math.pi)
+    moment = arm.series("wrench")[sideways, 3:]
+    assert np.all(np.abs(moment[:, 0]) > 0.5), np.abs(moment[:, 0]).min()
+    # The coupled orientation moves continuously on S³ (no sign flip, no jump).
+    q_c = arm.series("q_c")[running]
+    assert np.max(np.linalg.norm(np.diff(q_c, axis=0), axis=1)) < 0.01
 
 
-def test_loopback_ideal_equals_in_process_and_offline(tmp_path: Path) -> None:
-    """The same ControlCycle driven in process by an ideal joint robot, and over
-    UDP against egm-sim --ideal, give the same trajectory within wire rounding."""
-    setup = dataclasses.replace(daemon_setup(2), scenario="hold", duration=14.0)
-    # No contact is simulated; the disturbance path is switched off so that both
-    # drivers run exactly the same loop (the in-process robot reports no torques).
-    config = tmp_path / "nowrench.toml"
-    config.write_text("[wrench]\naxis_mask = [false, false, false, false, false, false]\n")
-    log, sim_rc, daemon_rc = run_setup(setup, tmp_path, lockstep=True, ideal=True, config=config)
-    assert (sim_rc, daemon_rc) == (0, 0)
-    arm = read_session(log).telemetry["right"]
-    y_wire = arm.series("y_a")
-    q_wire = arm.series("q_meas")
-    t_wire = arm.series("t_robot")  # the EgmClock as decoded (microseconds)
+def test_loopback_ideal_equals_offline_simulation(tmp_path: Path) -> None:
+    """The loopback run against egm-sim --ideal and offline.simulate with the same ideal
+    robot (joint-space IK integration from the same joints) agree on every sample.
 
-    model = ArmModel("right")
-    control = ControlCycle(model, load_config(), setup.params)
-    q = setup.q_start.copy()
-    mode = Mode.WAITING
-    ys = []
-    qs = []
-    last = None
-    for k in range(len(arm)):
-        msg = _message(q, k, float(t_wire[k]))
-        if k == 0:
-            control.start_session(msg)
-        inputs = ModeInputs(
-            message=True,
-            session_started=k == 0,
-            hold_elapsed=control.session_time >= 0.2,
-            converged=last is not None and last.converged,
-            diverged=last is not None and last.diverged,
+    egm-sim runs with ``--epoch 0`` so that its EgmClock (integer microseconds) is the
+    exact simulated time: with a wall-clock epoch the tick lengths are quantised to
+    ±1 µs, which the daemon integrates faithfully and which moves the path by up to
+    ~2e-7 m. What remains is the wire's degree/millimetre round trip (~1e-13)."""
+    setup = dataclasses.replace(daemon_setup(3), scenario="hold", pushes=(), duration=8.0)
+    port = free_udp_port()
+    dmp_path = tmp_path / "dmp.json"
+    dmp.save(setup.params, dmp_path)
+    config = tmp_path / "ideal.toml"
+    config.write_text(daemon_config_text(3, ideal=True))
+    log = tmp_path / "ideal.mcap"
+    daemon = subprocess.Popen(daemon_command(port, dmp_path, log, config=config))
+    try:
+        time.sleep(1.5)
+        argv = sim_command(
+            port, q_start=setup.q_start, seconds=setup.duration, lockstep=True, ideal=True
         )
-        mode = next_mode(mode, inputs)
-        last = control.cycle(msg, mode)
-        ys.append(model.fk(q)[0])
-        qs.append(q)
-        q = last.q_ref.copy()
-    y_local = np.array(ys)
-    # Same robot clock; the wire adds only the rad -> deg -> rad round trip.
-    q_local = np.array([m for m in qs])
-    assert np.max(np.abs(q_wire - q_local)) < 1e-9
+        sim = subprocess.run([*argv, "--epoch", "0"], capture_output=True, text=True, timeout=60)
+        daemon.send_signal(2)
+        daemon.wait(timeout=30)
+    finally:
+        if daemon.poll() is None:
+            daemon.kill()
+            daemon.wait()
+    assert sim.returncode == 0, sim.stderr
+    arm = read_session(log).telemetry["right"]
     running = np.flatnonzero(arm.series("mode") >= 2)
-    assert np.max(np.abs(y_wire[running] - y_local[running])) < 1e-9
-
-    # The paper's ideal robot is a Cartesian double integrator (offline.simulate);
-    # ours integrates in joint space (semi-implicit Euler at 4 ms). Both start from
-    # the same state and end at the same goal; on the way they drift apart in time
-    # (see the daemon's closing note), so only the end points are compared here.
+    assert np.all(np.diff(running) == 1)
     first = running[0]
-    params = control.run_params
-    assert params is not None
-    series = offline.simulate(params, 30.0, substeps=1)
-    assert np.linalg.norm(y_wire[first] - series.y_a[0]) < 1e-9
-    final = model.fk(q)[0]
-    assert np.linalg.norm(series.y_a[-1] - params.goal_position) < 1e-3
-    assert np.linalg.norm(final - params.goal_position) < 1e-3
+    model = ArmModel("right")
+    q0 = arm.series("q_meas")[first]
+    params = setup.params.with_start(*model.fk(q0))
+    series = offline.simulate(
+        params, (len(running) - 1) * 0.004, substeps=1, arm=offline.JointArm(model, q0)
+    )
+    y_wire = arm.series("y_a")[running]
+    q_wire = arm.series("q_a")[running]
+    q_off = np.array([q if q @ w >= 0.0 else -q for q, w in zip(series.q_a, q_wire, strict=True)])
+    assert np.max(np.linalg.norm(series.y_a - y_wire, axis=1)) < 1e-9
+    assert np.max(np.linalg.norm(q_off - q_wire, axis=1)) < 1e-9
+    assert np.max(np.abs(series.tau_a - arm.series("tau_a")[running])) < 1e-9
+    assert np.max(np.linalg.norm(series.y_c - arm.series("y_c")[running], axis=1)) < 1e-9
+    # ...and the run is the hand-over itself: more than π of rotation, goal reached.
+    assert np.linalg.norm(series.d_cg[0]) > math.pi
+    assert quat.so3_angle(q_wire[-1], params.goal_orientation) < 0.01
 
 
 def test_realtime_smoke_250hz(tmp_path: Path) -> None:
-    """Real-time 250 Hz for 3 s: every robot message answered, no deadline missed."""
+    """Real-time 250 Hz for 3 s on the dynamic plant: every message answered."""
     setup = daemon_setup(2)
     port = free_udp_port()
-    from egm_dmp import dmp
-
     dmp_path = tmp_path / "dmp.json"
     dmp.save(setup.params, dmp_path)
     log = tmp_path / "rt.mcap"
+    config = tmp_path / "daemon.toml"
+    config.write_text(daemon_config_text(2))
     daemon = subprocess.Popen(
-        daemon_command(port, dmp_path, log), stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        daemon_command(port, dmp_path, log, config=config),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
     )
-    sim = None
     try:
-        time.sleep(2.0)  # imports and port binding of the daemon
+        time.sleep(1.5)  # imports and port binding of the daemon
         sim = subprocess.run(
-            sim_command(port, q_start=setup.q_start, seconds=3.0, ideal=True),
+            sim_command(port, q_start=setup.q_start, seconds=3.0),
             capture_output=True,
             text=True,
             timeout=60,
@@ -187,21 +207,68 @@ def test_realtime_smoke_250hz(tmp_path: Path) -> None:
         daemon.send_signal(2)
         daemon.communicate(timeout=30)
     finally:
-        for proc in (daemon,):
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+        if daemon.poll() is None:
+            daemon.kill()
+            daemon.wait()
     assert sim.returncode == 0, sim.stderr
     assert "missing replies 0" in sim.stdout, sim.stdout
     assert daemon.returncode == 0
+    counts = re.search(r"sent (\d+), replies received (\d+)", sim.stdout)
+    assert counts is not None, sim.stdout
+    sent, received = int(counts.group(1)), int(counts.group(2))
+    # One reply per EgmRobot; the reply to the very last tick may still be in flight
+    # when the simulator stops reading.
+    assert sent - 1 <= received <= sent
+    assert sent >= 0.8 * 250 * 3.0  # the robot clock really ran at ~250 Hz
     arm = read_session(log).telemetry["right"]
-    assert len(arm) >= 700
+    seqnos = arm.series("seqno").astype(int)
+    # Every cycle is in the log: the robot's seqnos from 0, without a gap, at least
+    # as many as the simulator counted (its summary may leave out the last tick).
+    assert np.array_equal(seqnos, np.arange(len(seqnos)))
+    assert len(seqnos) >= sent
     latency = arm.series("latency")
-    # On the 2-core CI VM, simulator, daemon and log writer share the CPUs; single
-    # outliers above 4 ms occur (see the closing note), so the bound is on p99.
-    assert np.median(latency) < 1e-3
-    assert np.percentile(latency, 99) < 2.5e-3
+    # Latency figures belong to `egm-dmp bench-loop` (CI machines are noisy); here
+    # only that every cycle recorded a sane one.
+    assert np.all(np.isfinite(latency)) and np.all(latency > 0.0)
 
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+def test_demo_friction_is_the_simulators_and_the_example_configs() -> None:
+    """The 'identified' friction the demo gives the estimator is egm-sim's plant
+    friction, and examples/sim.toml says the same."""
+    from egm_dmp.commands import demo
+    from egm_dmp.config import load_config
+    from sim_server.config import PlantConfig
+
+    plant = PlantConfig()
+    assert plant.viscous == demo.SIM_FRICTION_VISCOUS
+    assert plant.coulomb == demo.SIM_FRICTION_COULOMB
+    assert plant.coulomb_speed == demo.SIM_FRICTION_SPEED
+    example = load_config(Path(__file__).parents[1] / "examples" / "sim.toml").wrench
+    assert example.friction_viscous == plant.viscous
+    assert example.friction_coulomb == plant.coulomb
+    assert example.friction_speed_scale == plant.coulomb_speed
+
+
+def test_sim_cli_home_push_speed_deviation_epoch() -> None:
+    """The egm-sim flags the demo relies on reach the simulator's configuration."""
+    from egm_dmp.errors import ConfigError
+    from sim_server import cli
+
+    setup = daemon_setup(3)
+    argv = sim_command(6512, q_start=setup.q_start, pushes=setup.pushes)[3:]
+    args = cli._parser().parse_args([*argv, "--epoch", "0"])
+    config = cli.build_config(args)
+    assert config.arms[0].home == tuple(setup.q_start)  # repr round trip: exact
+    assert config.servo.max_speed_deviation_deg_s == 90.0
+    assert config.epoch == 0.0
+    scenario = cli.build_scenario(args)
+    assert [w.wrench for w in scenario.wrenches] == [p[2:] for p in setup.pushes]
+    for bad in (["--home", "1,2,3"], ["--push", "0,1,2"], ["--push", "0,0.2,1,0,0,0,0,0,0.2"]):
+        with pytest.raises(ConfigError):
+            a = cli._parser().parse_args(bad)
+            cli.build_config(a)
+            cli.build_scenario(a)

@@ -6,10 +6,14 @@ pushes (scenarios ``setup1``…``setup3``), then checks the session log:
 
 * the DMPs come from :mod:`egm_dmp.setups` and are written to ``DIR``;
 * the simulated arm starts at the DMP's start pose (Setup 1: at its goal, the
-  DMP converged), found by inverse kinematics of our model. The right arm's
-  wrist (ABB axis 6, ±229°) cannot turn the tool 1.5π about the vertical from
-  the default wrist configuration, so the start uses the flipped wrist
-  (axes 4 and 6 turned by π, axis 5 negated);
+  DMP converged), found by inverse kinematics of our model from the default
+  wrist configuration (``HOME_CONFIGURATION``; the setups rotate clockwise so
+  that the wrist has room, see :mod:`egm_dmp.setups`), and is passed to
+  ``egm-sim --home``; the simulator's \\MaxSpeedDeviation is that of the
+  example RAPID program (90 deg/s), and Setup 3's pushes are ``--push`` wrenches
+  (a sideways moment while more than π of the rotation remains);
+* the daemon's configuration (``DIR/daemon.toml``) adds the simulator's joint
+  friction to the contact estimator, as an identification would;
 * ``DIR/session.mcap`` is the daemon's log; figures go to ``DIR`` via
   ``egm-dmp plot``; the summary is printed and the exit code is 0 only if the
   goal was reached (final pose error ≤ 1 mm and 0.01 rad) and every state
@@ -37,7 +41,7 @@ from numpy.typing import NDArray
 
 from egm_dmp import dmp
 from egm_dmp import quaternion as quat
-from egm_dmp.kinematics import ArmModel
+from egm_dmp.kinematics import HOME_CONFIGURATION, ArmModel
 
 __all__ = [
     "DaemonSetup",
@@ -54,24 +58,47 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 
-# The simulator is launched as a separate process; egm_dmp itself never imports
-# sim_server (STYLE.md). The launcher injects the arm's start configuration into
-# the simulator's own configuration, because egm-sim has no --home flag (yet).
-_SIM_LAUNCHER = """
-import dataclasses, json, sys
-from sim_server import cli
-home = json.loads(sys.argv[1])
-build = cli.build_config
-def with_home(args):
-    cfg = build(args)
-    arms = tuple(dataclasses.replace(a, home=tuple(home)) if home else a for a in cfg.arms)
-    return dataclasses.replace(cfg, arms=arms)
-cli.build_config = with_home
-sys.exit(cli.main(sys.argv[2:]))
-"""
+#: egm-sim's joint friction (sim_server.config.PlantConfig defaults, chain order), given to
+#: the contact estimator as an identified friction model: ``F_v`` [N·m·s/rad], ``F_c`` [N·m],
+#: ``v_s`` [rad/s]. Without it the estimator reads the friction of free motion as contact
+#: (0.35 N·m at the tool in Setup 2) and the load disturbance stalls the DMP.
+SIM_FRICTION_VISCOUS = (0.5, 0.5, 0.3, 0.3, 0.05, 0.05, 0.02)
+SIM_FRICTION_COULOMB = (0.4, 0.4, 0.3, 0.3, 0.05, 0.05, 0.02)
+SIM_FRICTION_SPEED = 0.05
 
-#: Seed of the flipped-wrist configuration of the right arm, chain order [deg].
-_FLIPPED_WRIST_SEED = (43.0, -66.5, -106.6, 47.4, 16.9, -42.2, 79.2)
+#: RAPID \MaxSpeedDeviation of examples/EGM_DMP.mod [deg/s]; the simulator gets the same.
+MAX_SPEED_DEVIATION = 90.0
+
+#: Setup 3's pushes for egm-sim ``--push`` (session time [s], duration [s], wrench [N, N·m]):
+#: first sideways (a moment about world x, perpendicular to the rotation axis z) while more
+#: than π of the rotation remains, then a moment about y.
+SETUP3_PUSHES = (
+    (0.5, 0.8, 0.0, 10.0, 0.0, 1.0, 0.0, 0.0),
+    (3.5, 0.8, 0.0, 0.0, 0.0, 0.0, 1.2, 0.0),
+)
+
+#: Simulated time per setup [s]: the DMP, the pushes and the settling of ξ below 1e-3.
+SETUP_DURATIONS = {1: 6.0, 2: 15.0, 3: 16.0}
+
+
+def daemon_config_text(number: int, *, ideal: bool = False) -> str:
+    """The daemon's TOML for a demo run against egm-sim (documented defaults otherwise).
+
+    ``ideal``: egm-sim ``--ideal`` reports the torque of the end of each tick, not its
+    mean (``daemon.torque_alignment = "sample"``).
+    """
+    lines = [
+        "# egm-dmp demo: the daemon's configuration against egm-sim (written by egm-dmp demo).",
+        "[daemon]",
+        f"start_converged = {'true' if number == 1 else 'false'}",
+        f'torque_alignment = "{"sample" if ideal else "tick_mean"}"',
+        "[wrench]",
+        "# identified friction of the simulated arm (egm-sim's plant)",
+        f"friction_viscous = {list(SIM_FRICTION_VISCOUS)}",
+        f"friction_coulomb = {list(SIM_FRICTION_COULOMB)}",
+        f"friction_speed_scale = {SIM_FRICTION_SPEED}",
+    ]
+    return "\n".join(lines) + "\n"
 
 
 def joint_pose(
@@ -120,6 +147,7 @@ class DaemonSetup:
     q_start: FloatArray
     scenario: str
     duration: float
+    pushes: tuple[tuple[float, ...], ...] = ()
 
 
 def daemon_setup(number: int) -> DaemonSetup:
@@ -129,14 +157,15 @@ def daemon_setup(number: int) -> DaemonSetup:
     setup = setups.get_setup(number)
     params = setup.params
     model = ArmModel("right")
-    seed = np.deg2rad(np.array(_FLIPPED_WRIST_SEED))
+    seed = np.asarray(HOME_CONFIGURATION["right"])
+    duration = SETUP_DURATIONS[number]
     if number == 1:
         # The DMP has converged: the arm rests at the goal and is pushed away.
         q_start = joint_pose(model, params.goal_position, params.goal_orientation, seed)
-        duration = 12.0
     else:
         q_start = joint_pose(model, params.start_position, params.start_orientation, seed)
-        duration = setup.duration + 12.0
+    if number == 3:
+        return DaemonSetup(number, setup.title, params, q_start, "hold", duration, SETUP3_PUSHES)
     return DaemonSetup(number, setup.title, params, q_start, f"setup{number}", duration)
 
 
@@ -155,18 +184,23 @@ def sim_command(
     seconds: float | None = None,
     lockstep: bool = False,
     ideal: bool = False,
+    pushes: tuple[tuple[float, ...], ...] = (),
     extra: tuple[str, ...] = (),
 ) -> list[str]:
-    """argv that starts the simulator for the right arm, streaming to 127.0.0.1:port."""
-    home = [] if q_start is None else [float(v) for v in q_start]
-    argv = ["--sensor", f"127.0.0.1:{port}", "--scenario", scenario]
+    """argv that starts egm-sim for the right arm, streaming to 127.0.0.1:port."""
+    argv = [sys.executable, "-m", "sim_server", "--sensor", f"127.0.0.1:{port}"]
+    argv += ["--scenario", scenario, "--max-speed-deviation", f"{MAX_SPEED_DEVIATION:g}"]
+    if q_start is not None:
+        argv += ["--home", ",".join(repr(float(v)) for v in q_start)]
+    for push in pushes:
+        argv += ["--push", ",".join(f"{v:g}" for v in push)]
     if seconds is not None:
         argv += ["--seconds", f"{seconds:g}"]
     if lockstep:
         argv += ["--lockstep", "--reply-timeout", "0.5"]
     if ideal:
         argv.append("--ideal")
-    return [sys.executable, "-c", _SIM_LAUNCHER, json.dumps(home), *argv, *extra]
+    return [*argv, *extra]
 
 
 def daemon_command(
@@ -243,6 +277,9 @@ def run_setup(
         ``(session log, simulator exit code, daemon exit code)``.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
+    if config is None:
+        config = out_dir / "daemon.toml"
+        config.write_text(daemon_config_text(setup.number, ideal=ideal))
     dmp_path = out_dir / f"setup{setup.number}.json"
     dmp.save(setup.params, dmp_path)
     log = out_dir / "session.mcap"
@@ -266,6 +303,7 @@ def run_setup(
                 seconds=setup.duration,
                 lockstep=lockstep,
                 ideal=ideal,
+                pushes=setup.pushes,
             ),
             env=env,
             stdout=subprocess.PIPE,
