@@ -166,11 +166,6 @@ def test_flood_of_garbage_does_not_cost_a_cycle(tmp_path: Path) -> None:
 _DROP_LINE = re.compile(r"dropped (\d+) datagram\(s\) \(foreign (\d+), oversized (\d+)")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="daemon._status logs transport drops every status_interval (0.5 s); the "
-    "1 s rate limit of the rejection lines is a daemon.py change (see hostile's report)",
-)
 def test_transport_drop_lines_are_rate_limited_too() -> None:
     """Oversized and foreign datagrams (dropped in the transport, before the codec) get
     the same ≤ 1 line per second as the codec's rejections."""

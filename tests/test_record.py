@@ -210,11 +210,6 @@ def test_record_bad_arguments_exit_2(
     assert err.startswith(f"egm-dmp record: {field} ")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="step.ControlCycle._hold does not fill y_a/q_a yet (owner: integration); "
-    "remove this marker when the hold cycle records FK of the measured joints",
-)
 def test_recording_logs_the_measured_tcp_pose(tmp_path: Path) -> None:
     demo = tmp_path / "demo.mcap"
     port = free_udp_port()

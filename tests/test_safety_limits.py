@@ -307,12 +307,6 @@ def test_planned_joints_never_jump_over_udp() -> None:
     assert moved > 0.05  # the arm did move: the bound is not vacuous
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a finite but impossible measured joint (outside the URDF range) is decoded as "
-    "valid and echoed by the hold / fault-hold path; needs the plausibility check in "
-    "step.py + daemon.py proposed in hostile's report",
-)
 def test_impossible_measured_joints_are_rejected_not_echoed() -> None:
     """A robot message with axis 1 at 10⁶ degrees (finite, so the codec accepts it) gets
     no reply, is counted as a rejection, and no reference ever leaves the joint range."""
