@@ -95,8 +95,10 @@ class CouplingGains:
     """Gains of the coupled loop (defaults: the Julia package, dmp.md §3).
 
     Attributes:
-        k_v, k_p: Position PD gains [1/s], [1/s²] (k_p = k_v²/4: critically damped).
-        k_v_o, k_p_o: Orientation PD gains [1/s], [1/s²].
+        k_v: Position PD damping gain [1/s].
+        k_p: Position PD stiffness gain [1/s²] (k_p = k_v²/4: critically damped).
+        k_v_o: Orientation PD damping gain [1/s].
+        k_p_o: Orientation PD stiffness gain [1/s²].
         alpha_e: Error filter rate α_e [1/s].
         k_c: Position coupling gain [1/m²].
         k_c_o: Orientation coupling gain [1/rad²] (paper: the same as k_c).
