@@ -23,9 +23,11 @@ from __future__ import annotations
 import math
 import socket
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,6 +42,9 @@ from .scenarios import Scenario, StateEvent
 from .servo import ReferenceHandler
 from .truth import TruthLog, TruthSample
 from .wire import RobotMessage, RobotStatus, SensorReference, parse_sensor
+
+if TYPE_CHECKING:
+    from .latency import ReplyLatency
 
 __all__ = ["ArmChannel", "ChannelStats"]
 
@@ -197,6 +202,7 @@ class ArmChannel:
         self._sock.bind((arm_config.local_host, arm_config.local_port))
         self._sock.setblocking(False)
         self._counts = _Counts()
+        self._probe: ReplyLatency | None = None
         self._lock = threading.Lock()
         self._requests: list[Callable[[float], None]] = []
         self._override = np.zeros(6)
@@ -221,6 +227,8 @@ class ArmChannel:
         self._fired_sim: set[int] = set()
         self._fired_session: set[int] = set()
         self.truth: TruthSample | None = None
+        #: Datagrams put on the wire by the latest tick (lock-step waits for as many replies).
+        self.sent_last_tick = 0
 
     # --- public API ----------------------------------------------------------------
 
@@ -291,6 +299,11 @@ class ArmChannel:
             faults_in=dict(self._in.counts),
         )
 
+    def attach_latency_probe(self, probe: ReplyLatency) -> None:
+        """Time every EgmRobot sent and every reply received (benchmarks, sim_server.latency)."""
+        probe.attach(self._sock)
+        self._probe = probe
+
     def close(self) -> None:
         """Close the socket."""
         self._sock.close()
@@ -307,9 +320,14 @@ class ArmChannel:
             The number of datagrams that came from the sensor address.
         """
         n = 0
+        probe = self._probe
+        rx_ns = 0
         while True:
             try:
-                data, address = self._sock.recvfrom(65536)
+                if probe is None:
+                    data, address = self._sock.recvfrom(65536)
+                else:
+                    data, address, rx_ns = probe.receive(self._sock, 65536)
             except (BlockingIOError, InterruptedError):
                 return n
             except ConnectionRefusedError:
@@ -322,6 +340,8 @@ class ArmChannel:
                 continue
             n += 1
             self._counts.received += 1
+            if probe is not None:
+                probe.replied(rx_ns)
             self._in.submit(data, t)
 
     def missing_reply(self) -> None:
@@ -580,14 +600,20 @@ class ArmChannel:
                 self._streaming = False
                 self._ending = None
                 self._out.flush_held()
+        probe = self._probe
         for datagram in self._out.release(t):
+            t_send_ns = time.time_ns() if probe is not None else 0
             try:
                 self._sock.sendto(datagram, self.sensor_address)
                 self._counts.sent += 1
             except OSError:
                 self._counts.send_errors += 1
-        self._record(t, seqno, wrench, self._counts.sent > sent_before)
-        return self._counts.sent > sent_before
+                continue
+            if probe is not None:
+                probe.sent(t_send_ns)
+        self.sent_last_tick = self._counts.sent - sent_before
+        self._record(t, seqno, wrench, self.sent_last_tick > 0)
+        return self.sent_last_tick > 0
 
     def _record(self, t: float, seqno: int | None, wrench: FloatArray, sent: bool) -> None:
         plant = self.plant

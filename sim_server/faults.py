@@ -1,11 +1,18 @@
 """Seeded fault injection on EGM datagrams: drop, duplicate, delay, reorder, corrupt, silence.
 
 One :class:`FaultInjector` sits on each direction of each channel (robot → sensor and
-sensor → robot). Every datagram consumes the same number of draws from the injector's
-own random stream, so a run is reproducible from the seed, and one direction's traffic
-never shifts the other's faults. Time is the simulator's time [s] (simulated in lock-step,
-scheduled in real time), so delays are released at the first tick at or after their
-due time.
+sensor → robot).
+
+Determinism: the fate of the i-th datagram offered to an injector is decided by the
+draws ``[i·D, (i+1)·D)`` of the injector's own random stream (``D`` =
+:data:`DRAWS_PER_DATAGRAM`), whatever the datagram's length or content and whatever
+happened to earlier datagrams; corruption positions and bytes come from the same
+block. So a run is reproducible from the seed, and one direction's traffic never shifts
+the other's faults. Time is the simulator's time [s]: simulated in lock-step (where
+the driver waits for one reply per datagram sent, so each reply is offered at the
+simulated time of the tick it answers), scheduled in real time. A delayed datagram is
+released at the first tick at or after its due time, so a delay is a whole number of
+periods (rounded up) in both modes.
 """
 
 from __future__ import annotations
@@ -19,10 +26,15 @@ import numpy as np
 
 from egm_dmp.errors import ConfigError
 
-__all__ = ["Direction", "FaultConfig", "FaultInjector", "parse_fault_spec"]
+__all__ = ["DRAWS_PER_DATAGRAM", "Direction", "FaultConfig", "FaultInjector", "parse_fault_spec"]
 
 #: Which direction a fault configuration applies to.
 Direction = Literal["both", "out", "in"]
+
+#: Most bytes a corruption overwrites.
+_MAX_CORRUPT_BYTES = 3
+#: Uniform draws per datagram: six decisions, then a position and a value per byte.
+DRAWS_PER_DATAGRAM = 6 + 2 * _MAX_CORRUPT_BYTES
 
 
 @dataclass(frozen=True)
@@ -136,8 +148,8 @@ class FaultInjector:
         if cfg is None:
             self._push(now, data)
             return
-        # Always draw the same amount, so later datagrams see the same stream.
-        u = self._rng.random(6)
+        # A fixed block per datagram: the i-th datagram's fate depends on i only.
+        u = self._rng.random(DRAWS_PER_DATAGRAM)
         if any(a <= now < b for a, b in cfg.silence):
             self.counts["silence"] += 1
             return
@@ -146,7 +158,7 @@ class FaultInjector:
             return
         if u[1] < cfg.corrupt:
             self.counts["corrupt"] += 1
-            data = self._corrupt(data, u[5])
+            data = _corrupt(data, u[5:])
         due = now
         if u[2] < cfg.delay_prob:
             self.counts["delay"] += 1
@@ -188,15 +200,25 @@ class FaultInjector:
         self._queue.append((due, self._order, data))
         self._order += 1
 
-    def _corrupt(self, data: bytes, u: float) -> bytes:
-        if not data:
-            return b"\xff"
-        if u < 0.3:
-            return data[: int(u / 0.3 * len(data))]
-        buf = bytearray(data)
-        n = 1 + int(u * 10) % 3
-        positions = self._rng.integers(0, len(buf), size=n)
-        noise = self._rng.integers(0, 256, size=n)
-        for pos, byte in zip(positions, noise, strict=True):
-            buf[int(pos)] = int(byte) ^ 0x5A if buf[int(pos)] == int(byte) else int(byte)
-        return bytes(buf)
+
+def _corrupt(data: bytes, u: np.ndarray) -> bytes:
+    """Truncate ``data`` or overwrite 1-3 of its bytes, from the uniform draws ``u``.
+
+    ``u[0]`` picks the kind (and the truncation length); ``u[1:4]`` the positions and
+    ``u[4:7]`` the new byte values, so the draws consumed never depend on the data.
+    """
+    if not data:
+        return b"\xff"
+    kind = float(u[0])
+    if kind < 0.3:
+        return data[: int(kind / 0.3 * len(data))]
+    buf = bytearray(data)
+    n = 1 + int(kind * 10) % _MAX_CORRUPT_BYTES
+    positions = u[1 : 1 + _MAX_CORRUPT_BYTES]
+    values = u[1 + _MAX_CORRUPT_BYTES : 1 + 2 * _MAX_CORRUPT_BYTES]
+    for k in range(n):
+        pos = min(int(positions[k] * len(buf)), len(buf) - 1)
+        byte = int(values[k] * 256) & 0xFF
+        # Always change the byte: an unchanged "corruption" would not be one.
+        buf[pos] = byte ^ 0x5A if buf[pos] == byte else byte
+    return bytes(buf)

@@ -6,9 +6,12 @@ Real-time contract of :class:`SimRobot`:
   (clock.py; late ticks counted, slots more than one period late skipped, never a burst).
   Simulated time is the schedule's time, so a skipped slot still advances the plant.
 * :meth:`SimRobot.run_lockstep` sends the next EgmRobot as soon as each streaming
-  channel's reply has arrived, or after ``reply_timeout`` of wall time (counted as a
-  missing reply; the tick then has no new reference). Simulated time advances exactly
-  one period per tick, so runs are deterministic and much faster than real time.
+  channel has received one reply per datagram it sent in the tick (two after a
+  duplicate or a released delay), or after ``reply_timeout`` of wall time (counted as
+  a missing reply; the tick then has no new reference). Simulated time advances
+  exactly one period per tick, and every reply that comes within the timeout enters
+  at the simulated time of the tick it answers, so runs (with seeded faults too) are
+  deterministic and much faster than real time.
 * Both drivers call the same :meth:`ArmChannel.tick`, in the same order (upkie's
   ``run()`` / ``simulate()`` pattern): the only difference is what the loop waits for.
 * The very first call sends tick 0 (``t = 0``, seqno 0, no plant motion); a run of
@@ -166,7 +169,10 @@ class SimRobot:
             self._tick(1)
 
     def _await_replies(self) -> None:
+        # One reply per datagram sent: a sensor answers every EgmRobot, so waiting for
+        # all of them keeps late second replies from landing in a later tick by chance.
         pending = {ch.fileno(): ch for ch in self._awaiting}
+        expected = {fd: ch.sent_last_tick for fd, ch in pending.items()}
         t = self.time
         deadline = time.perf_counter() + self.config.reply_timeout
         while pending and not self._stop.is_set():
@@ -177,7 +183,8 @@ class SimRobot:
                 return
             ready, _, _ = select.select(list(pending), [], [], min(remaining, 0.05))
             for fd in ready:
-                if pending[fd].poll(t) > 0:
+                expected[fd] -= pending[fd].poll(t)
+                if expected[fd] <= 0:
                     del pending[fd]
 
     def run(self, seconds: float | None = None) -> ClockStats:

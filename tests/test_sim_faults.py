@@ -5,11 +5,15 @@ from __future__ import annotations
 import itertools
 from typing import Any
 
+import numpy as np
 import pytest
 from egm_peer import EgmPeer, chain_joints
+from google.protobuf.message import DecodeError
 
+from egm_dmp.egm import egm_pb2
 from egm_dmp.errors import ConfigError
 from sim_server import ArmConfig, FaultConfig, SessionConfig, SimConfig, SimRobot, parse_fault_spec
+from sim_server.faults import FaultInjector
 
 FAULTS = FaultConfig(
     drop=0.1, duplicate=0.05, reorder=0.05, delay_prob=0.05, delay=0.012, corrupt=0.05
@@ -17,34 +21,67 @@ FAULTS = FaultConfig(
 
 
 def _run(seed: int, faults: FaultConfig, ticks: int = 300) -> tuple[list[int], int, dict[str, Any]]:
+    """Lock-step run against a sensor that answers every datagram, even an undecodable one.
+
+    Answering everything means the simulator never waits out its reply timeout, so the
+    run does not depend on how fast this machine is (the timeout is generous for a
+    loaded CI machine, and would only be reached by a stall of a whole second).
+    """
     peer = EgmPeer()
     cfg = SimConfig(
         arms=(ArmConfig("right", peer.address, local_host="127.0.0.1"),),
         lockstep=True,
-        reply_timeout=0.05,
+        reply_timeout=1.0,
         seed=seed,
         faults=faults,
         session=SessionConfig(comm_timeout=5.0),
     )
+    msgs: list[egm_pb2.EgmRobot] = []
+    undecodable = 0
     with SimRobot(cfg) as sim:
         thread = sim.start_background(lockstep_ticks=ticks)
-        first = peer.receive(2.0)
-        assert first is not None
-        hold = chain_joints(first)
-        peer.send(hold)
-        msgs = [first, *peer.serve(lambda m: hold, until_done=thread)]
+        peer.sock.settimeout(0.05)
+        hold: Any = None
+        while True:
+            try:
+                data, address = peer.sock.recvfrom(65536)
+            except TimeoutError:
+                if thread.is_alive():
+                    continue
+                break
+            peer.robot = (str(address[0]), int(address[1]))
+            msg = egm_pb2.EgmRobot()
+            try:
+                msg.ParseFromString(data)
+                ok = msg.HasField("header") and msg.HasField("feedBack")
+            except DecodeError:
+                ok = False
+            if ok:
+                msgs.append(msg)
+                if hold is None:
+                    hold = chain_joints(msg)
+            else:
+                undecodable += 1
+            if hold is not None:
+                peer.send(hold)
+            else:
+                peer.send_raw(b"")
         sim.stop()
         stats = sim.channel("right").stats()
-        assert sim.error is None
+        truth = sim.channel("right").truth
+        assert sim.error is None and truth is not None
     peer.close()
+    assert stats.missing_replies == 0, "the simulator waited out a reply: not lock-step"
     counters: dict[str, Any] = {
         "out": stats.faults_out,
         "in": stats.faults_in,
         "malformed": stats.malformed,
         "sent": stats.sent,
         "built": stats.built,
+        # The plant too: which references were applied when must not depend on timing.
+        "q_final": tuple(truth.q.tolist()),
     }
-    return [m.header.seqno for m in msgs], peer.undecodable, counters
+    return [m.header.seqno for m in msgs], undecodable, counters
 
 
 def test_same_seed_same_faults_other_seed_other_faults() -> None:
@@ -86,3 +123,25 @@ def test_fault_spec_parsing() -> None:
     for bad in ("drop=2", "loss=0.1", "drop", "delay=x", "silence=3-1", "direction=up"):
         with pytest.raises(ConfigError):
             parse_fault_spec(bad)
+
+
+def test_fault_fate_depends_on_the_datagram_index_only() -> None:
+    """Lengths, contents and arrival times of the datagrams do not shift later faults."""
+    cfg = FaultConfig(
+        drop=0.2, duplicate=0.1, reorder=0.1, delay_prob=0.1, delay=0.012, corrupt=0.3
+    )
+    rng = np.random.default_rng(11)
+
+    def fates(lengths: np.ndarray, times: np.ndarray, fill: int) -> list[dict[str, int]]:
+        injector = FaultInjector(cfg, np.random.default_rng(3))
+        seen = []
+        for n, t in zip(lengths, times, strict=True):
+            injector.submit(bytes([fill]) * int(n), float(t))
+            seen.append(dict(injector.counts))
+        return seen
+
+    n = 500
+    a = fates(rng.integers(1, 400, n), np.arange(n) * 0.004, 0x11)
+    b = fates(rng.integers(1, 400, n), np.sort(rng.uniform(0.0, 3.0, n)), 0xEE)
+    assert a == b
+    assert all(a[-1][kind] > 0 for kind in ("drop", "duplicate", "reorder", "delay", "corrupt"))
