@@ -1,0 +1,705 @@
+"""The real-time loop benchmark behind ``egm-dmp bench-loop``: the daemon against its floor.
+
+One benchmark run has two phases with identical simulator settings, back to back:
+
+1. **echo**: a bare UDP echo server (:mod:`egm_dmp.echo_server`) answers the
+   simulator; its reply latency is the floor of this machine under the same load
+   and scheduling;
+2. **daemon**: ``egm-dmp run`` as a separate process (recording to an MCAP file in
+   the work directory unless ``record=False``) executes the paper's Setup 2 DMP from
+   the simulated arm's start pose, then holds at the goal (mode CONVERGED), so every
+   cycle decodes, estimates the wrench, steps the coupled DMP, solves the IK and
+   encodes.
+
+In both phases the simulator is ``sim_server.latency``: egm-sim in real time at
+250 Hz on its absolute clock, scenario ``setup2`` (two pushes), CommTimeout raised so
+that the echo's replies (EgmRobot bytes, which egm-sim rejects) do not end the
+session. It measures, per EgmRobot, the time to the kernel receive timestamp of its
+reply (see :mod:`sim_server.latency`). With ``load=True`` one CPU-bound process per
+core (``python -c 'while True: pass'``) starts before each phase and is killed after.
+
+From the daemon the benchmark takes: the compute time per cycle (decode to encode) and
+its own receive-to-send latency from the MCAP telemetry (cycles in RUNNING or
+CONVERGED); garbage-collector pauses through ``gc.callbacks``, installed by a thin
+wrapper that then calls ``egm_dmp.cli.main(["run", ...])`` unchanged
+(``python -m egm_dmp.loopbench --gc-log FILE run ...``); and its resident set size
+(``VmRSS`` in ``/proc/PID/status``) at the end of the phase, before it is stopped.
+
+Targets (issue 5): daemon p99 within 0.3 ms of the echo's p99, max ≤ 4 ms, 0 missed
+replies, compute median ≤ 150 µs, RSS ≤ 200 MB (:func:`evaluate_targets`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "BenchReport",
+    "BenchSettings",
+    "LatencySummary",
+    "PhaseResult",
+    "TargetCheck",
+    "evaluate_targets",
+    "format_report",
+    "run_bench",
+    "summarize",
+]
+
+#: Reply deadline: one EGM cycle at 250 Hz [s].
+DEADLINE = 0.004
+_P99_MARGIN = 0.3e-3
+_COMPUTE_MEDIAN = 150e-6
+_RSS_LIMIT = 200 * 1024 * 1024
+_MODE_RUNNING, _MODE_CONVERGED = 2, 3
+_STARTUP_TIMEOUT = 60.0
+
+
+@dataclass(frozen=True)
+class BenchSettings:
+    """What to run (identical for both phases).
+
+    Attributes:
+        seconds: Length of each phase [s].
+        load: Run one CPU-bound competitor per core during each phase.
+        record: The daemon records its session to MCAP.
+        arms: ``("right",)`` or ``("right", "left")``; the left arm only holds.
+        gc_freeze: ``realtime.gc_freeze`` of the daemon.
+        daemon_cpus: ``realtime.cpu_affinity`` of the daemon (and the echo server).
+        sim_cpus: CPUs of the simulator (empty: not pinned).
+        fifo_priority: ``realtime.fifo_priority`` of the daemon (and the echo server).
+        sim_fifo_priority: SCHED_FIFO priority of the simulator (0: normal).
+        rate: Simulator tick rate [Hz].
+    """
+
+    seconds: float = 60.0
+    load: bool = False
+    record: bool = True
+    arms: tuple[str, ...] = ("right",)
+    gc_freeze: bool = True
+    daemon_cpus: tuple[int, ...] = ()
+    sim_cpus: tuple[int, ...] = ()
+    fifo_priority: int = 0
+    sim_fifo_priority: int = 0
+    rate: float = 250.0
+
+    def command(self) -> str:
+        """The ``egm-dmp bench-loop`` command line that reproduces these settings."""
+        parts = ["egm-dmp", "bench-loop", "--seconds", f"{self.seconds:g}"]
+        if self.load:
+            parts.append("--load")
+        if not self.record:
+            parts.append("--no-record")
+        if len(self.arms) == 2:
+            parts += ["--arms", "both"]
+        if not self.gc_freeze:
+            parts.append("--no-gc-freeze")
+        for cpu in self.daemon_cpus:
+            parts += ["--daemon-cpu", str(cpu)]
+        for cpu in self.sim_cpus:
+            parts += ["--sim-cpu", str(cpu)]
+        if self.fifo_priority:
+            parts += ["--fifo", str(self.fifo_priority)]
+        if self.sim_fifo_priority:
+            parts += ["--sim-fifo", str(self.sim_fifo_priority)]
+        return " ".join(parts)
+
+
+@dataclass(frozen=True)
+class LatencySummary:
+    """Distribution of a duration [s].
+
+    Attributes:
+        count: Samples.
+        p50: Median [s].
+        p99: 99th percentile [s].
+        p999: 99.9th percentile [s].
+        max: Largest sample [s].
+        over_deadline: Samples above :data:`DEADLINE`.
+    """
+
+    count: int
+    p50: float
+    p99: float
+    p999: float
+    max: float
+    over_deadline: int
+
+
+def summarize(values: Sequence[float] | np.ndarray, deadline: float = DEADLINE) -> LatencySummary:
+    """Percentiles of durations [s] (all NaN for no samples)."""
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.size == 0:
+        nan = float("nan")
+        return LatencySummary(0, nan, nan, nan, nan, 0)
+    p50, p99, p999 = np.percentile(arr, [50.0, 99.0, 99.9])
+    return LatencySummary(
+        int(arr.size),
+        float(p50),
+        float(p99),
+        float(p999),
+        float(arr.max()),
+        int(np.count_nonzero(arr > deadline)),
+    )
+
+
+@dataclass(frozen=True)
+class PhaseResult:
+    """One phase (``"echo"`` or ``"daemon"``).
+
+    Attributes:
+        name: Phase name.
+        latency: Reply latency seen by the simulator, all arms together.
+        sent: EgmRobot messages sent.
+        unanswered: Messages without a reply (missed replies).
+        exact_matching: One reply per message, none before its request.
+        sim_clock: The simulator's clock counters (ticks, late, skipped, max_lateness).
+        compute: Daemon compute time per full cycle (None: echo, or no recording).
+        internal_latency: Daemon receive-to-send time per full cycle (None as above).
+        full_cycle_fraction: Share of recorded cycles in RUNNING or CONVERGED.
+        gc_pauses: Collections during the measured window.
+        gc_pause_max: Longest of them [s].
+        rss_bytes: ``VmRSS`` of the server process at the end.
+        rss_peak_bytes: ``VmHWM`` of the server process.
+        helper_rss_bytes: ``VmRSS`` of its child processes (the MCAP writer).
+        recorder: Recorder counters from the log (written, dropped, lost), if any.
+        daemon_summary: The daemon's own JSON summary, if any.
+    """
+
+    name: str
+    latency: LatencySummary
+    sent: int
+    unanswered: int
+    exact_matching: bool
+    sim_clock: dict[str, float]
+    compute: LatencySummary | None = None
+    internal_latency: LatencySummary | None = None
+    full_cycle_fraction: float | None = None
+    gc_pauses: int | None = None
+    gc_pause_max: float | None = None
+    rss_bytes: int = 0
+    rss_peak_bytes: int = 0
+    helper_rss_bytes: int = 0
+    recorder: dict[str, Any] | None = None
+    daemon_summary: dict[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class TargetCheck:
+    """One target of issue 5: ``value`` against ``limit`` (same unit)."""
+
+    name: str
+    value: float
+    limit: float
+    passed: bool
+
+
+@dataclass(frozen=True)
+class BenchReport:
+    """A finished benchmark."""
+
+    command: str
+    settings: BenchSettings
+    echo: PhaseResult
+    daemon: PhaseResult
+    targets: tuple[TargetCheck, ...]
+    machine: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def passed(self) -> bool:
+        """Every target met."""
+        return all(t.passed for t in self.targets)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The report as plain data (JSON-ready)."""
+        data: dict[str, Any] = _finite(asdict(self))
+        data["passed"] = self.passed
+        return data
+
+
+def _finite(value: Any) -> Any:
+    """``value`` with NaN replaced by None, so that the JSON is strict."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and value != value:
+        return None
+    return value
+
+
+def evaluate_targets(echo: PhaseResult, daemon: PhaseResult) -> tuple[TargetCheck, ...]:
+    """Compare a daemon phase with the echo phase of the same run against issue 5's targets."""
+    gap = daemon.latency.p99 - echo.latency.p99
+    checks = [
+        TargetCheck("p99 gap to echo [ms]", gap * 1e3, _P99_MARGIN * 1e3, bool(gap <= _P99_MARGIN)),
+        TargetCheck(
+            "max latency [ms]",
+            daemon.latency.max * 1e3,
+            DEADLINE * 1e3,
+            bool(daemon.latency.max <= DEADLINE),
+        ),
+        TargetCheck("missed replies", daemon.unanswered, 0, daemon.unanswered == 0),
+    ]
+    if daemon.compute is not None:
+        med = daemon.compute.p50
+        checks.append(
+            TargetCheck(
+                "compute median [us]",
+                med * 1e6,
+                _COMPUTE_MEDIAN * 1e6,
+                bool(med <= _COMPUTE_MEDIAN),
+            )
+        )
+    rss = daemon.rss_bytes / 2**20
+    checks.append(TargetCheck("RSS [MB]", rss, _RSS_LIMIT / 2**20, daemon.rss_bytes <= _RSS_LIMIT))
+    return tuple(checks)
+
+
+# -- processes -------------------------------------------------------------------------------
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _wait_bound(ports: Sequence[int], proc: subprocess.Popen[str]) -> None:
+    """Wait until ``proc`` has bound every port (binding it ourselves fails)."""
+    deadline = time.monotonic() + _STARTUP_TIMEOUT
+    pending = list(ports)
+    while pending:
+        if proc.poll() is not None:
+            _out, err = proc.communicate()
+            raise RuntimeError(f"server exited early ({proc.returncode}): {err.strip()[-2000:]}")
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"server did not bind {pending} in {_STARTUP_TIMEOUT:g} s")
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(("127.0.0.1", pending[0]))
+            except OSError:
+                pending.pop(0)
+                continue
+        time.sleep(0.05)
+
+
+@contextlib.contextmanager
+def _cpu_load(enabled: bool) -> Iterator[None]:
+    """One busy-looping Python process per core while the block runs."""
+    procs: list[subprocess.Popen[bytes]] = []
+    if enabled:
+        for _ in range(os.cpu_count() or 1):
+            procs.append(subprocess.Popen([sys.executable, "-c", "while True: pass"]))
+    try:
+        yield
+    finally:
+        for proc in procs:
+            proc.kill()
+        for proc in procs:
+            proc.wait()
+
+
+def _stop(proc: subprocess.Popen[str], timeout: float = 30.0) -> tuple[str, str]:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.communicate()
+
+
+def _proc_status(pid: int) -> dict[str, int]:
+    """VmRSS and VmHWM of a process [bytes] (0 if it is gone)."""
+    out = {"VmRSS": 0, "VmHWM": 0}
+    with contextlib.suppress(OSError):
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            key, _sep, value = line.partition(":")
+            if key in out:
+                out[key] = int(value.split()[0]) * 1024
+    return out
+
+
+def _descendants(pid: int) -> list[int]:
+    found: list[int] = []
+    stack = [pid]
+    while stack:
+        parent = stack.pop()
+        with contextlib.suppress(OSError):
+            for task in Path(f"/proc/{parent}/task").iterdir():
+                children = [int(c) for c in (task / "children").read_text().split()]
+                found += children
+                stack += children
+    return found
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return json.dumps(str(value))
+
+
+def _write_toml(path: Path, tables: dict[str, dict[str, Any]]) -> None:
+    lines = []
+    for name, table in tables.items():
+        lines.append(f"[{name}]")
+        lines += [f"{key} = {_toml_value(value)}" for key, value in table.items()]
+        lines.append("")
+    path.write_text("\n".join(lines), encoding="utf-8")
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """Files and start poses shared by both phases."""
+
+    workdir: Path
+    dmp_path: Path
+    homes: dict[str, list[float]]
+    scenario: str = "setup2"
+
+
+def _prepare(workdir: Path, arms: Sequence[str]) -> _Plan:
+    from egm_dmp import dmp
+    from egm_dmp.commands.demo import daemon_setup
+    from egm_dmp.kinematics import HOME_CONFIGURATION
+
+    setup = daemon_setup(2)
+    dmp_path = workdir / "setup2.json"
+    dmp.save(setup.params, dmp_path)
+    homes = {"right": [float(v) for v in setup.q_start]}
+    if "left" in arms:
+        homes["left"] = [float(v) for v in HOME_CONFIGURATION["left"]]
+    return _Plan(workdir, dmp_path, homes)
+
+
+def _sim_argv(settings: BenchSettings, plan: _Plan, ports: dict[str, int], out: Path) -> list[str]:
+    argv = [sys.executable, "-m", "sim_server.latency", "--seconds", f"{settings.seconds:g}"]
+    argv += ["--rate", f"{settings.rate:g}", "--scenario", plan.scenario, "--out", str(out)]
+    # The echo's replies are not valid EgmSensor: keep the session alive in both phases.
+    argv += ["--comm-timeout", "1e6"]
+    for arm, port in ports.items():
+        argv += [
+            f"--sensor-{arm}",
+            f"127.0.0.1:{port}",
+            f"--home-{arm}",
+            json.dumps(plan.homes[arm]),
+        ]
+    for cpu in settings.sim_cpus:
+        argv += ["--cpu", str(cpu)]
+    if settings.sim_fifo_priority:
+        argv += ["--fifo", str(settings.sim_fifo_priority)]
+    return argv
+
+
+def _run_sim(
+    settings: BenchSettings, plan: _Plan, ports: dict[str, int], tag: str
+) -> dict[str, Any]:
+    out = plan.workdir / f"sim_{tag}.json"
+    proc = subprocess.run(
+        _sim_argv(settings, plan, ports, out),
+        capture_output=True,
+        text=True,
+        timeout=settings.seconds + _STARTUP_TIMEOUT,
+        check=False,
+    )
+    if proc.returncode != 0 or not out.exists():
+        raise RuntimeError(f"simulator failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
+    result: dict[str, Any] = json.loads(out.read_text())
+    return result
+
+
+def _sim_latency(sim: dict[str, Any]) -> tuple[LatencySummary, int, int, bool]:
+    values: list[int] = []
+    sent = unanswered = 0
+    exact = True
+    for arm in sim["arms"].values():
+        values += arm["latencies_ns"]
+        sent += arm["sent"]
+        unanswered += arm["unanswered"]
+        exact = exact and bool(arm["exact"])
+    return summarize(np.asarray(values, dtype=np.float64) * 1e-9), sent, unanswered, exact
+
+
+def _echo_phase(settings: BenchSettings, plan: _Plan) -> PhaseResult:
+    ports = {arm: _free_udp_port() for arm in settings.arms}
+    with _cpu_load(settings.load):
+        servers = []
+        try:
+            for port in ports.values():
+                argv = [sys.executable, "-m", "egm_dmp.echo_server", "--port", str(port)]
+                for cpu in settings.daemon_cpus:
+                    argv += ["--cpu", str(cpu)]
+                if settings.fifo_priority:
+                    argv += ["--fifo", str(settings.fifo_priority)]
+                proc = subprocess.Popen(
+                    argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+                )
+                servers.append(proc)
+                _wait_bound([port], proc)
+            sim = _run_sim(settings, plan, ports, "echo")
+            status = _proc_status(servers[0].pid)
+        finally:
+            for proc in servers:
+                _stop(proc)
+    latency, sent, unanswered, exact = _sim_latency(sim)
+    return PhaseResult(
+        "echo",
+        latency,
+        sent,
+        unanswered,
+        exact,
+        sim["clock"],
+        rss_bytes=status["VmRSS"],
+        rss_peak_bytes=status["VmHWM"],
+    )
+
+
+def _daemon_config(settings: BenchSettings, plan: _Plan, ports: dict[str, int], log: Path) -> Path:
+    tables: dict[str, dict[str, Any]] = {
+        "daemon": {"quiet": True, "log": str(log) if settings.record else ""},
+        "realtime": {
+            "gc_freeze": settings.gc_freeze,
+            "cpu_affinity": list(settings.daemon_cpus),
+            "fifo_priority": settings.fifo_priority,
+            "policy": "enforce",
+        },
+    }
+    for arm, port in ports.items():
+        tables[f"arms.{arm}"] = {
+            "port": port,
+            "bind": "127.0.0.1",
+            "robot": "127.0.0.1",
+            "dmp": str(plan.dmp_path) if arm == "right" else "",
+        }
+    path = plan.workdir / "daemon.toml"
+    _write_toml(path, tables)
+    return path
+
+
+def _telemetry(log: Path) -> tuple[LatencySummary, LatencySummary, float, dict[str, Any] | None]:
+    from egm_dmp.session_log import read_session
+
+    data = read_session(log)
+    compute: list[np.ndarray] = []
+    internal: list[np.ndarray] = []
+    total = full = 0
+    for arm in data.telemetry.values():
+        mode = arm.series("mode")
+        running = (mode == _MODE_RUNNING) | (mode == _MODE_CONVERGED)
+        total += len(arm)
+        full += int(np.count_nonzero(running))
+        compute.append(arm.series("compute_time")[running])
+        internal.append(arm.series("latency")[running])
+    fraction = full / total if total else 0.0
+    return (
+        summarize(np.concatenate(compute) if compute else []),
+        summarize(np.concatenate(internal) if internal else []),
+        fraction,
+        dict(data.recorder_stats) if data.recorder_stats is not None else None,
+    )
+
+
+def _daemon_phase(settings: BenchSettings, plan: _Plan) -> PhaseResult:
+    ports = {arm: _free_udp_port() for arm in settings.arms}
+    log = plan.workdir / "session.mcap"
+    gc_log = plan.workdir / "gc.json"
+    config = _daemon_config(settings, plan, ports, log)
+    argv = [sys.executable, "-m", "egm_dmp.loopbench", "--gc-log", str(gc_log)]
+    argv += ["run", "--config", str(config), "--quiet"]
+    with _cpu_load(settings.load):
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            _wait_bound(list(ports.values()), proc)
+            sim = _run_sim(settings, plan, ports, "daemon")
+            status = _proc_status(proc.pid)
+            helpers = sum(_proc_status(pid)["VmRSS"] for pid in _descendants(proc.pid))
+        finally:
+            out, err = _stop(proc)
+    if proc.returncode != 0:
+        raise RuntimeError(f"daemon failed ({proc.returncode}): {err.strip()[-2000:]}")
+    summary: dict[str, Any] | None
+    try:
+        summary = json.loads(out)
+    except json.JSONDecodeError:
+        summary = None
+    pauses = json.loads(gc_log.read_text()) if gc_log.exists() else []
+    window = [p for p in pauses if sim["start_monotonic_ns"] <= p[0] <= sim["end_monotonic_ns"]]
+    latency, sent, unanswered, exact = _sim_latency(sim)
+    compute = internal = None
+    fraction = None
+    recorder = None
+    if settings.record and log.exists():
+        compute, internal, fraction, recorder = _telemetry(log)
+    return PhaseResult(
+        "daemon",
+        latency,
+        sent,
+        unanswered,
+        exact,
+        sim["clock"],
+        compute=compute,
+        internal_latency=internal,
+        full_cycle_fraction=fraction,
+        gc_pauses=len(window),
+        gc_pause_max=max((p[1] for p in window), default=0) * 1e-9,
+        rss_bytes=status["VmRSS"],
+        rss_peak_bytes=status["VmHWM"],
+        helper_rss_bytes=helpers,
+        recorder=recorder,
+        daemon_summary=summary,
+    )
+
+
+def _machine() -> dict[str, Any]:
+    with contextlib.suppress(OSError):
+        load1, load5, _load15 = os.getloadavg()
+        return {"cpus": os.cpu_count(), "loadavg_1min": load1, "loadavg_5min": load5}
+    return {"cpus": os.cpu_count()}
+
+
+def run_bench(
+    settings: BenchSettings,
+    workdir: Path | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> BenchReport:
+    """Run the echo phase, then the daemon phase (module docstring).
+
+    Args:
+        settings: What to run.
+        workdir: Where the DMP, configs, the MCAP log and raw results go (a temporary
+            directory, removed afterwards, if None).
+        progress: Called with one line before each phase.
+
+    Raises:
+        RuntimeError: if a server or the simulator fails to start or exits with an error.
+    """
+    with contextlib.ExitStack() as stack:
+        if workdir is None:
+            workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="bench-loop-")))
+        workdir = workdir.resolve()
+        workdir.mkdir(parents=True, exist_ok=True)
+        plan = _prepare(workdir, settings.arms)
+        machine = _machine()
+        if progress is not None:
+            progress(f"echo phase: {settings.seconds:g} s")
+        echo = _echo_phase(settings, plan)
+        if progress is not None:
+            progress(f"daemon phase: {settings.seconds:g} s")
+        daemon = _daemon_phase(settings, plan)
+    return BenchReport(
+        settings.command(), settings, echo, daemon, evaluate_targets(echo, daemon), machine
+    )
+
+
+# -- report ----------------------------------------------------------------------------------
+
+
+def _ms(value: float | None) -> str:
+    return "-" if value is None or value != value else f"{value * 1e3:.3f}"
+
+
+def format_report(report: BenchReport) -> str:
+    """A text report: the latency table, the daemon's figures and the target checks."""
+    lines = [f"command: {report.command}", ""]
+    lines.append(
+        "reply latency seen by egm-sim [ms]  (n, p50, p99, p99.9, max, >4 ms, missed replies)"
+    )
+    for phase in (report.echo, report.daemon):
+        lat = phase.latency
+        lines.append(
+            f"  {phase.name:6s} n={lat.count:6d}  p50 {_ms(lat.p50)}  p99 {_ms(lat.p99)}  "
+            f"p99.9 {_ms(lat.p999)}  max {_ms(lat.max)}  >4ms {lat.over_deadline}  "
+            f"missed {phase.unanswered}"
+        )
+    d = report.daemon
+    if d.compute is not None and d.internal_latency is not None:
+        c, i = d.compute, d.internal_latency
+        share = d.full_cycle_fraction or 0.0
+        lines.append(
+            f"daemon compute per full cycle [ms] ({share:.0%} of cycles): p50 {_ms(c.p50)}  "
+            f"p99 {_ms(c.p99)}  p99.9 {_ms(c.p999)}  max {_ms(c.max)}"
+        )
+        lines.append(
+            f"daemon receive-to-send [ms]: p50 {_ms(i.p50)}  p99 {_ms(i.p99)}  max {_ms(i.max)}"
+        )
+    else:
+        lines.append("daemon compute per cycle: not available (recording off)")
+    lines.append(
+        f"daemon GC pauses in the loop: {d.gc_pauses} (max {_ms(d.gc_pause_max)} ms); "
+        f"RSS {d.rss_bytes / 2**20:.1f} MB (peak {d.rss_peak_bytes / 2**20:.1f} MB), "
+        f"recorder process {d.helper_rss_bytes / 2**20:.1f} MB"
+    )
+    if d.recorder:
+        lines.append(
+            f"recorder: {d.recorder.get('written', '?')} written, "
+            f"{d.recorder.get('dropped', '?')} dropped, {d.recorder.get('lost', '?')} lost"
+        )
+    for phase in (report.echo, report.daemon):
+        clk = phase.sim_clock
+        lines.append(
+            f"egm-sim clock ({phase.name}): {clk['ticks']} ticks, {clk['late']} late, "
+            f"{clk['skipped']} skipped, max lateness {clk['max_lateness'] * 1e3:.2f} ms"
+        )
+    lines.append("targets:")
+    for t in report.targets:
+        lines.append(
+            f"  [{'ok' if t.passed else 'FAIL'}] {t.name}: {t.value:.3f} (limit {t.limit:g})"
+        )
+    m = report.machine
+    if "loadavg_1min" in m:
+        lines.append(f"machine: {m['cpus']} CPUs, load average {m['loadavg_1min']:.2f} at start")
+    return "\n".join(lines)
+
+
+# -- the daemon wrapper (python -m egm_dmp.loopbench --gc-log FILE run ...) -----------------
+
+
+def _daemon_main(argv: Sequence[str]) -> int:
+    """Run ``egm-dmp`` with every GC pause recorded to a JSON file at exit.
+
+    Each pause is ``[monotonic start ns, duration ns, generation]``.
+    """
+    if len(argv) < 2 or argv[0] != "--gc-log":
+        print("usage: python -m egm_dmp.loopbench --gc-log FILE egm-dmp-args...", file=sys.stderr)
+        return 2
+    path, rest = Path(argv[1]), list(argv[2:])
+    pauses: list[list[int]] = []
+    started = [0, 0]
+
+    def on_gc(phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            started[0], started[1] = time.monotonic_ns(), time.perf_counter_ns()
+        else:
+            pauses.append([started[0], time.perf_counter_ns() - started[1], info["generation"]])
+
+    gc.callbacks.append(on_gc)
+    from egm_dmp.cli import main
+
+    try:
+        return main(rest)
+    finally:
+        gc.callbacks.remove(on_gc)
+        path.write_text(json.dumps(pauses), encoding="utf-8")
+
+
+if __name__ == "__main__":
+    raise SystemExit(_daemon_main(sys.argv[1:]))

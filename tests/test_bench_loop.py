@@ -1,0 +1,99 @@
+"""Smoke test of ``egm-dmp bench-loop`` (a few seconds at 250 Hz) and its target checks.
+
+The real benchmark (60 s, with and without load) and the soak are in
+``docs/benchmarks.md`` and ``scripts/soak_loop.sh``; CI only checks that a short run
+completes, that every EgmRobot got its reply in both phases, that the daemon ran
+the full cycle and that the report has the documented shape. Timing bounds here are
+loose on purpose: CI machines are shared.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from egm_dmp.loopbench import DEADLINE, LatencySummary, PhaseResult, evaluate_targets, summarize
+
+_SECONDS = 3.0
+_LATENCY_KEYS = {"count", "p50", "p99", "p999", "max", "over_deadline"}
+
+
+def _phase(name: str, p99: float, mx: float, unanswered: int = 0) -> PhaseResult:
+    lat = LatencySummary(1000, p99 / 3, p99, mx, mx, int(mx > DEADLINE))
+    compute = LatencySummary(1000, 100e-6, 200e-6, 300e-6, 400e-6, 0)
+    return PhaseResult(
+        name, lat, 1000, unanswered, unanswered == 0, {}, compute=compute, rss_bytes=100 * 2**20
+    )
+
+
+def test_summarize_matches_numpy_percentiles_and_counts_deadline_misses() -> None:
+    rng = np.random.default_rng(5)
+    values = rng.exponential(0.5e-3, 10_000)
+    values[:7] = 5e-3
+    s = summarize(values)
+    assert s.count == 10_000
+    assert s.p50 == pytest.approx(float(np.median(values)))
+    assert s.p999 == pytest.approx(float(np.percentile(values, 99.9)))
+    assert s.max == pytest.approx(5e-3)
+    assert s.over_deadline == int(np.count_nonzero(values > DEADLINE))
+    assert s.over_deadline >= 7
+    assert summarize([]).count == 0
+
+
+def test_targets_flag_a_p99_gap_a_late_reply_and_a_missed_reply() -> None:
+    echo = _phase("echo", 0.6e-3, 1.0e-3)
+    good = evaluate_targets(echo, _phase("daemon", 0.8e-3, 2.0e-3))
+    assert all(t.passed for t in good)
+    names = {t.name: t for t in evaluate_targets(echo, _phase("daemon", 1.0e-3, 4.5e-3, 2))}
+    assert not names["p99 gap to echo [ms]"].passed
+    assert not names["max latency [ms]"].passed
+    assert not names["missed replies"].passed
+    assert names["compute median [us]"].passed
+    assert names["RSS [MB]"].passed
+
+
+@pytest.mark.timeout(90)
+def test_short_run_answers_every_message_in_both_phases(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [
+            *(sys.executable, "-m", "egm_dmp.cli", "bench-loop"),
+            *("--seconds", f"{_SECONDS:g}", "--json", "--keep", str(tmp_path)),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=85,
+        check=False,
+    )
+    assert proc.returncode in (0, 1), proc.stderr  # 1: a timing target missed (shared CI)
+    report = json.loads(proc.stdout)
+    assert report["command"].startswith("egm-dmp bench-loop --seconds 3")
+    for name in ("echo", "daemon"):
+        phase = report[name]
+        assert set(phase["latency"]) == _LATENCY_KEYS
+        # About 250 Hz for the run length; a loaded runner may skip a few slots.
+        assert 0.7 * 250 * _SECONDS <= phase["sent"] <= 250 * _SECONDS + 2
+        assert phase["unanswered"] == 0
+        assert phase["exact_matching"]
+        assert phase["latency"]["count"] == phase["sent"]
+        assert 0.0 < phase["latency"]["p50"] <= phase["latency"]["p99"] <= phase["latency"]["max"]
+        assert phase["latency"]["max"] < 0.5  # loose: only a hang or a lost reply gets here
+    daemon = report["daemon"]
+    assert daemon["full_cycle_fraction"] > 0.5  # the DMP ran: decode, wrench, DMP, IK, encode
+    assert daemon["compute"]["count"] > 0
+    assert 0.0 < daemon["compute"]["p50"] < 0.004
+    assert daemon["recorder"]["lost"] == 0
+    assert 10 * 2**20 < daemon["rss_bytes"] < 1024 * 2**20
+    assert daemon["gc_pauses"] is not None
+    assert {t["name"] for t in report["targets"]} == {
+        "p99 gap to echo [ms]",
+        "max latency [ms]",
+        "missed replies",
+        "compute median [us]",
+        "RSS [MB]",
+    }
+    assert (tmp_path / "session.mcap").exists()
