@@ -187,7 +187,6 @@ class ArmChannel:
             config.session.ramp_in_time,
         )
         self._message = RobotMessage(epoch)
-        self._sensor_msg = egm_pb2.EgmSensor()
         out_seed, in_seed, noise_seed = seed.spawn(3)
         faults = config.faults
         self._out = FaultInjector(
@@ -477,7 +476,7 @@ class ArmChannel:
 
     def _handle(self, data: bytes, t: float) -> None:
         c = self._counts
-        ref = parse_sensor(data, self._sensor_msg, self.plant.lower, self.plant.upper)
+        ref = parse_sensor(data, self.plant.lower, self.plant.upper)
         if isinstance(ref, str):
             c.malformed[ref] += 1
             return

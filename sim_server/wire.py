@@ -219,14 +219,11 @@ def _joint_values(joints: egm_pb2.EgmJoints, ext: egm_pb2.EgmJoints) -> FloatArr
     return values
 
 
-def parse_sensor(
-    data: bytes, msg: egm_pb2.EgmSensor, lower: FloatArray, upper: FloatArray
-) -> SensorReference | str:
+def parse_sensor(data: bytes, lower: FloatArray, upper: FloatArray) -> SensorReference | str:
     """Parse and check one EgmSensor datagram (joint guidance).
 
     Args:
         data: The datagram.
-        msg: A reusable EgmSensor to parse into.
         lower: Lower axis limits [rad], chain order.
         upper: Upper axis limits [rad], chain order.
 
@@ -238,7 +235,9 @@ def parse_sensor(
         ``"out_of_range"`` (outside the axis ranges), ``"bad_speed"``.
     """
     try:
-        msg.ParseFromString(data)
+        # A fresh message each time: re-parsing into a reused one grows its upb arena
+        # without bound (about 1 kB per call).
+        msg = egm_pb2.EgmSensor.FromString(data)
     except DecodeError:
         return "decode_error"
     header = msg.header

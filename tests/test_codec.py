@@ -470,3 +470,25 @@ def test_timing_budget() -> None:
         encoder.encode(q, q, 1)
     encode_us = (time.perf_counter() - start) / n * 1e6
     assert decode_us < 200 and encode_us < 100
+
+
+def _rss_kib() -> int:
+    with open("/proc/self/status", encoding="ascii") as status:
+        return int(status.read().split("VmRSS:")[1].split()[0])
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="needs Linux /proc")
+def test_decoding_many_datagrams_does_not_grow_memory() -> None:
+    """A 250 Hz daemon decodes ~900,000 datagrams an hour: memory must not grow per call.
+
+    Re-parsing into one reused upb message grew by about 1 kB per call (190 MB per
+    200,000), which would pass the 200 MB RSS budget within an hour.
+    """
+    data = robot_msg().SerializeToString()
+    decoder = RobotDecoder()
+    for _ in range(2_000):  # warm up allocator pools
+        decoder.decode(data)
+    before = _rss_kib()
+    for _ in range(50_000):
+        decoder.decode(data)
+    assert _rss_kib() - before < 5_000  # a 1 kB/call leak would be ~50,000 kB
