@@ -10,9 +10,14 @@ disturbance acceleration to the reference. This module runs exactly that loop:
   daemon calls; it returns ``ÿ_r``, ``ω̇_r`` and the DMP state advanced by ``dt``;
 * the references are held over the period (zero-order hold, as EGM does) and
   the robot is integrated with ``robot_substeps`` exact constant-acceleration
-  sub-steps, plus any scripted :class:`LoadDisturbance` active at that instant;
-  the orientation is integrated on S³ with world-frame ω (``q̇ = ½ ω ⊗ q``) and
-  its sign is never re-canonicalised.
+  sub-steps, plus any scripted :class:`LoadDisturbance` active at that instant
+  and any :data:`Disturbance` callable (both evaluated at the sub-step
+  midpoint); the orientation is integrated on S³ with world-frame ω
+  (``q̇ = ½ ω ⊗ q``), with the sub-step's mid-point ω, and its sign is never
+  re-canonicalised;
+* an optional :data:`Perturbation` hook may replace the DMP state before each
+  tick (to kick q_c, say), which no real robot could do but a test of the
+  DMP's own stability needs.
 
 With ``arm=JointArm(...)`` the ideal robot is instead the one egm-sim ``--ideal``
 and the daemon (``daemon.pd_state = "reference"``) see: the references go through
@@ -23,14 +28,16 @@ by sample; the Cartesian double integrator differs from it by the joint-space
 integration (≈ 0.6 mm mid-way in Setup 2).
 
 Every tick records the state *before* the step (so sample 0 is the initial
-condition) into a :class:`TimeSeries`, including the norms of the paper's
-state vector ξ (Eq. ``cartesian_states_first_time``).
+condition) into a :class:`TimeSeries`, including the references and
+feedforward of that step and the norms of the paper's state vector ξ
+(Eq. ``cartesian_states_first_time``). The CLI, the setups, the figures and the
+tests all run this one simulator.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,10 +51,19 @@ from egm_dmp.errors import EgmDmpError
 
 FloatArray = NDArray[np.float64]
 
+#: ``disturbance(t) -> (linear (3,) [m/s²], angular (3,) [rad/s²])``: a load
+#: disturbance added to the robot's accelerations at simulation time ``t`` [s].
+Disturbance = Callable[[float], tuple[ArrayLike, ArrayLike]]
+#: ``perturb(t, state) -> state``: called before every tick with the simulation
+#: time [s]; returns the DMP state to use (the same one to leave it alone).
+Perturbation = Callable[[float, coupling.LoopState], coupling.LoopState]
+
 __all__ = [
     "XI_COMPONENTS",
+    "Disturbance",
     "JointArm",
     "LoadDisturbance",
+    "Perturbation",
     "RobotState",
     "SimulationDivergedError",
     "TimeSeries",
@@ -138,6 +154,16 @@ class RobotState:
         """The robot state as the loop's feedback (ideal, noise-free)."""
         return coupling.Measured(y_a=self.y, q_a=self.q, v_a=self.v, w_a=self.w)
 
+    @classmethod
+    def from_measured(cls, measured: coupling.Measured) -> RobotState:
+        """The robot at a measured pose and twist (copies the arrays)."""
+        return cls(
+            y=np.array(measured.y_a, dtype=np.float64).reshape(3),
+            v=np.array(measured.v_a, dtype=np.float64).reshape(3),
+            q=np.array(measured.q_a, dtype=np.float64).reshape(4),
+            w=np.array(measured.w_a, dtype=np.float64).reshape(3),
+        )
+
 
 @dataclass(frozen=True)
 class JointArm:
@@ -179,9 +205,17 @@ class TimeSeries:
     ``t`` (n,) [s]; ``y_c``, ``y_a``, ``yd_c``, ``v_a`` (n, 3) [m], [m/s];
     ``q_c``, ``q_a`` (n, 4) wxyz; ``w_c``, ``w_a`` (n, 3) [rad/s];
     ``tau_a`` (n,) [s]; ``tau`` (n,) [s] (nominal, constant); ``x`` (n,);
-    ``d_cg``, ``d_ac`` (n, 3) [rad]; ``pushed`` (n,) 1.0 while a disturbance
-    acts; ``norm_<c>`` (n,) for every ``c`` in :data:`XI_COMPONENTS`;
-    ``goal_position`` (3,) [m] and ``goal_orientation`` (4,) (not per-sample).
+    ``d_cg``, ``d_ac`` (n, 3) [rad]; ``ydd_r``, ``wd_r`` (n, 3) the step's
+    references [m/s²], [rad/s²] (before any disturbance); ``ydd_c``, ``wd_c``
+    (n, 3) its feedforward [m/s²], [rad/s²]; ``e_p``, ``e_o`` (n, 3) the
+    low-pass-filtered errors [m], [rad]; ``pushed`` (n,) 1.0 while a
+    disturbance acts; ``norm_<c>`` (n,) for every ``c`` in
+    :data:`XI_COMPONENTS`; ``goal_position`` (3,) [m] and ``goal_orientation``
+    (4,) (not per-sample).
+
+    ``final_state`` and ``final_robot`` are the loop and robot state at the last
+    sample (the start of the next run, were it continued); they are not in
+    :meth:`as_mapping`.
     """
 
     t: FloatArray
@@ -198,10 +232,18 @@ class TimeSeries:
     x: FloatArray
     d_cg: FloatArray
     d_ac: FloatArray
+    ydd_r: FloatArray
+    wd_r: FloatArray
+    ydd_c: FloatArray
+    wd_c: FloatArray
+    e_p: FloatArray
+    e_o: FloatArray
     pushed: FloatArray
     norms: Mapping[str, FloatArray]
     goal_position: FloatArray
     goal_orientation: FloatArray
+    final_state: coupling.LoopState
+    final_robot: RobotState
 
     def as_mapping(self) -> dict[str, FloatArray]:
         """All recorded arrays by name (see the class docstring)."""
@@ -220,6 +262,12 @@ class TimeSeries:
             "x": self.x,
             "d_cg": self.d_cg,
             "d_ac": self.d_ac,
+            "ydd_r": self.ydd_r,
+            "wd_r": self.wd_r,
+            "ydd_c": self.ydd_c,
+            "wd_c": self.wd_c,
+            "e_p": self.e_p,
+            "e_o": self.e_o,
             "pushed": self.pushed,
             "goal_position": self.goal_position,
             "goal_orientation": self.goal_orientation,
@@ -282,6 +330,38 @@ def _xi_norms(sv: coupling.StateVector) -> tuple[float, ...]:
     return tuple(float(np.linalg.norm(np.asarray(getattr(sv, c)))) for c in XI_COMPONENTS)
 
 
+def _disturbed(
+    ydd_r: FloatArray,
+    wd_r: FloatArray,
+    t: float,
+    disturbances: Sequence[LoadDisturbance],
+    disturbance: Disturbance | None,
+) -> tuple[FloatArray, FloatArray]:
+    """The reference accelerations plus every disturbance acting at ``t`` [s]."""
+    a_lin = ydd_r
+    a_ang = wd_r
+    for dist in disturbances:
+        if dist.active(t):
+            a_lin = a_lin + dist.linear
+            a_ang = a_ang + dist.angular
+    if disturbance is not None:
+        lin, ang = disturbance(t)
+        a_lin = a_lin + np.asarray(lin, dtype=np.float64)
+        a_ang = a_ang + np.asarray(ang, dtype=np.float64)
+    return a_lin, a_ang
+
+
+def _pushed(
+    t: float, disturbances: Sequence[LoadDisturbance], disturbance: Disturbance | None
+) -> bool:
+    if any(d.active(t) for d in disturbances):
+        return True
+    if disturbance is None:
+        return False
+    lin, ang = disturbance(t)
+    return bool(np.any(np.asarray(lin) != 0.0) or np.any(np.asarray(ang) != 0.0))
+
+
 def advance_robot(
     robot: RobotState,
     ydd_r: FloatArray,
@@ -290,6 +370,7 @@ def advance_robot(
     dt: float,
     substeps: int,
     disturbances: Sequence[LoadDisturbance] = (),
+    disturbance: Disturbance | None = None,
 ) -> RobotState:
     """Integrate the ideal robot (double integrator) over one control period.
 
@@ -305,6 +386,7 @@ def advance_robot(
         dt: Period [s].
         substeps: Number of sub-steps.
         disturbances: Pushes to add while active.
+        disturbance: A further load disturbance, as a function of time.
 
     Returns:
         The state at ``t0 + dt``.
@@ -312,13 +394,7 @@ def advance_robot(
     y, v, q, w = robot.y.copy(), robot.v.copy(), robot.q, robot.w.copy()
     h = dt / substeps
     for i in range(substeps):
-        t_mid = t0 + (i + 0.5) * h
-        a_lin = ydd_r
-        a_ang = wd_r
-        for dist in disturbances:
-            if dist.active(t_mid):
-                a_lin = a_lin + dist.linear
-                a_ang = a_ang + dist.angular
+        a_lin, a_ang = _disturbed(ydd_r, wd_r, t0 + (i + 0.5) * h, disturbances, disturbance)
         # Exact for constant acceleration over the sub-step.
         y = y + h * v + (0.5 * h * h) * a_lin
         v = v + h * a_lin
@@ -332,30 +408,44 @@ def simulate(
     params: DmpParameters,
     duration: float,
     *,
-    robot: RobotState | None = None,
+    robot: RobotState | coupling.Measured | None = None,
     state: coupling.LoopState | None = None,
     gains: coupling.CouplingGains | None = None,
     disturbances: Sequence[LoadDisturbance] = (),
+    disturbance: Disturbance | None = None,
+    perturb: Perturbation | None = None,
     dt: float = 0.004,
     substeps: int = 4,
+    integrator: coupling.Integrator = "midpoint",
     robot_substeps: int = 4,
     arm: JointArm | None = None,
 ) -> TimeSeries:
     """Run the temporally coupled loop against the ideal double-integrator robot.
 
+    Times seen by ``disturbances``, ``disturbance`` and ``perturb`` are simulation
+    times, ``t = k dt`` from the start of the run (not ``state.t``).
+
     Args:
         params: The DMP.
         duration: Simulated time [s]; ``round(duration/dt)`` ticks are run.
-        robot: Initial robot state; default: at rest at the DMP's start pose.
+        robot: Initial robot state (a :class:`RobotState` or the loop's
+            :class:`~egm_dmp.coupling.Measured`); default: at rest at the DMP's
+            start pose.
         state: Initial loop state; default :func:`egm_dmp.coupling.initial_state`.
         gains: Coupling and PD gains; default :class:`~egm_dmp.coupling.CouplingGains`.
         disturbances: Scripted pushes (simulation time windows).
+        disturbance: A further load disturbance as a function of time, added to
+            the pushes.
+        perturb: Hook that may replace the DMP state before each tick
+            (including the last, recorded sample).
         dt: Control period [s] (EGM: 0.004).
         substeps: DMP integration sub-steps per tick (passed to ``coupling.step``).
+        integrator: DMP integrator (passed to ``coupling.step``).
         robot_substeps: Robot integration sub-steps per tick.
         arm: Integrate the robot in joint space through the IK instead of as a
             Cartesian double integrator (module docstring); ``robot`` is then
-            ignored and the robot starts at rest at ``arm.q0``.
+            ignored and the robot starts at rest at ``arm.q0``. The
+            disturbances are then evaluated once per tick, at its start.
 
     Returns:
         The recorded :class:`TimeSeries`, ``round(duration/dt) + 1`` samples.
@@ -371,7 +461,12 @@ def simulate(
         )
     gains = coupling.CouplingGains() if gains is None else gains
     loop = coupling.initial_state(params) if state is None else state
-    rob = robot_at(params.start_position, params.start_orientation) if robot is None else robot
+    if robot is None:
+        rob = robot_at(params.start_position, params.start_orientation)
+    elif isinstance(robot, coupling.Measured):
+        rob = RobotState.from_measured(robot)
+    else:
+        rob = robot
     joint_ref = None
     if arm is not None:
         from egm_dmp.ik import IkConfig, JointReference, ik_step
@@ -384,7 +479,23 @@ def simulate(
 
     t_rec = np.empty(n)
     vec3 = {
-        k: np.empty((n, 3)) for k in ("y_c", "yd_c", "w_c", "y_a", "v_a", "w_a", "d_cg", "d_ac")
+        k: np.empty((n, 3))
+        for k in (
+            "y_c",
+            "yd_c",
+            "w_c",
+            "y_a",
+            "v_a",
+            "w_a",
+            "d_cg",
+            "d_ac",
+            "ydd_r",
+            "wd_r",
+            "ydd_c",
+            "wd_c",
+            "e_p",
+            "e_o",
+        )
     }
     vec4 = {k: np.empty((n, 4)) for k in ("q_c", "q_a")}
     tau_a = np.empty(n)
@@ -395,15 +506,20 @@ def simulate(
     t0 = loop.t
     for k in range(n):
         t_sim = t0 + k * dt
+        t_rel = t_sim - t0
+        if perturb is not None:
+            loop = perturb(t_rel, loop)
         measured = rob.measured()
-        out = coupling.step(params, gains, loop, measured, dt, substeps=substeps)
+        out = coupling.step(
+            params, gains, loop, measured, dt, substeps=substeps, integrator=integrator
+        )
         sv = coupling.state_vector(params, loop, measured, gains)
         row = _xi_norms(sv)
         if not (math.isfinite(out.tau_a) and all(math.isfinite(v) for v in row)):
             raise SimulationDivergedError(t_sim, "state vector or tau_a")
         if not (np.all(np.isfinite(out.ydd_r)) and np.all(np.isfinite(out.wd_r))):
             raise SimulationDivergedError(t_sim, "reference acceleration")
-        t_rec[k] = t_sim - t0
+        t_rec[k] = t_rel
         vec3["y_c"][k] = loop.y_c
         vec4["q_c"][k] = loop.q_c
         vec3["yd_c"][k] = out.yd_c
@@ -414,23 +530,26 @@ def simulate(
         vec3["w_a"][k] = rob.w
         vec3["d_cg"][k] = out.d_cg
         vec3["d_ac"][k] = out.d_ac
+        vec3["ydd_r"][k] = out.ydd_r
+        vec3["wd_r"][k] = out.wd_r
+        vec3["ydd_c"][k] = out.ydd_c
+        vec3["wd_c"][k] = out.wd_c
+        vec3["e_p"][k] = loop.e_p
+        vec3["e_o"][k] = loop.e_o
         tau_a[k] = out.tau_a
         x_rec[k] = loop.x
         norms[k] = row
-        pushed[k] = float(any(d.active(t_sim - t0) for d in disturbances))
+        pushed[k] = float(_pushed(t_rel, disturbances, disturbance))
         if k == n_ticks:
             break
         if arm is not None and joint_ref is not None:
-            xdd = np.concatenate((out.ydd_r, out.wd_r))
-            for dist in disturbances:
-                if dist.active(t_sim - t0):
-                    xdd[:3] += dist.linear
-                    xdd[3:] += dist.angular
+            a_lin, a_ang = _disturbed(out.ydd_r, out.wd_r, t_rel, disturbances, disturbance)
+            xdd = np.concatenate((a_lin, a_ang))
             joint_ref = ik_step(arm.model, ik_config, joint_ref, xdd, dt, arm.q0).ref
             rob = _arm_state(arm, joint_ref.q, joint_ref.qd)
         else:
             rob = advance_robot(
-                rob, out.ydd_r, out.wd_r, t_sim - t0, dt, robot_substeps, disturbances
+                rob, out.ydd_r, out.wd_r, t_rel, dt, robot_substeps, disturbances, disturbance
             )
         loop = out.state
 
@@ -449,8 +568,16 @@ def simulate(
         x=x_rec,
         d_cg=vec3["d_cg"],
         d_ac=vec3["d_ac"],
+        ydd_r=vec3["ydd_r"],
+        wd_r=vec3["wd_r"],
+        ydd_c=vec3["ydd_c"],
+        wd_c=vec3["wd_c"],
+        e_p=vec3["e_p"],
+        e_o=vec3["e_o"],
         pushed=pushed,
         norms={name: norms[:, j].copy() for j, name in enumerate(XI_COMPONENTS)},
         goal_position=np.asarray(params.goal_position, dtype=np.float64).copy(),
         goal_orientation=np.asarray(params.goal_orientation, dtype=np.float64).copy(),
+        final_state=loop,
+        final_robot=rob,
     )

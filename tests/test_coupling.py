@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from demos import synthetic_demo
 
-from egm_dmp import dmp
+from egm_dmp import dmp, offline
 from egm_dmp import quaternion as quat
 from egm_dmp.coupling import (
     CouplingGains,
@@ -25,7 +25,6 @@ from egm_dmp.coupling import (
 )
 from egm_dmp.errors import ConfigError
 from egm_dmp.orientation_forms import left_jacobian, left_jacobian_rate
-from egm_dmp.rollout import rollout
 
 UNCOUPLED = CouplingGains(k_c=0.0, k_c_o=0.0)
 
@@ -88,13 +87,15 @@ def test_uncoupled_loop_equals_reference_dmp(form: dmp.OrientationForm) -> None:
     params = learn(1.2, form)
     ref_y, ref_q = reference_dmp(params, 0.004, 500)
     # With k_c = 0 the robot cannot influence the DMP, even when it is pushed.
-    run = rollout(params, UNCOUPLED, 0.004, 2.0, integrator="rk4", disturbance=push(0.5, 0.7, 2, 5))
+    run = offline.simulate(
+        params, 2.0, gains=UNCOUPLED, substeps=1, integrator="rk4", disturbance=push(0.5, 0.7, 2, 5)
+    )
     np.testing.assert_allclose(run.y_c, ref_y, atol=1e-9)
     assert float(np.max(np.abs(np.sum(run.q_c * ref_q, axis=1)) - 1.0)) < 1e-12
     assert float(np.max([quat.so3_angle(a, b) for a, b in zip(run.q_c, ref_q, strict=True)])) < 1e-7
     # With the default k_c and an ideal robot, τ_a/τ − 1 stays ~3e-4 (ZOH tracking
     # error of the robot), so the coupled path lags the reference by a few µm only.
-    coupled = rollout(params, CouplingGains(), 0.004, 2.0, integrator="rk4")
+    coupled = offline.simulate(params, 2.0, gains=CouplingGains(), substeps=1, integrator="rk4")
     np.testing.assert_allclose(coupled.y_c, ref_y, atol=5e-5)
 
 
@@ -104,7 +105,7 @@ def test_feedforward_keeps_an_ideal_robot_on_the_coupled_path(
     turns: float, form: dmp.OrientationForm
 ) -> None:
     params = learn(turns, form)
-    run = rollout(params, CouplingGains(), 0.004, 8.0)
+    run = offline.simulate(params, 8.0, gains=CouplingGains(), substeps=1)
     assert float(np.max(np.linalg.norm(run.d_ac, axis=1))) <= 1e-3
     assert float(np.max(np.linalg.norm(run.y_a - run.y_c, axis=1))) <= 1e-4
     assert float(np.max(run.tau_a)) / params.tau <= 1.01
@@ -116,7 +117,9 @@ def test_analytic_feedforward_matches_finite_differences_under_a_push(
 ) -> None:
     params = learn(1.2, form)
     dt = 0.001
-    run = rollout(params, CouplingGains(), dt, 3.0, disturbance=push(1.0, 1.2, 2.0, 5.0))
+    run = offline.simulate(
+        params, 3.0, gains=CouplingGains(), dt=dt, substeps=1, disturbance=push(1.0, 1.2, 2.0, 5.0)
+    )
     assert float(np.max(run.tau_a)) > 5.0 * params.tau  # the coupling is really active
     window = slice(900, 2900)
     for vel, acc, z in ((run.yd_c, run.ydd_c, None), (run.w_c, run.wd_c, None)):
@@ -137,9 +140,11 @@ def test_analytic_feedforward_matches_finite_differences_under_a_push(
 def test_state_vector_converges_after_a_push(form: dmp.OrientationForm) -> None:
     params = learn(1.5, form)
     gains = CouplingGains()
-    run = rollout(params, gains, 0.004, 4.0 * params.tau, disturbance=push(0.5, 0.7, 2.0, 5.0))
+    run = offline.simulate(
+        params, 4.0 * params.tau, gains=gains, substeps=1, disturbance=push(0.5, 0.7, 2.0, 5.0)
+    )
     assert np.all(np.diff(run.x) <= 0.0)  # the phase is monotone
-    xi = state_vector(params, run.final_state, run.final_robot, gains)
+    xi = state_vector(params, run.final_state, run.final_robot.measured(), gains)
     assert max(xi.norms().values()) <= 1e-4
     assert float(run.final_state.q_c @ params.goal_orientation) > 0.0  # q_g, not −q_g
 
@@ -175,8 +180,8 @@ def test_step_is_pure_and_outputs_are_read_only() -> None:
 
 def test_substeps_agree() -> None:
     params = learn(1.5)
-    one = rollout(params, CouplingGains(), 0.004, 4.0, substeps=1)
-    four = rollout(params, CouplingGains(), 0.004, 4.0, substeps=4, integrator="rk4")
+    one = offline.simulate(params, 4.0, gains=CouplingGains(), substeps=1)
+    four = offline.simulate(params, 4.0, gains=CouplingGains(), substeps=4, integrator="rk4")
     np.testing.assert_allclose(one.y_c, four.y_c, atol=1e-5)
     assert float(np.max(np.abs(one.q_c - four.q_c))) < 5e-5
 
@@ -267,7 +272,7 @@ def test_sideways_push_of_q_c_beyond_pi(turns: float) -> None:
     deviations = {}
     for form in ("paper", "log_linear"):
         params = learn(turns, form)
-        base = rollout(params, UNCOUPLED, 0.004, 4.0 * params.tau)
+        base = offline.simulate(params, 4.0 * params.tau, gains=UNCOUPLED, substeps=1)
 
         def tilt(t: float, s: LoopState, p: dmp.DmpParameters = params) -> LoopState:
             if abs(t - 0.3) < 1e-9:
@@ -275,7 +280,7 @@ def test_sideways_push_of_q_c_beyond_pi(turns: float) -> None:
                 return with_coupled_pose(p, s, q_c=quat.multiply(kick, s.q_c))
             return s
 
-        run = rollout(params, UNCOUPLED, 0.004, 4.0 * params.tau, perturb=tilt)
+        run = offline.simulate(params, 4.0 * params.tau, gains=UNCOUPLED, substeps=1, perturb=tilt)
         assert float(np.linalg.norm(base.d_cg[75])) > math.pi  # > π remains at t = 0.3 s
         dev = 2 * np.arccos(np.minimum(1.0, np.abs(np.sum(run.q_c * base.q_c, axis=1))))
         deviations[form] = float(np.max(dev))

@@ -11,12 +11,11 @@ import numpy as np
 import pytest
 from demos import demo_orientation, demo_position, min_jerk, synthetic_demo
 
-from egm_dmp import dmp
+from egm_dmp import dmp, offline
 from egm_dmp import quaternion as quat
 from egm_dmp.basis import PhaseTable, make_basis
 from egm_dmp.coupling import CouplingGains
 from egm_dmp.errors import DemonstrationError, DmpFileError
-from egm_dmp.rollout import Rollout, rollout
 
 ROTATIONS = [0.5, 0.9, 1.2, 1.5, 1.9]
 UNCOUPLED = CouplingGains(k_c=0.0, k_c_o=0.0)
@@ -37,9 +36,9 @@ def so3_errors(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
 
 def reproduction_errors(
     params: dmp.DmpParameters, total_rotation: float, dt: float = 0.004, substeps: int = 1
-) -> tuple[float, float, Rollout]:
+) -> tuple[float, float, offline.TimeSeries]:
     """Max position [m] and SO(3) [rad] error of y_c/q_c against the analytic demo."""
-    run = rollout(params, UNCOUPLED, dt, 4.0, substeps=substeps)
+    run = offline.simulate(params, 4.0, gains=UNCOUPLED, dt=dt, substeps=substeps)
     s = min_jerk(run.t, 4.0)
     pos = float(np.max(np.linalg.norm(run.y_c - demo_position(s), axis=1)))
     rot = float(np.max(so3_errors(run.q_c, demo_orientation(s, total_rotation))))
@@ -96,7 +95,7 @@ def test_lwr_is_paper_faithful_but_coarser(turns: float) -> None:
 def test_dmp_ends_at_goal_not_its_antipode(form: dmp.OrientationForm) -> None:
     t, p, q = synthetic_demo(1.5 * math.pi)
     params = dmp.learn(t, p, q, orientation_form=form)
-    run = rollout(params, UNCOUPLED, 0.004, 16.0)
+    run = offline.simulate(params, 16.0, gains=UNCOUPLED, substeps=1)
     final = run.final_state
     assert float(np.linalg.norm(quat.difference(final.q_c, params.goal_orientation))) < 1e-4
     assert float(final.q_c @ params.goal_orientation) > 0.0
@@ -127,7 +126,7 @@ def test_with_goal_reaches_the_new_goal() -> None:
     new_p = params.goal_position + np.array([0.05, -0.02, 0.03])
     moved = params.with_goal(new_p, -new_q)  # the sign is aligned with the old goal
     assert float(moved.goal_orientation @ params.goal_orientation) > 0.0
-    run = rollout(moved, UNCOUPLED, 0.004, 16.0)
+    run = offline.simulate(moved, 16.0, gains=UNCOUPLED, substeps=1)
     assert float(np.linalg.norm(run.final_state.y_c - new_p)) < 1e-5
     assert quat.so3_angle(run.final_state.q_c, new_q) < 1e-4
     assert moved.weights_position is params.weights_position  # a cheap copy
@@ -139,7 +138,7 @@ def test_with_start_reanchors() -> None:
     start_q = quat.multiply(quat.from_axis_angle([1, 0, 0], 0.2), params.start_orientation)
     moved = params.with_start(params.start_position + 0.01, -start_q)
     assert float(moved.start_orientation @ params.start_orientation) > 0.0
-    run = rollout(moved, UNCOUPLED, 0.004, 16.0)
+    run = offline.simulate(moved, 16.0, gains=UNCOUPLED, substeps=1)
     np.testing.assert_allclose(run.y_c[0], params.start_position + 0.01)
     assert quat.so3_angle(run.final_state.q_c, params.goal_orientation) < 1e-4
 
@@ -147,8 +146,8 @@ def test_with_start_reanchors() -> None:
 def test_with_tau_is_a_pure_time_scaling() -> None:
     params = dmp.learn(*synthetic_demo(1.5 * math.pi))
     slow = params.with_tau(2.0 * params.tau)
-    fast_run = rollout(params, UNCOUPLED, 0.002, 4.0)
-    slow_run = rollout(slow, UNCOUPLED, 0.004, 8.0)
+    fast_run = offline.simulate(params, 4.0, gains=UNCOUPLED, dt=0.002, substeps=1)
+    slow_run = offline.simulate(slow, 8.0, gains=UNCOUPLED, dt=0.004, substeps=1)
     np.testing.assert_allclose(slow_run.y_c, fast_run.y_c, atol=1e-8)
     assert float(np.max(so3_errors(slow_run.q_c, fast_run.q_c))) < 1e-7
 

@@ -117,3 +117,48 @@ def test_unperturbed_large_rotation_keeps_tau_a_near_tau() -> None:
     params = dmp.learn(*synthetic_demo(1.5 * math.pi))
     series = offline.simulate(params, 4.0)
     assert np.max(series.tau_a) / series.tau < 1.01
+
+
+def test_callable_disturbance_equals_the_same_window(reach) -> None:  # type: ignore[no-untyped-def]
+    params, _ = reach
+    lin, ang = np.array([0.0, 2.0, 0.0]), np.array([0.0, 0.0, 5.0])
+    window = offline.LoadDisturbance(0.5, 0.2, lin, ang)
+
+    def push(t: float) -> tuple[np.ndarray, np.ndarray]:
+        on = 0.5 <= t < 0.7
+        return (lin if on else np.zeros(3)), (ang if on else np.zeros(3))
+
+    a = offline.simulate(params, 2.0, disturbances=(window,))
+    b = offline.simulate(params, 2.0, disturbance=push)
+    for key, values in a.as_mapping().items():
+        np.testing.assert_array_equal(b.as_mapping()[key], values, err_msg=key)
+    assert np.max(a.tau_a) > 1.5 * params.tau  # the push is really felt
+
+
+def test_a_run_continues_from_its_final_state(reach) -> None:  # type: ignore[no-untyped-def]
+    params, _ = reach
+    whole = offline.simulate(params, 2.0)
+    first = offline.simulate(params, 1.0)
+    np.testing.assert_array_equal(first.final_state.y_c, first.y_c[-1])
+    np.testing.assert_array_equal(first.final_robot.y, first.y_a[-1])
+    np.testing.assert_array_equal(first.final_state.e_p, first.e_p[-1])
+    # The robot may be handed over as the loop's Measured as well as a RobotState.
+    rest = offline.simulate(
+        params, 1.0, state=first.final_state, robot=first.final_robot.measured()
+    )
+    for key in ("y_c", "q_c", "y_a", "q_a", "tau_a", "ydd_r", "wd_r", "e_o"):
+        np.testing.assert_array_equal(getattr(rest, key), getattr(whole, key)[250:], err_msg=key)
+    np.testing.assert_allclose(rest.t, whole.t[250:] - whole.t[250], atol=1e-12)
+
+
+def test_robot_substeps_change_only_the_rotation_at_third_order() -> None:
+    """Position is exact for the held acceleration either way; the S³ mid-point rule is not
+    exact when ω̇ is not parallel to ω, so one and four sub-steps differ by O(dt³)."""
+    params = dmp.learn(*synthetic_demo(1.5 * math.pi))
+    one = offline.simulate(params, 4.0, robot_substeps=1)
+    four = offline.simulate(params, 4.0, robot_substeps=4)
+    assert float(np.max(np.abs(one.y_a - four.y_a))) < 5e-7
+    assert max(quat.so3_angle(a, b) for a, b in zip(one.q_a, four.q_a, strict=True)) < 1e-5
+    # The recorded references are the ones the ideal robot integrated.
+    np.testing.assert_allclose(np.diff(one.v_a, axis=0), 0.004 * one.ydd_r[:-1], atol=1e-14)
+    np.testing.assert_allclose(np.diff(four.w_a, axis=0), 0.004 * four.wd_r[:-1], atol=1e-14)
