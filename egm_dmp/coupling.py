@@ -53,6 +53,7 @@ paper form is more step-sensitive above 1.8π (1e-2 rad with midpoint against
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, fields
 from typing import Any, Literal
 
@@ -255,6 +256,18 @@ def _exp_half(e: tuple[float, ...]) -> tuple[float, float, float, float]:
 
 
 def _pack(c: StepConstants, gains: CouplingGains, extra: float) -> tuple[Any, ...]:
+    """The constants tuple of the right-hand side; the part without ``extra`` is
+    memoised on the (frozen) per-DMP constants, per gains object."""
+    entry = c.pack_memo.get(id(gains))
+    if entry is None or entry[0] is not gains:
+        if len(c.pack_memo) >= 4:
+            c.pack_memo.clear()
+        entry = (gains, _pack_constants(c, gains))
+        c.pack_memo[id(gains)] = entry
+    return entry[1] + (extra,)
+
+
+def _pack_constants(c: StepConstants, gains: CouplingGains) -> tuple[Any, ...]:
     g = c.goal_position
     sp = c.position_scale
     so = c.orientation_scale
@@ -277,7 +290,6 @@ def _pack(c: StepConstants, gains: CouplingGains, extra: float) -> tuple[Any, ..
         so[2],
         *c.goal_orientation,
         c.table.evaluate,
-        extra,
     )
 
 
@@ -470,16 +482,27 @@ def _flat(state: LoopState, log_linear: bool) -> list[float]:
     return s
 
 
-def _frozen_views(values: list[float], sizes: tuple[int, ...]) -> list[FloatArray]:
-    """Split one read-only buffer into consecutive views (one allocation, not many)."""
-    buf = np.array(values)
-    buf.flags.writeable = False
+def _frozen_views(values: list[float], slices: tuple[slice, ...]) -> list[FloatArray]:
+    """Split one read-only buffer into consecutive views (one allocation, not many).
+
+    ``np.frombuffer`` over immutable ``bytes`` is read-only by construction and costs
+    less than ``np.array`` plus clearing the writeable flag.
+    """
+    buf = np.frombuffer(_PACK_DOUBLES[len(values)](*values))
+    return [buf[sl] for sl in slices]
+
+
+def _consecutive(sizes: tuple[int, ...]) -> tuple[slice, ...]:
     out = []
     i = 0
     for n in sizes:
-        out.append(buf[i : i + n])
+        out.append(slice(i, i + n))
         i += n
-    return out
+    return tuple(out)
+
+
+#: ``struct`` packers of n native doubles (a step packs 24 or 25).
+_PACK_DOUBLES = {n: struct.Struct(f"{n}d").pack for n in (24, 25)}
 
 
 def step(
@@ -624,9 +647,9 @@ def step(
     )
 
 
-_SIZES_OUT = (3, 3, 3, 3, 3, 3, 3, 3)
+_SIZES_OUT = _consecutive((3, 3, 3, 3, 3, 3, 3, 3))
 # y_c, z, q_c, omega_z, e_p, e_o, eps_c, eta
-_SIZES_STATE = (3, 3, 4, 3, 3, 3, 3, 3)
+_SIZES_STATE = _consecutive((3, 3, 4, 3, 3, 3, 3, 3))
 
 
 def _unflat(c: StepConstants, s: list[float], t: float) -> LoopState:

@@ -43,7 +43,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
@@ -286,6 +286,11 @@ class StepConstants:
     orientation_scale: tuple[float, ...]
     table: PhaseTable
     log_linear: bool
+    #: Per-gains memo of the step's packed constants (egm_dmp.coupling), keyed by
+    #: id(gains) and holding the gains object so that the id cannot be reused.
+    pack_memo: dict[int, tuple[Any, tuple[Any, ...]]] = field(
+        default_factory=dict, compare=False, repr=False
+    )
 
 
 def _validate_demo(

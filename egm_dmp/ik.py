@@ -153,6 +153,8 @@ def ik_step(
     xdd_r: FloatArray,
     dt: float,
     q_pref: FloatArray,
+    *,
+    task: tuple[FloatArray, FloatArray] | None = None,
 ) -> IkResult:
     """Advance the joint reference by one cycle towards the Cartesian acceleration.
 
@@ -165,6 +167,9 @@ def ik_step(
             world-aligned axes at tool0.
         dt: Cycle time ``T`` [s], > 0.
         q_pref: Preferred posture for the null space (7,) [rad].
+        task: ``(J, J̇q̇)`` at ``ref`` if the caller already has them
+            (:meth:`ArmModel.pose_and_task_terms`), else computed here. ``J`` is
+            scaled in place: pass an array nobody reads afterwards.
 
     Returns:
         The new reference and diagnostics.
@@ -177,7 +182,7 @@ def ik_step(
     if not (dt > 0.0 and math.isfinite(dt)):
         raise ConfigError("dt", dt, "must be a positive finite time [s]")
     q, qd = ref.q, ref.qd
-    jac, drift = model.task_terms(q, qd)
+    jac, drift = model.task_terms(q, qd) if task is None else task
     length = config.characteristic_length
 
     # Scaled task: rotational rows times L, so J_s and the error are both in metres.

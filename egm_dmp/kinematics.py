@@ -196,10 +196,19 @@ class ArmModel:
         m, d = self._model, self._data
         try:
             pin.forwardKinematics(m, d, self._to_pin(q))
-            placement = pin.updateFramePlacement(m, d, self._frame_id)
+            return self._tool_pose()
         except _PIN_ERRORS as exc:
             raise ModelError(f"fk failed: {exc}") from exc
-        return np.array(placement.translation), self._quaternion_wxyz(placement.rotation)
+
+    def _tool_pose(self) -> tuple[FloatArray, FloatArray]:
+        """Pose of tool0 from the joint placements already in ``Data`` (after a FK pass)."""
+        placement = pin.updateFramePlacement(self._model, self._data, self._frame_id)
+        # SE3ToXYZQUAT is Eigen's matrix-to-quaternion in one call; the single place where
+        # Pinocchio's (x, y, z, w) order is turned into ours.
+        x, y, z, qx, qy, qz, qw = pin.SE3ToXYZQUAT(placement).tolist()
+        if qw < 0.0:
+            return np.array((x, y, z)), np.array((-qw, -qx, -qy, -qz))
+        return np.array((x, y, z)), np.array((qw, qx, qy, qz))
 
     def rotation(self, q: FloatArray) -> FloatArray:
         """Orientation of tool0 in ``yumi_body`` as a rotation matrix (3, 3)."""
@@ -209,14 +218,6 @@ class ArmModel:
             return np.array(pin.updateFramePlacement(m, d, self._frame_id).rotation)
         except _PIN_ERRORS as exc:
             raise ModelError(f"fk failed: {exc}") from exc
-
-    @staticmethod
-    def _quaternion_wxyz(rotation: FloatArray) -> FloatArray:
-        # The single place where Pinocchio's (x, y, z, w) order is turned into ours.
-        x, y, z, w = pin.Quaternion(rotation).coeffs()
-        if w < 0.0:
-            return np.array([-w, -x, -y, -z])
-        return np.array([w, x, y, z])
 
     def jacobian(self, q: FloatArray) -> FloatArray:
         """Geometric Jacobian of tool0, world-aligned axes at the tool0 origin.
@@ -283,6 +284,49 @@ class ArmModel:
         if self._perm is not None:
             jac = jac[:, self._perm]
         return jac, np.array(acc.vector)
+
+    def pose_and_task_terms(
+        self, q: FloatArray, v: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Pose, ``J(q)`` and ``J̇q̇(q, v)`` from one forward-kinematics pass.
+
+        The control cycle needs all three at its joint reference (the PD's actual state
+        and the IK's task terms); one pass instead of three saves the repeated
+        kinematics and call overhead.
+
+        Returns:
+            ``(position (3,) [m], quaternion (4,) (w, x, y, z), J (6, 7), J̇q̇ (6,))``, as
+            :meth:`fk` and :meth:`task_terms`. ``J`` is a new array the caller owns.
+        """
+        m, d = self._model, self._data
+        try:
+            pin.forwardKinematics(m, d, self._to_pin(q), self._to_pin(v), self._zero)
+            pin.computeJointJacobians(m, d)
+            jac: FloatArray = pin.getFrameJacobian(m, d, self._frame_id, _LWA)
+            acc = pin.getFrameClassicalAcceleration(m, d, self._frame_id, _LWA)
+            position, quaternion = self._tool_pose()
+        except _PIN_ERRORS as exc:
+            raise ModelError(f"pose_and_task_terms failed: {exc}") from exc
+        if self._perm is not None:
+            jac = jac[:, self._perm]
+        return position, quaternion, jac, np.array(acc.vector)
+
+    def pose_and_jacobian(self, q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Pose and ``J(q)`` from one forward-kinematics pass (the measured state per cycle).
+
+        Returns:
+            ``(position (3,) [m], quaternion (4,) (w, x, y, z), J (6, 7))``, as :meth:`fk`
+            and :meth:`jacobian`.
+        """
+        m, d = self._model, self._data
+        try:
+            jac: FloatArray = pin.computeFrameJacobian(m, d, self._to_pin(q), self._frame_id, _LWA)
+            position, quaternion = self._tool_pose()
+        except _PIN_ERRORS as exc:
+            raise ModelError(f"pose_and_jacobian failed: {exc}") from exc
+        if self._perm is not None:
+            jac = jac[:, self._perm]
+        return position, quaternion, jac
 
     # -- dynamics ----------------------------------------------------------------------------
 

@@ -69,7 +69,7 @@ from egm_dmp.egm.codec import MciState, MotorState, RapidState, RobotMessage
 from egm_dmp.errors import EgmDmpError, ProtocolError, SafetyLimitExceeded
 from egm_dmp.ik import IkConfig, JointReference, ik_step
 from egm_dmp.kinematics import ArmModel
-from egm_dmp.telemetry import LAYOUT, Mode, TelemetryLayout
+from egm_dmp.telemetry import LAYOUT, XI_COMPONENTS, Mode, TelemetryLayout
 from egm_dmp.wrench import ContactEstimator
 
 __all__ = ["NOMINAL_PERIOD", "ControlCycle", "CycleResult", "robot_ready"]
@@ -167,6 +167,9 @@ class ControlCycle:
         self.telemetry = layout.new_buffer()
         self.telemetry[layout.index("arm")] = arm_index
         self._s = {name: layout.slice(name) for name in layout.names}
+        self._views = _TelemetryViews(self.telemetry, layout)
+        self._reference_pd = config.daemon.pd_state == "reference"
+        self._max_pose_error = config.limits.max_pose_error
         limits = config.limits
         self._vmax = limits.joint_speed_scale * np.asarray(model.velocity_limit)
         self._lower = np.asarray(model.lower) + limits.position_margin
@@ -194,6 +197,12 @@ class ControlCycle:
         self.dmp_restarts = 0
         self._zero7 = np.zeros(7)
         self._zero6 = np.zeros(6)
+        self._xdd = np.zeros(6)
+        self._vmax_list: list[float] = self._vmax.tolist()
+        self._lower_list: list[float] = self._lower.tolist()
+        self._upper_list: list[float] = self._upper.tolist()
+        self._possible_lo_list: list[float] = self._possible_lo.tolist()
+        self._possible_hi_list: list[float] = self._possible_hi.tolist()
         self.tau_extra = 0.0
         self._extra_prev = 0.0
         self.last_error_sq = (0.0, 0.0)
@@ -229,13 +238,14 @@ class ControlCycle:
         Raises:
             ProtocolError: reason ``out_of_range``.
         """
-        q = msg.q
-        outside = (q < self._possible_lo) | (q > self._possible_hi)
-        if outside.any():
-            i = int(np.flatnonzero(outside)[0])
-            raise ProtocolError(
-                "out_of_range", f"feedBack joint {i} at {math.degrees(q[i]):.6g} deg"
-            )
+        q = np.asarray(msg.q, dtype=np.float64)
+        # Comparisons on floats: cheaper than numpy on seven values, and run per datagram.
+        lows, highs = self._possible_lo_list, self._possible_hi_list
+        for i, x in enumerate(q.tolist()):
+            if x < lows[i] or x > highs[i]:
+                raise ProtocolError(
+                    "out_of_range", f"feedBack joint {i} at {math.degrees(x):.6g} deg"
+                )
 
     def start_session(self, msg: RobotMessage) -> None:
         """Re-anchor on a new session: estimator, velocity filter, joint integrator."""
@@ -297,11 +307,11 @@ class ControlCycle:
         """
         q, qd, dt = self._measure(msg)
         self._session_time += dt
-        buf, s = self.telemetry, self._s
-        buf[s["t_robot"]] = _robot_time(msg) or 0.0
-        buf[s["seqno"]] = msg.seqno
-        buf[s["mode"]] = int(mode)
-        buf[s["q_meas"]] = q
+        v = self._views
+        v.t_robot[0] = _robot_time(msg) or 0.0
+        v.seqno[0] = msg.seqno
+        v.mode[0] = int(mode)
+        v.q_meas[:] = q
         if mode is Mode.STOPPING:
             self._record_measured_pose(q)
             self._sent = JointReference(self._sent.q, self._zero7)
@@ -319,17 +329,20 @@ class ControlCycle:
 
     def _record_measured_pose(self, q: FloatArray) -> None:
         """Log the measured TCP pose while no DMP runs (lead-through recording, Foxglove)."""
-        buf, s = self.telemetry, self._s
+        v = self._views
         y_m, q_m = self.model.fk(q)
-        buf[s["y_a"]] = y_m
+        v.y_a[:] = y_m
         # Keep the logged quaternion sign-continuous from cycle to cycle.
-        buf[s["q_a"]] = q_m if float(q_m @ buf[s["q_a"]]) >= 0.0 else -q_m
+        if float(q_m @ v.q_a) >= 0.0:
+            v.q_a[:] = q_m
+        else:
+            np.negative(q_m, out=v.q_a)
 
     def _hold(self, q: FloatArray, fault: bool = False) -> CycleResult:
         self._record_measured_pose(q)
         self._ref = JointReference.at_rest(q)
         self._sent = self._ref
-        self.telemetry[self._s["saturated"]] = float(fault)
+        self._views.saturated[0] = float(fault)
         return self._finish(False, False, 0.0, 0.0, fault, fault)
 
     def _finish(
@@ -341,30 +354,36 @@ class ControlCycle:
         limited: bool,
         held: bool,
     ) -> CycleResult:
-        buf, s = self.telemetry, self._s
-        buf[s["q_ref"]] = self._sent.q
-        buf[s["qd_ref"]] = self._sent.qd
-        return CycleResult(
-            self._sent.q, self._sent.qd, converged, diverged, pose_error, tau_a, limited, held
-        )
+        v = self._views
+        sent = self._sent
+        v.q_ref[:] = sent.q
+        v.qd_ref[:] = sent.qd
+        return CycleResult(sent.q, sent.qd, converged, diverged, pose_error, tau_a, limited, held)
 
     def _run(self, msg: RobotMessage, q: FloatArray, qd: FloatArray, dt: float) -> CycleResult:
         model = self.model
-        y_m, q_m = model.fk(q)
-        if self.config.daemon.pd_state == "reference":
+        estimate = self.estimator is not None and msg.torques is not None
+        # One kinematics pass per joint state: the measured pose (and J for the contact
+        # estimator), and at the reference pose, J and J̇q̇ for the PD and the IK.
+        jac_m: FloatArray | None = None
+        if estimate:
+            y_m, q_m, jac_m = model.pose_and_jacobian(q)
+        else:
+            y_m, q_m = model.fk(q)
+        task: tuple[FloatArray, FloatArray] | None = None
+        if self._reference_pd:
             # The paper's robot model: the loop closes on the reference the joint
             # integrator holds; the robot's servo tracks it (module docstring).
             ref = self._ref
-            y_a, q_a = model.fk(ref.q)
-            twist = model.jacobian(ref.q) @ ref.qd
-            tracking = max(_norm3(y_m - y_a), quat.so3_angle(q_m, q_a))
-            if tracking > self.config.limits.max_pose_error:
-                raise SafetyLimitExceeded(
-                    "tracking_error", tracking, self.config.limits.max_pose_error
-                )
+            y_a, q_a, jac_r, drift = model.pose_and_task_terms(ref.q, ref.qd)
+            twist = jac_r @ ref.qd
+            task = (jac_r, drift)
+            tracking = max(_dist3(y_m, y_a), quat.so3_angle(q_m, q_a))
+            if tracking > self._max_pose_error:
+                raise SafetyLimitExceeded("tracking_error", tracking, self._max_pose_error)
         else:
             y_a, q_a = y_m, q_m
-            twist = model.jacobian(q) @ qd
+            twist = (model.jacobian(q) if jac_m is None else jac_m) @ qd
         if self._state is None:
             self._restart_dmp(y_a, q_a, q)
         elif self._resume_check:
@@ -379,14 +398,18 @@ class ControlCycle:
         assert params is not None and state is not None
         measured = coupling.Measured(y_a=y_a, q_a=q_a, v_a=twist[:3], w_a=twist[3:])
 
-        disturbance = self._zero6
-        buf, s = self.telemetry, self._s
-        if self.estimator is not None and msg.torques is not None:
-            est = self.estimator.update(q, qd, self._aligned_torque(msg.torques), dt)
-            disturbance = est.accel_disturbance
-            buf[s["wrench"]] = est.wrench_filtered
-            buf[s["contact"]] = float(est.in_contact)
-        buf[s["disturbance"]] = disturbance
+        v = self._views
+        xdd = self._xdd
+        if estimate:
+            assert self.estimator is not None and msg.torques is not None
+            est = self.estimator.update(
+                q, qd, self._aligned_torque(msg.torques), dt, jacobian=jac_m
+            )
+            v.wrench[:] = est.wrench_filtered
+            v.contact[0] = float(est.in_contact)
+            v.disturbance[:] = est.accel_disturbance
+        else:
+            v.disturbance[:] = 0.0
 
         # Shared τ_a (daemon.shared_tau): the other arm's k_c eᵀe enters this arm's
         # coupling through coupling.step's hook, with its rate for the feedforward.
@@ -403,59 +426,84 @@ class ControlCycle:
             tau_extra=extra,
             tau_extra_rate=extra_rate,
         )
-        self._state = out.state
+        new_state = out.state
+        self._state = new_state
+        ep = new_state.e_p.tolist()
+        eo = new_state.e_o.tolist()
         self.last_error_sq = (
-            float(out.state.e_p @ out.state.e_p),
-            float(out.state.e_o @ out.state.e_o),
+            ep[0] * ep[0] + ep[1] * ep[1] + ep[2] * ep[2],
+            eo[0] * eo[0] + eo[1] * eo[1] + eo[2] * eo[2],
         )
-        xdd = np.concatenate((out.ydd_r, out.wd_r))
-        xdd += disturbance
-        ik = ik_step(model, self.ik_config, self._ref, xdd, dt, self._q_pref)
+        # [ÿ_r; ω̇_r] + disturbance, into a buffer ik_step only reads.
+        xdd[:3] = out.ydd_r
+        xdd[3:] = out.wd_r
+        xdd += v.disturbance
+        ik = ik_step(model, self.ik_config, self._ref, xdd, dt, self._q_pref, task=task)
         ref, limited = self._limit(ik.ref, dt)
         self._ref = ref
         self._sent = ref
 
-        # Telemetry and ξ at the incoming state (consistent with the output).
-        pos_error = y_a - state.y_c
-        vel_error = measured.v_a - out.yd_c
-        ang_vel_error = measured.w_a - out.w_c
-        yc_minus_g = state.y_c - params.goal_position
-        buf[s["pos_error"]] = pos_error
-        buf[s["vel_error"]] = vel_error
-        buf[s["d_ac"]] = out.d_ac
-        buf[s["ang_vel_error"]] = ang_vel_error
-        e = buf[s["e"]]
-        e[:3] = state.e_p
-        e[3:] = state.e_o
-        buf[s["x"]] = state.x
-        buf[s["yc_minus_g"]] = yc_minus_g
-        buf[s["z"]] = state.z
-        buf[s["d_cg"]] = out.d_cg
-        buf[s["omega_z"]] = state.omega_z
-        buf[s["tau_a"]] = out.tau_a
-        buf[s["ydd_r"]] = out.ydd_r
-        buf[s["wd_r"]] = out.wd_r
-        buf[s["y_a"]] = y_m
-        buf[s["q_a"]] = q_m if float(q_m @ state.q_c) >= 0.0 else -q_m
-        buf[s["y_c"]] = state.y_c
-        buf[s["q_c"]] = state.q_c
-        buf[s["saturated"]] = float(limited or ik.saturated)
-        buf[s["near_singular"]] = float(out.near_singular or ik.damping > 0.0)
-        norms = (
-            _norm3(pos_error),
-            _norm3(vel_error),
-            _norm3(out.d_ac),
-            _norm3(ang_vel_error),
-            math.sqrt(float(e @ e)),
-            abs(state.x),
-            _norm3(yc_minus_g),
-            _norm3(state.z),
-            _norm3(out.d_cg),
-            _norm3(state.omega_z),
-        )
+        # Telemetry and ξ at the incoming state (consistent with the output), written
+        # straight into the telemetry views.
+        np.subtract(y_a, state.y_c, out=v.pos_error)
+        np.subtract(measured.v_a, out.yd_c, out=v.vel_error)
+        v.d_ac[:] = out.d_ac
+        np.subtract(measured.w_a, out.w_c, out=v.ang_vel_error)
+        v.e_p[:] = state.e_p
+        v.e_o[:] = state.e_o
+        v.x[0] = state.x
+        np.subtract(state.y_c, params.goal_position, out=v.yc_minus_g)
+        v.z[:] = state.z
+        v.d_cg[:] = out.d_cg
+        v.omega_z[:] = state.omega_z
+        v.tau_a[0] = out.tau_a
+        v.ydd_r[:] = out.ydd_r
+        v.wd_r[:] = out.wd_r
+        v.y_a[:] = y_m
+        if float(q_m @ state.q_c) >= 0.0:
+            v.q_a[:] = q_m
+        else:
+            np.negative(q_m, out=v.q_a)
+        v.y_c[:] = state.y_c
+        v.q_c[:] = state.q_c
+        v.saturated[0] = float(limited or ik.saturated)
+        v.near_singular[0] = float(out.near_singular or ik.damping > 0.0)
+        norms = self._xi_norms()
         worst = max(norms)
         tol = self._tol
         return self._finish(worst < tol, worst > 10.0 * tol, norms[0], out.tau_a, limited, False)
+
+    def _xi_norms(self) -> list[float]:
+        """Euclidean norm of every ξ component as just written to the telemetry [SI]."""
+        values: list[float] = self._views.xi_block.tolist()
+        if self._views.xi_default:
+            # The default layout, unrolled: 3-vectors, e (6), x, then 3-vectors.
+            (a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2) = values[:12]
+            (e0, e1, e2, e3, e4, e5, x) = values[12:19]
+            (f0, f1, f2, g0, g1, g2, h0, h1, h2, i0, i1, i2) = values[19:]
+            sqrt = math.sqrt
+            return [
+                sqrt(a0 * a0 + a1 * a1 + a2 * a2),
+                sqrt(b0 * b0 + b1 * b1 + b2 * b2),
+                sqrt(c0 * c0 + c1 * c1 + c2 * c2),
+                sqrt(d0 * d0 + d1 * d1 + d2 * d2),
+                sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3 + e4 * e4 + e5 * e5),
+                abs(x),
+                sqrt(f0 * f0 + f1 * f1 + f2 * f2),
+                sqrt(g0 * g0 + g1 * g1 + g2 * g2),
+                sqrt(h0 * h0 + h1 * h1 + h2 * h2),
+                sqrt(i0 * i0 + i1 * i1 + i2 * i2),
+            ]
+        out = []
+        for i, n in self._views.xi_offsets:
+            if n == 3:
+                a, b, c = values[i], values[i + 1], values[i + 2]
+                out.append(math.sqrt(a * a + b * b + c * c))
+            elif n == 1:
+                out.append(abs(values[i]))
+            else:
+                out.append(math.sqrt(sum([x * x for x in values[i : i + n]])))
+        return out
 
     def _aligned_torque(self, torques: FloatArray) -> FloatArray:
         """The torque reading paired with the finite-difference q̇ in the observer.
@@ -482,10 +530,17 @@ class ControlCycle:
         return mid
 
     def _limit(self, ref: JointReference, dt: float) -> tuple[JointReference, bool]:
-        """Clamp the IK output to the daemon's limits (speed, acceleration, position)."""
+        """Clamp the IK output to the daemon's limits (speed, acceleration, position).
+
+        The checks run on Python floats (cheaper than numpy on seven values); the rare
+        clamp itself uses the vector form.
+        """
         qd = ref.qd
         q = ref.q
-        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
+        q_list: list[float] = q.tolist()
+        qd_list: list[float] = qd.tolist()
+        total = sum(q_list) + sum(qd_list)
+        if total - total != 0.0 and not (np.isfinite(q).all() and np.isfinite(qd).all()):
             raise SafetyLimitExceeded("joint_reference", math.nan, math.inf)
         limits = self.config.limits
         limited = False
@@ -494,18 +549,24 @@ class ControlCycle:
         if limits.ramp_in_time > 0.0:
             ramp = min(1.0, max(self._session_time / limits.ramp_in_time, 0.05))
         dv_max = limits.joint_accel_limit * ramp * dt
-        dv = qd - prev.qd
-        worst_dv = float(np.max(np.abs(dv)))
+        worst_dv = max([abs(a - b) for a, b in zip(qd_list, prev.qd.tolist(), strict=True)])
         if worst_dv > dv_max:
+            dv = qd - prev.qd
             qd = prev.qd + dv * (dv_max / worst_dv)
+            qd_list = qd.tolist()
             limited = True
-        ratio = float(np.max(np.abs(qd) / self._vmax))
+        ratio = max([abs(a) / b for a, b in zip(qd_list, self._vmax_list, strict=True)])
         if ratio > 1.0:
             qd = qd / ratio
             limited = True
         if limited:
             q = prev.q + qd * dt
-        if (q < self._lower).any() or (q > self._upper).any():
+            q_list = q.tolist()
+        lower, upper = self._lower_list, self._upper_list
+        if (
+            min([x - lo for x, lo in zip(q_list, lower, strict=True)]) < 0.0
+            or min([hi - x for x, hi in zip(q_list, upper, strict=True)]) < 0.0
+        ):
             outside = (q < self._lower) | (q > self._upper)
             q = np.clip(q, np.minimum(self._lower, prev.q), np.maximum(self._upper, prev.q))
             qd = np.where(outside, 0.0, qd)
@@ -516,8 +577,51 @@ class ControlCycle:
         return ref, False
 
 
-def _norm3(v: FloatArray) -> float:
-    return math.sqrt(float(v @ v))
+#: (offset, size) of the ξ components in the default layout's ξ span.
+_XI_DEFAULT_OFFSETS = (
+    (0, 3),
+    (3, 3),
+    (6, 3),
+    (9, 3),
+    (12, 6),
+    (18, 1),
+    (19, 3),
+    (22, 3),
+    (25, 3),
+    (28, 3),
+)
+
+
+class _TelemetryViews:
+    """Writable views of the telemetry vector, one per field, made once (no per-cycle
+    dictionary look-ups or slice objects)."""
+
+    def __init__(self, buf: FloatArray, layout: TelemetryLayout) -> None:
+        for name in layout.names:
+            setattr(self, name, buf[layout.slice(name)])
+        e = buf[layout.slice("e")]
+        self.e_p: FloatArray = e[:3]
+        self.e_o: FloatArray = e[3:]
+        # ξ's slices, read back with one tolist(): the span from the first to the last
+        # component (contiguous in the default layout) and each component's offset in it.
+        slices = [layout.slice(n) for n in XI_COMPONENTS]
+        first = min(sl.start for sl in slices)
+        self.xi_block: FloatArray = buf[first : max(sl.stop for sl in slices)]
+        self.xi_offsets: tuple[tuple[int, int], ...] = tuple(
+            (sl.start - first, sl.stop - sl.start) for sl in slices
+        )
+        self.xi_default = self.xi_offsets == _XI_DEFAULT_OFFSETS
+
+    def __getattr__(self, name: str) -> FloatArray:
+        # Only reached for a field the layout lacks.
+        raise AttributeError(f"telemetry layout has no field {name!r}")
+
+
+def _dist3(a: FloatArray, b: FloatArray) -> float:
+    """‖a − b‖ of two 3-vectors, on floats."""
+    x, y, z = a.tolist()
+    u, v, w = b.tolist()
+    return math.sqrt((x - u) ** 2 + (y - v) ** 2 + (z - w) ** 2)
 
 
 def _robot_time(msg: RobotMessage) -> float | None:

@@ -374,7 +374,13 @@ class ContactEstimator:
         return self._last
 
     def update(
-        self, q: FloatArray, qd: FloatArray, tau_measured: FloatArray, dt: float
+        self,
+        q: FloatArray,
+        qd: FloatArray,
+        tau_measured: FloatArray,
+        dt: float,
+        *,
+        jacobian: FloatArray | None = None,
     ) -> ContactEstimate:
         """One cycle: measured joint state and torques in, contact estimate out.
 
@@ -383,6 +389,8 @@ class ContactEstimator:
             qd: Joint speeds (7,) [rad/s] (e.g. a filtered finite difference of ``q``).
             tau_measured: Motor torques ``τ_m`` (7,) [N·m] (EGM ``torqueRef`` after decoding).
             dt: Measured time since the previous sample [s].
+            jacobian: ``J(q)`` (6, 7) if the caller already has it (read only), else
+                computed here.
 
         Returns:
             The new estimate, or the previous one flagged ``REJECTED`` on invalid input.
@@ -420,7 +428,7 @@ class ContactEstimator:
         try:
             # J first: the observer mutates its state only after its own model calls succeeded,
             # so a failure anywhere leaves the state as it was.
-            jac = self._model.jacobian(q_arr)
+            jac = self._model.jacobian(q_arr) if jacobian is None else jacobian
             updated = observer.update(q_arr, qd_arr, tau, dt_f)
         except (EgmDmpError, ValueError):
             return self._reject()
@@ -464,17 +472,27 @@ class ContactEstimator:
             my * m_scale,
             mz * m_scale,
         ]
-        accel = [f * g for f, g in zip(filtered, self._accel_gain_list, strict=True)]
+        g0, g1, g2, g3, g4, g5 = self._accel_gain_list
+        accel = [
+            filtered[0] * g0,
+            filtered[1] * g1,
+            filtered[2] * g2,
+            filtered[3] * g3,
+            filtered[4] * g4,
+            filtered[5] * g5,
+        ]
         sat_lin = _saturate(accel, 0, cfg.max_linear_accel)
         sat_ang = _saturate(accel, 3, cfg.max_angular_accel)
         wrench.setflags(write=False)
+        # Filtered wrench, disturbance and τ̂_ext: read-only views of one buffer.
+        out = _frozen_list(filtered + accel + tau_ext.tolist())
         self._last = ContactEstimate(
             wrench=wrench,
-            wrench_filtered=_frozen_list(filtered),
-            tau_external=_frozen(tau_ext),
+            wrench_filtered=out[:6],
+            tau_external=out[12:],
             in_contact=self._in_contact,
             residual=fit_error,
-            accel_disturbance=_frozen_list(accel),
+            accel_disturbance=out[6:12],
             saturated=sat_lin or sat_ang,
             status=EstimateStatus.OK,
         )

@@ -13,7 +13,8 @@ each episode starts a new session at the home posture.
 Two passes over the same cycles:
 
 * ``total``: decode + cycle + encode with nothing patched (the real cost);
-* ``stages``: the same, with timing shims around ``ArmModel.fk``/``jacobian``,
+* ``stages``: the same, with timing shims around the ``ArmModel`` kinematics
+  (``fk``, ``jacobian``, ``pose_and_jacobian``, ``pose_and_task_terms``),
   ``ContactEstimator.update``, ``coupling.step`` and ``ik_step``; ``glue`` is the
   cycle minus those stages (step.py's own work, plus the shims' ~0.1 µs each).
 
@@ -98,8 +99,8 @@ def _run(cycles: int, warmup: int, seed: int, staged: bool) -> dict[str, list[fl
         coupling.step = timers["coupling"].wrap(coupling.step)
         restore.append((step_module, "ik_step", step_module.ik_step))
         step_module.ik_step = timers["ik"].wrap(step_module.ik_step)
-        model.fk = timers["fk_jacobian"].wrap(model.fk)  # type: ignore[method-assign]
-        model.jacobian = timers["fk_jacobian"].wrap(model.jacobian)  # type: ignore[method-assign]
+        for name in ("fk", "jacobian", "pose_and_jacobian", "pose_and_task_terms"):
+            setattr(model, name, timers["fk_jacobian"].wrap(getattr(model, name)))
 
     names = ["decode", "cycle", "encode", "total", *timers]
     samples: dict[str, list[float]] = {n: [] for n in names}
