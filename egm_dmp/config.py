@@ -229,12 +229,18 @@ class RealtimeConfig:
         fifo_priority: SCHED_FIFO priority (0 = normal scheduling).
         policy: ``"ignore"`` logs and continues when a request cannot be
             granted (laptops, CI); ``"enforce"`` refuses to start.
+        busy_poll: Wait for the robot by polling the sockets without
+            blocking instead of sleeping in ``select``: the CPU stays awake
+            and its caches warm, which halves the cycle's compute time on the
+            benchmark VM, at the price of one fully busy CPU. Use it with an
+            isolated CPU (``cpu_affinity``) and ``fifo_priority``.
     """
 
     gc_freeze: bool = True
     cpu_affinity: tuple[int, ...] = ()
     fifo_priority: int = 0
     policy: Literal["ignore", "enforce"] = "ignore"
+    busy_poll: bool = False
 
     def __post_init__(self) -> None:
         if not 0 <= self.fifo_priority <= 99:

@@ -262,13 +262,19 @@ class Daemon:
         status_from = time.monotonic()
         watchdog = cfg.watchdog_timeout
         poll_timeout = min(watchdog / 2.0, 0.05)
+        # Busy polling keeps the CPU out of idle states between robot packets
+        # (realtime.busy_poll); the watchdog and idle GC keep their timing.
+        wait = 0.0 if self.config.realtime.busy_poll else poll_timeout
         select = self._selector.select
+        last_event = start
         with self._gc:
             while True:
-                events = select(poll_timeout)
+                events = select(wait)
                 for key, _mask in events:
                     self._serve(key.data)
                 now = time.monotonic()
+                if events:
+                    last_event = now
                 if not self._stop_requested:
                     if now >= deadline:
                         self.request_stop(f"run time of {duration:g} s reached")
@@ -285,7 +291,7 @@ class Daemon:
                     self._status(now - status_from)
                     status_from = now
                     next_status = now + cfg.status_interval
-                if not events:
+                if not events and now - last_event >= poll_timeout:
                     self._gc.collect_if_idle(now)
         return self._summary()
 

@@ -83,6 +83,7 @@ class BenchSettings:
         sim_cpus: CPUs of the simulator (empty: not pinned).
         fifo_priority: ``realtime.fifo_priority`` of the daemon (and the echo server).
         sim_fifo_priority: SCHED_FIFO priority of the simulator (0: normal).
+        busy_poll: ``realtime.busy_poll`` of the daemon.
         rate: Simulator tick rate [Hz].
     """
 
@@ -95,6 +96,7 @@ class BenchSettings:
     sim_cpus: tuple[int, ...] = ()
     fifo_priority: int = 0
     sim_fifo_priority: int = 0
+    busy_poll: bool = False
     rate: float = 250.0
 
     def command(self) -> str:
@@ -116,6 +118,8 @@ class BenchSettings:
             parts += ["--fifo", str(self.fifo_priority)]
         if self.sim_fifo_priority:
             parts += ["--sim-fifo", str(self.sim_fifo_priority)]
+        if self.busy_poll:
+            parts.append("--busy-poll")
         return " ".join(parts)
 
 
@@ -480,6 +484,7 @@ def _daemon_config(settings: BenchSettings, plan: _Plan, ports: dict[str, int], 
             "gc_freeze": settings.gc_freeze,
             "cpu_affinity": list(settings.daemon_cpus),
             "fifo_priority": settings.fifo_priority,
+            "busy_poll": settings.busy_poll,
             "policy": "enforce",
         },
     }

@@ -30,6 +30,7 @@ import gc
 import importlib
 import json
 import math
+import os
 import shlex
 import statistics
 import sys
@@ -78,7 +79,19 @@ class _Timer:
         return timed
 
 
-def _run(cycles: int, warmup: int, seed: int, staged: bool) -> dict[str, list[float]]:
+def _wait(seconds: float) -> None:
+    """Idle like the daemon in poll(); BENCH_SPIN=1 busy-waits instead (hot CPU)."""
+    if os.environ.get("BENCH_SPIN") == "1":
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            pass
+    else:
+        time.sleep(seconds)
+
+
+def _run(
+    cycles: int, warmup: int, seed: int, staged: bool, idle: float = 0.0
+) -> dict[str, list[float]]:
     config = load_config(data={})
     model = ArmModel("right")
     params = setup2().params
@@ -151,6 +164,8 @@ def _run(cycles: int, warmup: int, seed: int, staged: bool) -> dict[str, list[fl
             encoder.encode(result.q_ref, result.qd_ref, seqno * 4)
             t3 = clock()
             q_robot = np.array(result.q_ref)
+            if idle > 0.0:
+                _wait(idle)
             t_robot += NOMINAL_PERIOD
             seqno += 1
             if k < warmup:
@@ -185,12 +200,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cycles", type=int, default=5000, help="timed cycles per pass")
     parser.add_argument("--warmup", type=int, default=500, help="untimed cycles first")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--idle-ms",
+        type=float,
+        default=0.0,
+        help="sleep between cycles, as the daemon waits for the robot (cold caches)",
+    )
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
     args = parser.parse_args(argv)
     command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])])
 
-    plain = _run(args.cycles, args.warmup, args.seed, staged=False)
-    staged = _run(args.cycles, args.warmup, args.seed, staged=True)
+    idle = args.idle_ms * 1e-3
+    plain = _run(args.cycles, args.warmup, args.seed, staged=False, idle=idle)
+    staged = _run(args.cycles, args.warmup, args.seed, staged=True, idle=idle)
     rows: list[tuple[str, dict[str, float]]] = [
         ("decode", _stats(staged["decode"])),
         ("fk + jacobian", _stats(staged["fk_jacobian"])),
@@ -207,7 +229,10 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({"command": command, "cycles": args.cycles, "stages": dict(rows)}))
         return 0
     print(f"command: {command}")
-    print(f"{args.cycles} timed cycles per pass after {args.warmup} warm-up, gc frozen, unloaded")
+    print(
+        f"{args.cycles} timed cycles per pass after {args.warmup} warm-up, gc frozen, "
+        f"{args.idle_ms:g} ms idle between cycles"
+    )
     print(f"{'stage':<28}{'median µs':>11}{'p99 µs':>10}{'max µs':>10}")
     for name, s in rows:
         print(f"{name:<28}{s['median_us']:>11.1f}{s['p99_us']:>10.1f}{s['max_us']:>10.1f}")

@@ -58,11 +58,14 @@ def test_targets_flag_a_p99_gap_a_late_reply_and_a_missed_reply() -> None:
 
 
 @pytest.mark.timeout(90)
-def test_short_run_answers_every_message_in_both_phases(tmp_path: Path) -> None:
+@pytest.mark.parametrize("policy", [(), ("--busy-poll",)], ids=["blocking", "busy-poll"])
+def test_short_run_answers_every_message_in_both_phases(
+    tmp_path: Path, policy: tuple[str, ...]
+) -> None:
     proc = subprocess.run(
         [
             *(sys.executable, "-m", "egm_dmp.cli", "bench-loop"),
-            *("--seconds", f"{_SECONDS:g}", "--json", "--keep", str(tmp_path)),
+            *("--seconds", f"{_SECONDS:g}", "--json", "--keep", str(tmp_path), *policy),
         ],
         capture_output=True,
         text=True,

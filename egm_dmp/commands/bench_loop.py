@@ -4,7 +4,7 @@
 
     egm-dmp bench-loop [--seconds 60] [--load] [--json] [--no-record] [--arms right|both]
                        [--no-gc-freeze] [--daemon-cpu N] [--sim-cpu N] [--fifo PRIO]
-                       [--sim-fifo PRIO] [--keep DIR] [--json-out FILE]
+                       [--sim-fifo PRIO] [--busy-poll] [--keep DIR] [--json-out FILE]
 
 Runs egm-sim in real time against a bare echo server, then against ``egm-dmp run``
 (Setup 2's DMP, then holding at the goal), with identical simulator settings; see
@@ -45,6 +45,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim-cpu", type=int, action="append", default=[], help="pin egm-sim")
     parser.add_argument("--fifo", type=int, default=0, help="realtime.fifo_priority")
     parser.add_argument("--sim-fifo", type=int, default=0, help="SCHED_FIFO priority of egm-sim")
+    parser.add_argument("--busy-poll", action="store_true", help="realtime.busy_poll = true")
     parser.add_argument("--keep", type=Path, default=None, help="keep the run's files here")
     parser.add_argument("--json-out", type=Path, default=None, help="also write the JSON here")
 
@@ -66,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
         sim_cpus=tuple(args.sim_cpu),
         fifo_priority=args.fifo,
         sim_fifo_priority=args.sim_fifo,
+        busy_poll=args.busy_poll,
     )
 
     def progress(text: str) -> None:
