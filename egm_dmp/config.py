@@ -232,8 +232,10 @@ class RealtimeConfig:
         busy_poll: Wait for the robot by polling the sockets without
             blocking instead of sleeping in ``select``: the CPU stays awake
             and its caches warm, which halves the cycle's compute time on the
-            benchmark VM, at the price of one fully busy CPU. Use it with an
-            isolated CPU (``cpu_affinity``) and ``fifo_priority``.
+            benchmark VM, at the price of one fully busy CPU. Give it its own
+            CPU (``cpu_affinity``). With ``fifo_priority`` too, the kernel's RT
+            throttling would pause the spinning loop every second, so that
+            request is refused unless ``kernel.sched_rt_runtime_us`` is -1.
     """
 
     gc_freeze: bool = True

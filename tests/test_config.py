@@ -216,3 +216,26 @@ def test_run_with_a_bad_config_exits_2_naming_the_field(tmp_path: Path) -> None:
     assert len(lines) == 1, lines
     assert lines[0].startswith("egm-dmp run: coupling.k_c = -5.0: ")
     assert proc.stdout == ""
+
+
+def test_busy_poll_with_fifo_is_refused_under_rt_throttling(tmp_path: Path) -> None:
+    """A spinning SCHED_FIFO loop would be paused by RT throttling every second."""
+    from egm_dmp import realtime
+    from egm_dmp.config import RealtimeConfig
+
+    limit = tmp_path / "sched_rt_runtime_us"
+    limit.write_text("950000\n")
+    assert realtime._rt_throttling(str(limit)) == 950000
+    limit.write_text("-1\n")
+    assert realtime._rt_throttling(str(limit)) is None
+    if realtime._rt_throttling() is None:
+        pytest.skip("this kernel does not throttle RT tasks")
+    spinning_fifo = RealtimeConfig(
+        fifo_priority=10, busy_poll=True, policy="enforce", gc_freeze=False
+    )
+    with pytest.raises(ConfigError, match="busy_poll"):
+        realtime.apply_policy(spinning_fifo)
+    report = realtime.apply_policy(
+        RealtimeConfig(fifo_priority=10, busy_poll=True, gc_freeze=False)
+    )
+    assert report.fifo_priority == 0 and any("busy_poll" in r for r in report.refusals)
