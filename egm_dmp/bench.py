@@ -154,11 +154,15 @@ def _ours(repeats: int, n_steps: int) -> dict[str, Any]:
         t_d, p_d, q_d = synthetic_demo(rotation)
         prm = dmp.learn(t_d, p_d, q_d, n_basis=50)
         pos, rot = _errors(t_d, p_d, q_d, *_open_loop(prm, float(t_d[-1])))
+        lwr = dmp.learn(t_d, p_d, q_d, n_basis=50, method="lwr")
+        pos_lwr, rot_lwr = _errors(t_d, p_d, q_d, *_open_loop(lwr, float(t_d[-1])))
         series = offline.simulate(prm, float(t_d[-1]))
         pos_cl, rot_cl = _errors(t_d, p_d, q_d, series.t, series.y_a, series.q_a)
         errors[f"{rotation / math.pi:.1f}pi"] = {
             "max_pos_m": pos,
             "max_rot_rad": rot,
+            "lwr_max_pos_m": pos_lwr,
+            "lwr_max_rot_rad": rot_lwr,
             "closed_loop_max_pos_m": pos_cl,
             "closed_loop_max_rot_rad": rot_cl,
             "closed_loop_max_tau_ratio": float(np.max(series.tau_a) / series.tau),
@@ -275,12 +279,14 @@ def format_report(result: dict[str, Any]) -> str:
         )
     lines.append(
         "reproduction vs demo, max pos / max SO(3) angle: DMP alone (robot at the coupled pose,"
-        " dt 4 ms, 1 ms substeps) | closed loop with the ideal robot (y_a, q_a; 4 ms ZOH)"
+        " dt 4 ms, 1 ms substeps), ridge fit (default) | the same with the paper's LWR fit |"
+        " closed loop with the ideal robot (y_a, q_a; 4 ms ZOH), ridge"
     )
     for key, e in ours["reproduction"].items():
         lines.append(
             f"  {key:>6}: {e['max_pos_m'] * 1e3:8.4f} mm  {e['max_rot_rad']:.2e} rad | "
-            f"{e['closed_loop_max_pos_m'] * 1e3:8.3f} mm  {e['closed_loop_max_rot_rad']:.2e} rad"
+            f"{e['lwr_max_pos_m'] * 1e3:6.3f} mm  {e['lwr_max_rot_rad']:.2e} rad | "
+            f"{e['closed_loop_max_pos_m'] * 1e3:6.3f} mm  {e['closed_loop_max_rot_rad']:.2e} rad"
             f"  (max tau_a/tau {e['closed_loop_max_tau_ratio']:.3f})"
         )
     theirs = result["movement_primitives"]

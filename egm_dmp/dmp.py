@@ -14,8 +14,9 @@ Conventions and defaults (why):
 * **Basis:** 50 Gaussians evenly spaced in time over the demo, σ = 1.5 × the
   centre spacing (:mod:`egm_dmp.basis`); fit by ridge least squares (default,
   regularisation 1e-9 of the mean feature energy) or by the paper's LWR.
-  On the synthetic demo the ridge fit is far more accurate; the measured
-  comparison is in the module tests and the helper report.
+  On the synthetic demo the ridge fit is far more accurate (0.0007 mm and
+  ≤ 1e-5 rad against LWR's 0.45 mm and up to 5e-3 rad, 50 Gaussians; printed
+  by ``egm-dmp bench`` for both fits, bounded in ``tests/test_dmp.py``).
 * **Scaling** of the forcing term: ``"scalar"`` (default) multiplies by
   x·max(‖g − y_0‖, 1 mm) and x·max(‖d(q_g q̄_0)‖, 1 mrad); ``"per_axis"`` is the
   paper's x·(g − y_0)_i and x·d_i(q_g q̄_0), with each factor kept at least

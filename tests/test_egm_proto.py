@@ -236,7 +236,7 @@ def test_generated_code_stamp_is_compatible_with_runtime() -> None:
 
 def test_committed_code_is_freshly_generated(tmp_path: Path) -> None:
     if importlib.util.find_spec("grpc_tools") is None:
-        pytest.skip("grpc_tools (grpcio-tools, dev extra) is not installed: cannot regenerate")
+        pytest.skip("grpc_tools (grpcio-tools, test extra) is not installed: cannot regenerate")
     subprocess.run(
         [sys.executable, str(REPO / "proto" / "generate.py"), "--out", str(tmp_path)],
         check=True,
