@@ -158,6 +158,7 @@ def test_bench_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert result["machine"]["cpu_count"] >= 1
     assert 0.0 < result["ours"]["learn_s"] < 1.0
     assert result["movement_primitives_status"] == "skipped"
+    assert len(result["ours"]["reproduction"]) == 5  # 0.5π … 1.9π: the loop is not vacuous
     for errors in result["ours"]["reproduction"].values():
         assert errors["max_pos_m"] < 1e-4 and errors["max_rot_rad"] < 1e-3
 
