@@ -505,6 +505,10 @@ def _consecutive(sizes: tuple[int, ...]) -> tuple[slice, ...]:
 _PACK_DOUBLES = {n: struct.Struct(f"{n}d").pack for n in (24, 25)}
 
 
+_INTEGRATORS = ("midpoint", "rk4")
+_ROBOT_MODELS = ("double_integrator", "hold")
+
+
 def step(
     params: DmpParameters,
     gains: CouplingGains,
@@ -541,7 +545,15 @@ def step(
     Returns:
         The reference accelerations and coupled quantities at ``state``, and the
         state advanced by dt. Arrays in the result are read-only views.
+
+    Raises:
+        ValueError: for ``substeps < 1`` or an unknown integrator or robot model.
     """
+    if substeps < 1 or integrator not in _INTEGRATORS or robot_model not in _ROBOT_MODELS:
+        raise ValueError(
+            f"bad step settings: substeps={substeps!r}, integrator={integrator!r}, "
+            f"robot_model={robot_model!r}"
+        )
     c = params.step_constants
     ll = c.log_linear
     k = _pack(c, gains, tau_extra)

@@ -20,9 +20,12 @@ Real-time contract (the entry point of the product; STYLE.md habit 3):
 * SIGINT/SIGTERM (or ``daemon.seconds``) stops gracefully: hold references for
   ``daemon.stop_hold_cycles`` replies per arm (or until the robot is silent),
   then the session log is finalised. Exit code 0.
-* The hot path does not log; it records (``SessionRecorder`` in a separate
-  process). Latency is ``perf_counter_ns`` from the return of ``recvfrom`` to
-  after the last ``sendto``; compute time spans decode to encode.
+* The hot path records (``SessionRecorder`` in a separate process); it writes
+  to stderr only for rare events (a session start, a mode change, a watchdog,
+  at most one rejection line per second and reason). Latency is
+  ``perf_counter_ns`` from the return of ``recvfrom`` to after the last
+  ``sendto``; compute time spans the same interval minus the receive, i.e.
+  decode, the cycle, encode and the send calls.
 """
 
 from __future__ import annotations
@@ -547,7 +550,8 @@ class Daemon:
             tau = arm.control.run_params.tau if arm.control.run_params else 0.0
             tau_ratio = res.tau_a / tau if res is not None and tau > 0 and res.tau_a else 0.0
             err = res.pose_error if res is not None else 0.0
-            drops = sum(arm.rejections.values()) + arm.channel.counters.foreign
+            counters = arm.channel.counters
+            drops = sum(arm.rejections.values()) + counters.foreign + counters.oversized
             parts.append(
                 f"[{arm.name}] {rate:5.1f} Hz lat p50 {p50:.2f} max {mx:.2f} ms "
                 f"{arm.mode.name.lower():9s} |e| {err * 1e3:6.2f} mm "

@@ -159,7 +159,9 @@ class DmpParameters:
     def __post_init__(self) -> None:
         for name in ("tau", "alpha_z", "beta_z", "alpha_x", "demo_duration"):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+            if isinstance(value, bool) or not (
+                isinstance(value, int | float) and math.isfinite(value) and value > 0.0
+            ):
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
             object.__setattr__(self, name, float(value))
         if self.scaling not in _SCALINGS:

@@ -16,7 +16,8 @@ the second (``reference/wrench_and_servo.md`` §4):
   consistent.
 - (2) is the variable damping of Chiaverini, Siciliano and Egeland (1994):
   zero away from singularities, so the task is then realised exactly; near
-  them the gain per singular direction is bounded by ``1/(2 λ_max)``.
+  them the gain per singular direction σ/(σ² + λ(σ)²) is bounded by
+  ``max(1/ε, 1/(2 λ_max))`` (1/ε with the defaults).
 - The projector uses the same damped inverse. When λ = 0 it is the exact
   null-space projector ``I − J⁺J``; when λ > 0 its leakage into the task,
   ``λ² (J_s J_sᵀ + λ²)⁻¹ S J q̈₀``, is bounded and the arm is near a

@@ -516,9 +516,9 @@ def simulate(
         sv = coupling.state_vector(params, loop, measured, gains)
         row = _xi_norms(sv)
         if not (math.isfinite(out.tau_a) and all(math.isfinite(v) for v in row)):
-            raise SimulationDivergedError(t_sim, "state vector or tau_a")
+            raise SimulationDivergedError(t_rel, "state vector or tau_a")
         if not (np.all(np.isfinite(out.ydd_r)) and np.all(np.isfinite(out.wd_r))):
-            raise SimulationDivergedError(t_sim, "reference acceleration")
+            raise SimulationDivergedError(t_rel, "reference acceleration")
         t_rec[k] = t_rel
         vec3["y_c"][k] = loop.y_c
         vec4["q_c"][k] = loop.q_c

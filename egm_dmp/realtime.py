@@ -10,8 +10,9 @@ as latency spikes. The policy here (STYLE.md habit 10):
   scans again;
 * during the loop, automatic collection is disabled (:class:`GcGuard`), and
   :meth:`GcGuard.collect_if_idle` runs a young-generation collection only when
-  the loop has nothing to do (no robot, or converged with time to spare);
-  reference counting still frees almost everything at once;
+  the loop has had nothing to do for a poll period (no robot); reference
+  counting frees almost everything at once (bench-loop: no GC pause in the
+  loop with or without the guard);
 * CPU affinity and SCHED_FIFO are requested when configured. With policy
   ``"ignore"`` a refusal is reported and the daemon continues (laptops, CI);
   with ``"enforce"`` it raises :class:`~egm_dmp.errors.ConfigError`.

@@ -141,8 +141,8 @@ def default_duration(params: dmp.DmpParameters, *, perturbed: bool) -> float:
 
     The unperturbed phase falls as ``exp(−α_x t/τ)``; we run until it is below
     1e-5, and at least twice the demonstration. A perturbed run is stretched
-    by τ_a > τ while the robot deviates, so it gets one more demonstration
-    length per push window plus margin.
+    by τ_a > τ while the robot deviates, so it gets two more demonstration
+    lengths.
     """
     phase_time = params.tau * math.log(1e5) / params.alpha_x
     nominal = max(2.0 * params.demo_duration, phase_time)

@@ -250,6 +250,8 @@ class ControlCycle:
     def start_session(self, msg: RobotMessage) -> None:
         """Re-anchor on a new session: estimator, velocity filter, joint integrator."""
         q = np.array(msg.q, dtype=np.float64)
+        # The shared-τ rate restarts too: a pause's change is not a one-tick rate.
+        self._extra_prev = self.tau_extra
         self._q_prev = q
         self._t_prev = _robot_time(msg)
         self._qd = np.zeros(7)
@@ -263,6 +265,7 @@ class ControlCycle:
 
     def _restart_dmp(self, y_a: FloatArray, q_a: FloatArray, q: FloatArray) -> None:
         assert self.params is not None
+        self._extra_prev = self.tau_extra
         if self.config.daemon.start_converged:
             self._run_params = self.params
             self._state = coupling.converged_state(self.params)

@@ -521,8 +521,9 @@ class ContactEstimator:
         cfg = self._config
         above = force_norm > cfg.force_deadzone or moment_norm > cfg.moment_deadzone
         ratio = cfg.contact_release_ratio
+        # <=: with a zero dead zone a zero wrench must still release the contact.
         below = (
-            force_norm < ratio * cfg.force_deadzone and moment_norm < ratio * cfg.moment_deadzone
+            force_norm <= ratio * cfg.force_deadzone and moment_norm <= ratio * cfg.moment_deadzone
         )
         self._above = self._above + 1 if above else 0
         self._below = self._below + 1 if below else 0

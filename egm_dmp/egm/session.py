@@ -163,7 +163,7 @@ def observe(
     start = SessionStart.NONE
     if state.last_seqno is None:
         start = SessionStart.FIRST_MESSAGE
-    elif state.last_receive is not None and now - state.last_receive > watchdog_timeout:
+    elif is_silent(state, now, watchdog_timeout):
         start = SessionStart.AFTER_SILENCE
     kind, missed = classify_seqno(
         None if start else state.last_seqno, seqno, reorder_window=reorder_window

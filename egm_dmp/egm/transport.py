@@ -20,7 +20,6 @@ Receive times are :func:`time.perf_counter_ns` values taken right after the
 
 from __future__ import annotations
 
-import errno
 import socket
 import time
 from dataclasses import dataclass, field
@@ -191,10 +190,8 @@ class UdpChannel:
                 data, source = recvfrom(bufsize)
             except BlockingIOError:
                 break
-            except OSError as exc:
+            except OSError:
                 # ECONNREFUSED & co: an ICMP error from an earlier send, reported here.
-                if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
-                    break
                 counters.recv_errors += 1
                 continue
             recv_ns = time.perf_counter_ns()
