@@ -89,7 +89,7 @@ class _Recorder(Protocol):
 
 # Event levels and kinds (numbers of egm_dmp.recording.Level / EventKind).
 _INFO, _WARNING = 2, 3
-_KIND_MODE, _KIND_REJECTION, _KIND_WATCHDOG, _KIND_SESSION, _KIND_SAFETY = 1, 2, 3, 4, 5
+_KIND_MODE, _KIND_REJECTION, _KIND_WATCHDOG, _KIND_SESSION = 1, 2, 3, 4
 
 
 @dataclass

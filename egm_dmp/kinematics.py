@@ -173,11 +173,6 @@ class ArmModel:
         return arr if self._perm is None else arr[self._perm]
 
     @property
-    def pin_model(self) -> pin.Model:
-        """The reduced Pinocchio model (Pinocchio joint order; read only by convention)."""
-        return self._model
-
-    @property
     def gravity_vector(self) -> FloatArray:
         """Gravity acceleration in ``yumi_body`` (3,) [m/s²]."""
         return np.array(self._model.gravity.linear)

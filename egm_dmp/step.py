@@ -166,7 +166,6 @@ class ControlCycle:
         self.layout = layout
         self.telemetry = layout.new_buffer()
         self.telemetry[layout.index("arm")] = arm_index
-        self._s = {name: layout.slice(name) for name in layout.names}
         self._views = _TelemetryViews(self.telemetry, layout)
         self._reference_pd = config.daemon.pd_state == "reference"
         self._max_pose_error = config.limits.max_pose_error
@@ -196,7 +195,6 @@ class ControlCycle:
         self._resume_check = False
         self.dmp_restarts = 0
         self._zero7 = np.zeros(7)
-        self._zero6 = np.zeros(6)
         self._xdd = np.zeros(6)
         self._vmax_list: list[float] = self._vmax.tolist()
         self._lower_list: list[float] = self._lower.tolist()
