@@ -2,8 +2,8 @@
 
 Every gain, limit, port, address and path lives here, with its unit and its
 default. Each section maps onto a frozen dataclass; the dataclasses of the
-math and robot layers (:class:`~egm_dmp.coupling.CouplingGains`,
-:class:`~egm_dmp.ik.IkConfig`, :class:`~egm_dmp.wrench.WrenchConfig`) are
+math and robot layers (:class:`~egm_dmp.dmp.coupling.CouplingGains`,
+:class:`~egm_dmp.robot.ik.IkConfig`, :class:`~egm_dmp.robot.wrench.WrenchConfig`) are
 reused as they are, so a value is validated by the module that uses it. A
 validation error is a :class:`~egm_dmp.errors.ConfigError` whose ``field`` is
 the dotted TOML name, e.g. ``coupling.k_c`` or ``arms.right.port``.
@@ -171,7 +171,7 @@ class DaemonSection:
         torque_alignment: How a ``torqueRef`` reading relates to the cycle:
             ``"tick_mean"`` (mean over the last tick; averaged with the previous
             reading so that it spans the same interval as the finite-difference
-            momentum, see :mod:`egm_dmp.step`) or ``"sample"`` (consistent with
+            momentum, see :mod:`egm_dmp.control.cycle`) or ``"sample"`` (consistent with
             the end of the tick, as egm-sim ``--ideal`` reports it).
         pd_state: The "actual" state the Cartesian PD and the error filter close
             on: ``"reference"`` (FK and J q̇ of the joint reference the daemon
@@ -179,7 +179,7 @@ class DaemonSection:
             as the estimated load disturbance; the measured pose is supervised)
             or ``"measured"`` (FK of the measured joints and J q̇ of their
             filtered finite difference: the loop closes through the robot's
-            servo lag). See :mod:`egm_dmp.step` for the evidence.
+            servo lag). See :mod:`egm_dmp.control.cycle` for the evidence.
     """
 
     watchdog_timeout: float = 0.1
@@ -436,9 +436,9 @@ def load_config(
     Raises:
         ConfigError: naming the first invalid field.
     """
-    from egm_dmp.coupling import CouplingGains
-    from egm_dmp.ik import IkConfig
-    from egm_dmp.wrench import WrenchConfig
+    from egm_dmp.dmp.coupling import CouplingGains
+    from egm_dmp.robot.ik import IkConfig
+    from egm_dmp.robot.wrench import WrenchConfig
 
     source = "<defaults>"
     if data is None:

@@ -5,7 +5,7 @@ which stamps "Protobuf Python Version: 7.35.1") on
 
 - ``proto/egm.proto`` (ABB's EGM schema) into ``egm_dmp/egm/egm_pb2.py{,i}``;
 - ``proto/egm_dmp_log.proto`` (our session-log schema) into
-  ``egm_dmp/logschema/egm_dmp_log_pb2.py{,i}``.
+  ``egm_dmp/record/logschema/egm_dmp_log_pb2.py{,i}``.
 
 The include root is ``proto/`` so that the files registered in the descriptor
 pool are ``egm.proto`` and ``egm_dmp_log.proto``, whatever Python package the
@@ -29,7 +29,7 @@ REPO_ROOT = PROTO_DIR.parent
 #: schema file -> output package directory, relative to the output root
 SCHEMAS: dict[str, Path] = {
     "egm.proto": Path("egm_dmp") / "egm",
-    "egm_dmp_log.proto": Path("egm_dmp") / "logschema",
+    "egm_dmp_log.proto": Path("egm_dmp") / "record" / "logschema",
 }
 
 
@@ -38,7 +38,7 @@ def generate(out_root: Path = REPO_ROOT) -> list[Path]:
 
     Args:
         out_root: Root that receives ``egm_dmp/egm/egm_pb2.py{,i}`` and
-            ``egm_dmp/logschema/egm_dmp_log_pb2.py{,i}``.
+            ``egm_dmp/record/logschema/egm_dmp_log_pb2.py{,i}``.
 
     Returns:
         The generated files.

@@ -1,6 +1,6 @@
 """Per-stage compute time of the daemon's control cycle, in process, unloaded.
 
-One realistic cycle is what :meth:`egm_dmp.daemon.Daemon._serve` does per datagram:
+One realistic cycle is what :meth:`egm_dmp.daemon.loop.Daemon._serve` does per datagram:
 decode an ``EgmRobot`` (built by the simulator's own wire module, with feedback,
 planned, states and a 7-value ``torqueRef``), run :meth:`ControlCycle.cycle` in
 RUNNING mode (FK + Jacobian, contact estimator, coupled DMP step, IK, limits,
@@ -40,18 +40,18 @@ from typing import Any
 
 import numpy as np
 
-from egm_dmp import coupling
 from egm_dmp.config import load_config
+from egm_dmp.control.cycle import NOMINAL_PERIOD, ControlCycle
+from egm_dmp.control.telemetry import Mode
+from egm_dmp.dmp import coupling
 from egm_dmp.egm import egm_pb2
 from egm_dmp.egm.codec import RobotDecoder, SensorEncoder
-from egm_dmp.kinematics import HOME_CONFIGURATION, ArmModel
-from egm_dmp.setups import setup2
-from egm_dmp.step import NOMINAL_PERIOD, ControlCycle
-from egm_dmp.telemetry import Mode
+from egm_dmp.offline.setups import setup2
+from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
 from sim_server.wire import RobotMessage as WireRobotMessage
 from sim_server.wire import RobotStatus
 
-step_module: Any = importlib.import_module("egm_dmp.step")  # patched by the shims
+step_module: Any = importlib.import_module("egm_dmp.control.cycle")  # patched by the shims
 
 EPISODE_CYCLES = 1250  # 5 s at 250 Hz
 PUSHES = (

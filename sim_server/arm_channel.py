@@ -160,7 +160,7 @@ class ArmChannel:
         truth_log: TruthLog | None = None,
         on_event: Callable[[str], None] | None = None,
     ) -> None:
-        from egm_dmp.kinematics import HOME_CONFIGURATION
+        from egm_dmp.robot.kinematics import HOME_CONFIGURATION
 
         self.arm = arm_config.arm
         self._cfg = config

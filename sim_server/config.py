@@ -180,7 +180,7 @@ class ArmConfig:
         sensor: ``(host, port)`` the controller sends EgmRobot to (the UdpUc device's
             Remote Address / Remote Port Number). Replies are accepted only from there.
         home: Start configuration in chain order [rad], or ``None`` for
-            ``egm_dmp.kinematics.HOME_CONFIGURATION[arm]``.
+            ``egm_dmp.robot.kinematics.HOME_CONFIGURATION[arm]``.
         local_host: Local address to bind; the local port is ephemeral unless
             ``local_port`` is given.
         local_port: Local port (0 = ephemeral).

@@ -37,7 +37,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 import robot_description
-from egm_dmp import quaternion
+from egm_dmp.dmp import quaternion
 from egm_dmp.errors import ModelError
 
 from .config import PlantConfig

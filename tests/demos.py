@@ -2,9 +2,9 @@
 
 Import it from a test module as ``from demos import synthetic_demo`` (pytest puts
 the tests directory on the path). The generator itself lives in
-:mod:`egm_dmp.demos`, because the bundled setups and the benchmark use it too.
+:mod:`egm_dmp.offline.demos`, because the bundled setups and the benchmark use it too.
 """
 
-from egm_dmp.demos import demo_orientation, demo_position, min_jerk, synthetic_demo
+from egm_dmp.offline.demos import demo_orientation, demo_position, min_jerk, synthetic_demo
 
 __all__ = ["demo_orientation", "demo_position", "min_jerk", "synthetic_demo"]

@@ -17,7 +17,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from egm_dmp.loopbench import DEADLINE, LatencySummary, PhaseResult, evaluate_targets, summarize
+from egm_dmp.tools.loopbench import (
+    DEADLINE,
+    LatencySummary,
+    PhaseResult,
+    evaluate_targets,
+    summarize,
+)
 
 _SECONDS = 3.0
 _LATENCY_KEYS = {"count", "p50", "p99", "p999", "max", "over_deadline"}

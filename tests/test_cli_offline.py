@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from egm_dmp import quaternion as quat
 from egm_dmp.cli import main
-from egm_dmp.demos import resample_pose, synthetic_demo
-from egm_dmp.trajectory_io import read_columns_csv, read_demo_csv, write_demo_csv
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.dmp.trajectory_io import read_columns_csv, read_demo_csv, write_demo_csv
+from egm_dmp.offline.demos import resample_pose, synthetic_demo
 
 ORIGIN = (0.25, -0.3, 0.2)
 

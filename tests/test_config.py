@@ -21,10 +21,10 @@ from egm_dmp.config import (
     load_config,
     parse_address,
 )
-from egm_dmp.coupling import CouplingGains
+from egm_dmp.dmp.coupling import CouplingGains
 from egm_dmp.errors import ConfigError
-from egm_dmp.ik import IkConfig
-from egm_dmp.wrench import WrenchConfig
+from egm_dmp.robot.ik import IkConfig
+from egm_dmp.robot.wrench import WrenchConfig
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -220,8 +220,8 @@ def test_run_with_a_bad_config_exits_2_naming_the_field(tmp_path: Path) -> None:
 
 def test_busy_poll_with_fifo_is_refused_under_rt_throttling(tmp_path: Path) -> None:
     """A spinning SCHED_FIFO loop would be paused by RT throttling every second."""
-    from egm_dmp import realtime
     from egm_dmp.config import RealtimeConfig
+    from egm_dmp.daemon import realtime
 
     limit = tmp_path / "sched_rt_runtime_us"
     limit.write_text("950000\n")

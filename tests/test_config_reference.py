@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from egm_dmp import config_reference
+from egm_dmp.tools import config_reference
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -15,7 +15,8 @@ def test_readme_reference_is_current() -> None:
     start = text.index(config_reference.BEGIN) + len(config_reference.BEGIN)
     block = text[start : text.index(config_reference.END)]
     assert block.strip() == config_reference.markdown_reference().strip(), (
-        "README config reference is stale: python -m egm_dmp.config_reference --write README.md"
+        "README config reference is stale: "
+        "python -m egm_dmp.tools.config_reference --write README.md"
     )
 
 

@@ -1,4 +1,4 @@
-"""The temporally coupled closed loop (egm_dmp.coupling) with the paper's ideal robot."""
+"""The temporally coupled closed loop (egm_dmp.dmp.coupling) with the paper's ideal robot."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from demos import synthetic_demo
 
-from egm_dmp import dmp, offline
-from egm_dmp import quaternion as quat
-from egm_dmp.coupling import (
+from egm_dmp.dmp import primitive as dmp
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.dmp.coupling import (
     CouplingGains,
     LoopState,
     Measured,
@@ -23,8 +23,9 @@ from egm_dmp.coupling import (
     step,
     with_coupled_pose,
 )
+from egm_dmp.dmp.orientation_forms import left_jacobian, left_jacobian_rate
 from egm_dmp.errors import ConfigError
-from egm_dmp.orientation_forms import left_jacobian, left_jacobian_rate
+from egm_dmp.offline import simulator as offline
 
 UNCOUPLED = CouplingGains(k_c=0.0, k_c_o=0.0)
 

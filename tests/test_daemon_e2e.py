@@ -22,8 +22,6 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from egm_dmp import dmp, offline
-from egm_dmp import quaternion as quat
 from egm_dmp.commands.demo import (
     DaemonSetup,
     check_session,
@@ -34,8 +32,11 @@ from egm_dmp.commands.demo import (
     run_setup,
     sim_command,
 )
-from egm_dmp.kinematics import ArmModel
-from egm_dmp.session_log import SessionData, read_session
+from egm_dmp.dmp import primitive as dmp
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.offline import simulator as offline
+from egm_dmp.record.reader import SessionData, read_session
+from egm_dmp.robot.kinematics import ArmModel
 
 pytestmark = pytest.mark.timeout(120)
 

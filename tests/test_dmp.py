@@ -1,4 +1,4 @@
-"""Learning, reproduction accuracy, generalisation and file I/O of egm_dmp.dmp."""
+"""Learning, reproduction accuracy, generalisation and file I/O of egm_dmp.dmp.primitive."""
 
 from __future__ import annotations
 
@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 from demos import demo_orientation, demo_position, min_jerk, synthetic_demo
 
-from egm_dmp import dmp, offline
-from egm_dmp import quaternion as quat
-from egm_dmp.basis import PhaseTable, make_basis
-from egm_dmp.coupling import CouplingGains
+from egm_dmp.dmp import primitive as dmp
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.dmp.basis import PhaseTable, make_basis
+from egm_dmp.dmp.coupling import CouplingGains
 from egm_dmp.errors import DemonstrationError, DmpFileError
+from egm_dmp.offline import simulator as offline
 
 ROTATIONS = [0.5, 0.9, 1.2, 1.5, 1.9]
 UNCOUPLED = CouplingGains(k_c=0.0, k_c_o=0.0)

@@ -23,7 +23,7 @@ from egm_dmp.egm import egm_pb2
 REPO = Path(__file__).resolve().parents[1]
 GENERATED = [
     REPO / "egm_dmp" / package / f"{stem}_pb2.{suffix}"
-    for package, stem in (("egm", "egm"), ("logschema", "egm_dmp_log"))
+    for package, stem in (("egm", "egm"), ("record/logschema", "egm_dmp_log"))
     for suffix in ("py", "pyi")
 ]
 

@@ -41,12 +41,12 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from numpy.typing import NDArray
 
-from egm_dmp import dmp
 from egm_dmp.commands.demo import DaemonSetup, daemon_command, daemon_setup, free_udp_port
 from egm_dmp.config import DaemonSection, LimitsConfig
+from egm_dmp.dmp import primitive as dmp
 from egm_dmp.egm import egm_pb2
-from egm_dmp.kinematics import ArmModel
-from egm_dmp.session_log import SessionData, read_session
+from egm_dmp.record.reader import SessionData, read_session
+from egm_dmp.robot.kinematics import ArmModel
 from sim_server import ArmConfig, SessionConfig, SimConfig, SimRobot
 from sim_server.config import ServoConfig
 from sim_server.scenarios import Scenario, StateEvent

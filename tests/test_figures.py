@@ -1,4 +1,4 @@
-"""Paper-style figures (egm_dmp.figures): files exist, are PNGs, and the projection is right."""
+"""Paper-style figures (egm_dmp.offline.figures): files exist, are PNGs, the projection is right."""
 
 from __future__ import annotations
 
@@ -8,9 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from egm_dmp import dmp, figures, offline
-from egm_dmp import quaternion as quat
-from egm_dmp.demos import synthetic_demo
+from egm_dmp.dmp import primitive as dmp
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.offline import figures
+from egm_dmp.offline import simulator as offline
+from egm_dmp.offline.demos import synthetic_demo
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -33,7 +33,7 @@ from hostile_robot import (
     stop_daemon,
 )
 
-from egm_dmp.session_log import read_session
+from egm_dmp.record.reader import read_session
 
 pytestmark = pytest.mark.timeout(90)
 

@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from egm_dmp.dmp.quaternion import difference
 from egm_dmp.errors import ConfigError, SafetyLimitExceeded
-from egm_dmp.ik import IkConfig, JointReference, ik_step
-from egm_dmp.kinematics import HOME_CONFIGURATION, ArmModel
-from egm_dmp.quaternion import difference
+from egm_dmp.robot.ik import IkConfig, JointReference, ik_step
+from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
 
 DT = 0.004
 CONFIG = IkConfig()

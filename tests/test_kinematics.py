@@ -7,9 +7,9 @@ import pytest
 import yourdfpy  # type: ignore[import-untyped]
 
 import robot_description
+from egm_dmp.dmp.quaternion import from_matrix, log_difference, to_matrix
 from egm_dmp.errors import ConfigError, ModelError
-from egm_dmp.kinematics import HOME_CONFIGURATION, ArmModel, joint_names
-from egm_dmp.quaternion import from_matrix, log_difference, to_matrix
+from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel, joint_names
 
 SIDES = ("right", "left")
 SUFFIX = {"right": "r", "left": "l"}

@@ -20,11 +20,11 @@ from lead_through_robot import sensor_joints
 from mcap.reader import make_reader
 from processes import egm_dmp, egm_sim, free_udp_port, running
 
-from egm_dmp import dmp
 from egm_dmp.config import DaemonSection
-from egm_dmp.kinematics import HOME_CONFIGURATION, ArmModel
-from egm_dmp.session_log import read_session
-from egm_dmp.telemetry import Mode
+from egm_dmp.control.telemetry import Mode
+from egm_dmp.dmp import primitive as dmp
+from egm_dmp.record.reader import read_session
+from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
 
 pytestmark = pytest.mark.timeout(60)
 

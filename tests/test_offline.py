@@ -1,4 +1,4 @@
-"""The offline closed-loop simulation (egm_dmp.offline) with the ideal robot."""
+"""The offline closed-loop simulation (egm_dmp.offline.simulator) with the ideal robot."""
 
 from __future__ import annotations
 
@@ -7,9 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from egm_dmp import coupling, dmp, offline
-from egm_dmp import quaternion as quat
-from egm_dmp.demos import resample_pose, synthetic_demo
+from egm_dmp.dmp import coupling
+from egm_dmp.dmp import primitive as dmp
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.offline import simulator as offline
+from egm_dmp.offline.demos import resample_pose, synthetic_demo
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Identities and edge cases of egm_dmp.quaternion (w-first, d = 2 Im log on H minus -1)."""
+"""Identities and edge cases of egm_dmp.dmp.quaternion (w-first, d = 2 Im log on H minus -1)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from egm_dmp import quaternion as quat
-from egm_dmp.orientation_forms import batch_continuous, batch_log_difference
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.dmp.orientation_forms import batch_continuous, batch_log_difference
 
 finite = st.floats(min_value=-1.0, max_value=1.0, allow_nan=False)
 axes = st.tuples(finite, finite, finite).filter(lambda v: math.hypot(*v) > 1e-3)

@@ -17,19 +17,19 @@ import pytest
 from lead_through_robot import lead_through, min_jerk
 from processes import egm_dmp, free_udp_port, running
 
-from egm_dmp import quaternion as quat
 from egm_dmp.cli import main
-from egm_dmp.demo_recording import (
+from egm_dmp.control.telemetry import ARM_NAMES, LAYOUT, Mode
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.dmp.trajectory_io import read_columns_csv
+from egm_dmp.errors import DemonstrationError
+from egm_dmp.offline.demonstration import (
     LINEAR_SPEED_THRESHOLD,
     motion_span,
     read_demonstration_mcap,
 )
-from egm_dmp.errors import DemonstrationError
-from egm_dmp.kinematics import HOME_CONFIGURATION, ArmModel
-from egm_dmp.recording import SessionRecorder
-from egm_dmp.session_log import read_session
-from egm_dmp.telemetry import ARM_NAMES, LAYOUT, Mode
-from egm_dmp.trajectory_io import read_columns_csv
+from egm_dmp.record.reader import read_session
+from egm_dmp.record.recorder import SessionRecorder
+from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -22,12 +22,12 @@ from foxglove_schemas_protobuf.Log_pb2 import Log
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from egm_dmp.control.telemetry import LAYOUT, Mode
 from egm_dmp.egm import egm_pb2
 from egm_dmp.errors import ConfigError
-from egm_dmp.logschema import egm_dmp_log_pb2 as logpb
-from egm_dmp.recording import EventKind, Level, SessionRecorder
-from egm_dmp.session_log import read_session, recover
-from egm_dmp.telemetry import LAYOUT, Mode
+from egm_dmp.record.logschema import egm_dmp_log_pb2 as logpb
+from egm_dmp.record.reader import read_session, recover
+from egm_dmp.record.recorder import EventKind, Level, SessionRecorder
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -377,8 +377,8 @@ def test_writer_ignores_sigint_and_finishes_on_sigterm(tmp_path: Path) -> None:
 _PARENT = """
 import os, signal, sys, time
 import numpy as np
-from egm_dmp.recording import SessionRecorder
-from egm_dmp.telemetry import LAYOUT
+from egm_dmp.record.recorder import SessionRecorder
+from egm_dmp.control.telemetry import LAYOUT
 
 if __name__ == "__main__":
     rec = SessionRecorder(sys.argv[1], flush_interval=0.5)

@@ -25,17 +25,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from egm_dmp import quaternion as quat
-from egm_dmp import setups
 from egm_dmp.commands.demo import daemon_setup
 from egm_dmp.config import DaemonConfig, load_config
-from egm_dmp.daemon import Daemon
-from egm_dmp.dmp import DmpParameters
+from egm_dmp.control.cycle import ControlCycle, CycleResult
+from egm_dmp.control.telemetry import Mode
+from egm_dmp.daemon.loop import Daemon
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.egm.codec import MciState, MotorState, RapidState, RobotMessage
-from egm_dmp.ik import IkConfig, JointReference, ik_step
-from egm_dmp.kinematics import ArmModel
-from egm_dmp.step import ControlCycle, CycleResult
-from egm_dmp.telemetry import Mode
+from egm_dmp.offline import setups
+from egm_dmp.robot.ik import IkConfig, JointReference, ik_step
+from egm_dmp.robot.kinematics import ArmModel
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -5,17 +5,15 @@ from __future__ import annotations
 from hypothesis import given
 from hypothesis import strategies as st
 
+from egm_dmp.control.modes import Mode, ModeInputs, next_mode
 from egm_dmp.egm.session import (
     UINT32_MODULUS,
-    Mode,
-    ModeInputs,
     SeqnoKind,
     SessionObservation,
     SessionStart,
     SessionState,
     classify_seqno,
     is_silent,
-    next_mode,
     observe,
 )
 

@@ -15,12 +15,12 @@ import numpy.typing as npt
 import pytest
 from mcap.reader import make_reader
 
-from egm_dmp import quaternion as quat
 from egm_dmp.cli import main
+from egm_dmp.control.telemetry import LAYOUT, XI_COMPONENTS, Mode
+from egm_dmp.dmp import quaternion as quat
 from egm_dmp.errors import SessionLogError
-from egm_dmp.recording import EventKind, Level, SessionRecorder
-from egm_dmp.session_log import figure_series, iter_cycles, read_session, recover
-from egm_dmp.telemetry import LAYOUT, XI_COMPONENTS, Mode
+from egm_dmp.record.reader import figure_series, iter_cycles, read_session, recover
+from egm_dmp.record.recorder import EventKind, Level, SessionRecorder
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from egm_dmp import offline, setups
-from egm_dmp import quaternion as quat
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.offline import setups
+from egm_dmp.offline import simulator as offline
 
 N_TRIALS = 100
 BATCH = 25

@@ -8,7 +8,7 @@ import numpy as np
 from egm_peer import EgmPeer, angle_deg, chain_joints
 
 from egm_dmp.egm import egm_pb2
-from egm_dmp.kinematics import HOME_CONFIGURATION
+from egm_dmp.robot.kinematics import HOME_CONFIGURATION
 from sim_server import ArmConfig, SimConfig, SimRobot
 
 

@@ -1,4 +1,4 @@
-"""ControlCycle (egm_dmp.step) against an ideal joint robot in process, no sockets.
+"""ControlCycle (egm_dmp.control.cycle) against an ideal joint robot in process, no sockets.
 
 The robot reports exactly the joints it was last sent (egm-sim --ideal's model), so
 every property below is a property of the control cycle alone: the hold at a
@@ -13,13 +13,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from egm_dmp import quaternion as quat
 from egm_dmp.commands.demo import daemon_setup
 from egm_dmp.config import load_config
+from egm_dmp.control.cycle import ControlCycle, CycleResult
+from egm_dmp.control.telemetry import LAYOUT, Mode
+from egm_dmp.dmp import quaternion as quat
 from egm_dmp.egm.codec import MciState, MotorState, RapidState, RobotMessage
-from egm_dmp.kinematics import ArmModel
-from egm_dmp.step import ControlCycle, CycleResult
-from egm_dmp.telemetry import LAYOUT, Mode
+from egm_dmp.robot.kinematics import ArmModel
 
 PERIOD = 0.004
 

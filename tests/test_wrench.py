@@ -1,8 +1,9 @@
-"""Tests of egm_dmp.wrench and egm_dmp.momentum_observer against a Pinocchio plant.
+"""Tests of egm_dmp.robot.wrench and egm_dmp.robot.momentum_observer against a Pinocchio plant.
 
-The plant is built here directly from the bundled URDF (independent of ``egm_dmp.kinematics``):
-the right arm, integrated with ``aba`` at 1 kHz (semi-implicit Euler), held or driven by a
-PD-plus-gravity servo, with a scripted wrench on tool0 applied as ``Jᵀ F`` and optional friction.
+The plant is built here directly from the bundled URDF (independent of
+``egm_dmp.robot.kinematics``): the right arm, integrated with ``aba`` at 1 kHz (semi-implicit
+Euler), held or driven by a PD-plus-gravity servo, with a scripted wrench on tool0 applied as
+``Jᵀ F`` and optional friction.
 The estimator runs at the EGM rate (4 ms) on the sampled state: a backward finite difference of
 ``q`` as the joint speed and the servo torque (plus seeded noise) as the measured torque.
 """
@@ -23,8 +24,8 @@ from numpy.typing import NDArray
 
 import robot_description
 from egm_dmp.errors import ConfigError
-from egm_dmp.kinematics import HOME_CONFIGURATION, ArmModel, joint_names
-from egm_dmp.wrench import (
+from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel, joint_names
+from egm_dmp.robot.wrench import (
     ContactEstimate,
     ContactEstimator,
     EstimateStatus,

@@ -1,6 +1,6 @@
 """``egm-dmp bench [--json]``: learning time, step time and reproduction accuracy.
 
-See :mod:`egm_dmp.bench`. Prints a text report, or the raw results as JSON.
+See :mod:`egm_dmp.tools.bench`. Prints a text report, or the raw results as JSON.
 movement_primitives is compared against when it is importable.
 """
 
@@ -25,7 +25,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark and print it. Returns 0, or 2 for bad arguments."""
-    from egm_dmp import bench
+    from egm_dmp.tools import bench
 
     if args.repeats < 1 or args.steps < 10:
         print("egm-dmp bench: error: need --repeats >= 1 and --steps >= 10", file=sys.stderr)

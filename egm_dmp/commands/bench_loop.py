@@ -8,7 +8,7 @@
 
 Runs egm-sim in real time against a bare echo server, then against ``egm-dmp run``
 (Setup 2's DMP, then holding at the goal), with identical simulator settings; see
-:mod:`egm_dmp.loopbench`. The real-time options set the daemon's ``[realtime]``
+:mod:`egm_dmp.tools.loopbench`. The real-time options set the daemon's ``[realtime]``
 configuration (the echo server gets the same affinity and priority). Prints the
 latency table, the daemon's compute time, GC pauses and RSS, and the targets of
 issue 5; ``--json`` prints the whole report as JSON instead, ``--json-out FILE``
@@ -52,7 +52,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``egm-dmp bench-loop``; returns the exit code."""
-    from egm_dmp.loopbench import BenchSettings, format_report, run_bench
+    from egm_dmp.tools.loopbench import BenchSettings, format_report, run_bench
 
     if not args.seconds > 0 or args.fifo < 0 or args.sim_fifo < 0:
         print("egm-dmp bench-loop: error: need --seconds > 0 and priorities >= 0", file=sys.stderr)

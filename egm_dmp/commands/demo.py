@@ -4,11 +4,11 @@ Starts ``egm-sim`` (package ``sim_server``) and ``egm-dmp run`` as two separate
 processes talking EGM over loopback UDP, with the simulator's scripted human
 pushes (scenarios ``setup1``…``setup3``), then checks the session log:
 
-* the DMPs come from :mod:`egm_dmp.setups` and are written to ``DIR``;
+* the DMPs come from :mod:`egm_dmp.offline.setups` and are written to ``DIR``;
 * the simulated arm starts at the DMP's start pose (Setup 1: at its goal, the
   DMP converged), found by inverse kinematics of our model from the default
   wrist configuration (``HOME_CONFIGURATION``; the setups rotate clockwise so
-  that the wrist has room, see :mod:`egm_dmp.setups`), and is passed to
+  that the wrist has room, see :mod:`egm_dmp.offline.setups`), and is passed to
   ``egm-sim --home``; the simulator's \\MaxSpeedDeviation is that of the
   example RAPID program (90 deg/s), and Setup 3's pushes are ``--push`` wrenches
   (a sideways moment while more than π of the rotation remains);
@@ -39,9 +39,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from egm_dmp import dmp
-from egm_dmp import quaternion as quat
-from egm_dmp.kinematics import HOME_CONFIGURATION, ArmModel
+from egm_dmp.dmp import primitive as dmp
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
 
 __all__ = [
     "DaemonSetup",
@@ -151,8 +151,8 @@ class DaemonSetup:
 
 
 def daemon_setup(number: int) -> DaemonSetup:
-    """Build setup ``number`` from :mod:`egm_dmp.setups` for a loopback run."""
-    from egm_dmp import setups
+    """Build setup ``number`` from :mod:`egm_dmp.offline.setups` for a loopback run."""
+    from egm_dmp.offline import setups
 
     setup = setups.get_setup(number)
     params = setup.params
@@ -241,8 +241,8 @@ class SessionCheck:
 
 def check_session(log: Path, params: dmp.DmpParameters, tolerance: float = 1e-3) -> SessionCheck:
     """Read the daemon's log and judge convergence to the goal."""
-    from egm_dmp.session_log import read_session
-    from egm_dmp.telemetry import XI_COMPONENTS
+    from egm_dmp.control.telemetry import XI_COMPONENTS
+    from egm_dmp.record.reader import read_session
 
     data = read_session(log)
     arm = data.telemetry["right"]

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from egm_dmp.control.telemetry import XI_COMPONENTS, Mode
 from egm_dmp.errors import SessionLogError
-from egm_dmp.session_log import SessionData, read_session
-from egm_dmp.telemetry import XI_COMPONENTS, Mode
+from egm_dmp.record.reader import SessionData, read_session
 
 __all__ = ["register", "run", "summarize"]
 
@@ -69,7 +69,7 @@ def _mode_timeline(t: npt.NDArray[np.float64], mode: npt.NDArray[np.float64]) ->
 
 
 def summarize(session: SessionData, *, last_events: int = 10) -> list[str]:
-    """Lines of the summary of a :class:`~egm_dmp.session_log.SessionData`."""
+    """Lines of the summary of a :class:`~egm_dmp.record.reader.SessionData`."""
     lines = [f"file      {session.path} ({os.path.getsize(session.path) / 1e6:.2f} MB)"]
     if session.complete:
         lines.append("state     complete")

@@ -31,8 +31,8 @@ __all__ = ["READERS", "read_demonstration", "register", "run"]
 
 #: Lower-case file suffix -> ``"module:function"`` of its demonstration reader.
 READERS: dict[str, str] = {
-    ".csv": "egm_dmp.trajectory_io:read_demo_csv",
-    ".mcap": "egm_dmp.demo_recording:read_demonstration_mcap",
+    ".csv": "egm_dmp.dmp.trajectory_io:read_demo_csv",
+    ".mcap": "egm_dmp.offline.demonstration:read_demonstration_mcap",
 }
 
 
@@ -90,8 +90,8 @@ def _fail(message: str) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Learn and save; print a one-line summary. Returns the exit code."""
-    from egm_dmp import dmp
-    from egm_dmp import quaternion as quat
+    from egm_dmp.dmp import primitive as dmp
+    from egm_dmp.dmp import quaternion as quat
 
     if args.basis < 2:
         return _fail(f"--basis must be at least 2, got {args.basis}")

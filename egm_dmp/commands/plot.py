@@ -3,13 +3,13 @@
 For every arm with telemetry it writes, into DIR:
 
 * ``<arm>_state_norms.png``: ‖ξ‖ components and τ_a against time, log scale
-  (:func:`egm_dmp.figures.plot_state_norms`; contact periods shaded);
+  (:func:`egm_dmp.offline.figures.plot_state_norms`; contact periods shaded);
 * ``<arm>_quaternions.png``: q_c q̄_g and q_a q̄_c projected on S²
-  (:func:`egm_dmp.figures.plot_quaternion_spheres`);
+  (:func:`egm_dmp.offline.figures.plot_quaternion_spheres`);
 * ``<arm>_wrench.png``: the estimated contact force and torque against time;
 * ``<arm>_timing.png``: receive-to-send latency and compute time per cycle.
 
-The last two live here because :mod:`egm_dmp.figures` draws simulation runs,
+The last two live here because :mod:`egm_dmp.offline.figures` draws simulation runs,
 which have neither a wrench estimate nor wall-clock timing.
 """
 
@@ -43,8 +43,8 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write the figures. Exit code 0, or 2 for a missing/corrupt file or no telemetry."""
-    from egm_dmp import figures
-    from egm_dmp.session_log import figure_series, read_session
+    from egm_dmp.offline import figures
+    from egm_dmp.record.reader import figure_series, read_session
 
     try:
         session = read_session(args.session)

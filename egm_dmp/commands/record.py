@@ -4,7 +4,7 @@
                    [--robot HOST[:PORT]] [--bind ADDR] [--config FILE] [--quiet]
 
 A human leads the arm; the daemon only listens and holds. It is the daemon of
-``egm-dmp run`` (:class:`egm_dmp.daemon.Daemon`) in its hold-only mode, so the
+``egm-dmp run`` (:class:`egm_dmp.daemon.loop.Daemon`) in its hold-only mode, so the
 real-time contract is the same: every valid ``EgmRobot`` is answered at once,
 sessions and the watchdog behave alike, SIGINT/SIGTERM or ``--seconds`` stop
 gracefully and finalise the log (exit code 0).
@@ -22,7 +22,7 @@ The output is a normal session log (raw ``EgmRobot``/``EgmSensor``, telemetry
 with the measured joints and the robot clock, events, the URDF attached), so
 ``egm-dmp inspect``, ``plot`` and ``recover`` work on it, and
 ``egm-dmp learn DEMO.mcap -o DMP.json`` learns from it
-(:func:`egm_dmp.demo_recording.read_demonstration_mcap`).
+(:func:`egm_dmp.offline.demonstration.read_demonstration_mcap`).
 
 Exit codes: 0 after a graceful stop; 2 for a configuration or port error, or an
 output path that is not ``.mcap`` (one line on stderr).

@@ -3,7 +3,7 @@
 A recorder killed without finishing its file (SIGKILL, power loss) leaves an
 MCAP file without summary and footer; most readers refuse it. This command
 streams every complete record into a new, finished and indexed file (see
-:func:`egm_dmp.session_log.recover`) and prints how much it saved.
+:func:`egm_dmp.record.reader.recover`) and prints how much it saved.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Recover ``args.input`` into ``args.output``. Exit code 0, or 2 on an unreadable file."""
-    from egm_dmp.session_log import recover
+    from egm_dmp.record.reader import recover
 
     try:
         report = recover(args.input, args.output)

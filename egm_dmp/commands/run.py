@@ -103,9 +103,9 @@ def _config_json(config: DaemonConfig) -> str:
 
 
 def open_recorder(config: DaemonConfig, path: str, extra: dict[str, str] | None = None) -> Any:
-    """A :class:`~egm_dmp.recording.SessionRecorder` with config, DMPs and URDF attached."""
+    """A :class:`~egm_dmp.record.recorder.SessionRecorder` with config, DMPs and URDF attached."""
     import robot_description
-    from egm_dmp.recording import SessionRecorder
+    from egm_dmp.record.recorder import SessionRecorder
 
     metadata = {"config": _config_json(config), "command": " ".join(sys.argv)}
     metadata.update(extra or {})
@@ -128,8 +128,8 @@ def open_recorder(config: DaemonConfig, path: str, extra: dict[str, str] | None 
 
 def serve(config: DaemonConfig, *, hold_only: bool) -> int:
     """Build the daemon (and recorder), run it until stopped, close everything."""
-    from egm_dmp.daemon import Daemon
-    from egm_dmp.dmp import load
+    from egm_dmp.daemon.loop import Daemon
+    from egm_dmp.dmp.primitive import load
 
     dmps = {}
     if not hold_only:

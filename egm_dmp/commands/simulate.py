@@ -3,7 +3,7 @@
     egm-dmp simulate (--setup 1|2|3 | --dmp DMP.json) [--perturb none|setup]
                      --out DIR [--seed S] [--trials N] [--trial K] [--demo DEMO.csv]
 
-Writes ``DIR/trajectory.csv`` (columns of :meth:`egm_dmp.offline.TimeSeries.columns`,
+Writes ``DIR/trajectory.csv`` (columns of :meth:`egm_dmp.offline.simulator.TimeSeries.columns`,
 at least ``t, yc_*, qc_*, ya_*, qa_*, tau_a``), ``DIR/state_norms.png``,
 ``DIR/quaternion_spheres.png`` and ``DIR/summary.json``, and prints a short
 summary. With ``--dmp`` and ``--perturb none`` the learned movement is
@@ -59,7 +59,7 @@ def _fail(message: str) -> int:
 
 
 def _endpoint_errors(series: Any) -> tuple[float, float]:
-    from egm_dmp import quaternion as quat
+    from egm_dmp.dmp import quaternion as quat
 
     pos = float(np.linalg.norm(series.y_a[-1] - series.goal_position))
     rot = float(np.linalg.norm(quat.difference(series.q_a[-1], series.goal_orientation)))
@@ -67,7 +67,7 @@ def _endpoint_errors(series: Any) -> tuple[float, float]:
 
 
 def _trial_summary(series: Any, threshold: float) -> dict[str, Any]:
-    from egm_dmp import offline
+    from egm_dmp.offline import simulator as offline
 
     finals = offline.final_norms(series)
     worst = max(finals, key=lambda k: finals[k])
@@ -86,7 +86,7 @@ def _trial_summary(series: Any, threshold: float) -> dict[str, Any]:
 
 
 def _reproduction(series: Any, demo: tuple[np.ndarray, ...]) -> dict[str, float]:
-    from egm_dmp import quaternion as quat
+    from egm_dmp.dmp import quaternion as quat
 
     t_d, p_d, q_d = demo
     q_d = quat.make_continuous(q_d)
@@ -100,7 +100,8 @@ def _reproduction(series: Any, demo: tuple[np.ndarray, ...]) -> dict[str, float]
 
 
 def _write_outputs(out: Path, series: Any, demo_q: np.ndarray | None, title: str) -> list[Path]:
-    from egm_dmp import figures, trajectory_io
+    from egm_dmp.dmp import trajectory_io
+    from egm_dmp.offline import figures
 
     out.mkdir(parents=True, exist_ok=True)
     trajectory_io.write_columns_csv(out / "trajectory.csv", series.columns())
@@ -124,8 +125,8 @@ def _print_summary(label: str, s: dict[str, Any], threshold: float) -> None:
 
 
 def _run_setup1(args: argparse.Namespace) -> int:
-    from egm_dmp import quaternion as quat
-    from egm_dmp import setups
+    from egm_dmp.dmp import quaternion as quat
+    from egm_dmp.offline import setups
 
     if args.trials < 1 or not 0 <= args.trial < args.trials:
         return _fail(
@@ -163,8 +164,10 @@ def _run_setup1(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Simulate, write the outputs, print the summary. Returns the exit code."""
-    from egm_dmp import dmp, offline, setups
     from egm_dmp.commands.learn import read_demonstration
+    from egm_dmp.dmp import primitive as dmp
+    from egm_dmp.offline import setups
+    from egm_dmp.offline import simulator as offline
 
     if not (args.dt > 0.0) or (args.duration is not None and not args.duration > 0.0):
         return _fail("--dt and --duration must be positive")

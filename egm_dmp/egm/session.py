@@ -1,6 +1,6 @@
-"""EGM session detection and the daemon's mode machine, as pure functions.
+"""EGM session detection, as pure functions.
 
-EGM has no connect or disconnect message (``reference/egm.md`` §1, §4.4): a
+EGM has no connect or disconnect message (see ``docs/egm-protocol.md``): a
 session is simply the stream of ``EgmRobot`` messages that follows the first
 one. We start a new session
 
@@ -14,16 +14,8 @@ A small decrease (at most ``reorder_window``) is a late, reordered datagram and
 a repeated ``seqno`` a duplicate: both are answered, but no control cycle is
 computed from them, because they carry an older state than the one we have.
 
-The mode machine (:func:`next_mode`) decides what the daemon sends:
-
-=========  ================================================================
-waiting    no robot (before the first message, or after a silence)
-holding    session started: send the measured joints with zero speed; also
-           while motors are off, RAPID is stopped or EGM (MCI) is not running
-running    the DMP executes (coupled loop, IK, joint references)
-converged  the state ξ is below tolerance: keep regulating at the goal
-stopping   SIGINT/SIGTERM: send hold references, then exit
-=========  ================================================================
+The daemon's mode machine, which reacts to these sessions, is
+:mod:`egm_dmp.control.modes`.
 """
 
 from __future__ import annotations
@@ -31,19 +23,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
-from egm_dmp.telemetry import Mode
-
 __all__ = [
     "UINT32_MODULUS",
-    "Mode",
-    "ModeInputs",
     "SeqnoKind",
     "SessionObservation",
     "SessionStart",
     "SessionState",
     "classify_seqno",
     "is_silent",
-    "next_mode",
     "observe",
 ]
 
@@ -189,56 +176,3 @@ def observe(
 def is_silent(state: SessionState, now: float, watchdog_timeout: float) -> bool:
     """True if a session exists and no valid message came for ``watchdog_timeout`` [s]."""
     return state.last_receive is not None and now - state.last_receive > watchdog_timeout
-
-
-@dataclass(frozen=True, slots=True)
-class ModeInputs:
-    """What the mode machine looks at, once per cycle.
-
-    Attributes:
-        message: A valid, current message arrived in this cycle.
-        session_started: That message starts a new session.
-        silent: The watchdog fired (no valid message for too long).
-        robot_ready: Motors on, EGM running and RAPID not stopped.
-        hold_elapsed: The session's initial hold time has passed.
-        has_motion: A DMP is loaded (False: hold-only, e.g. ``egm-dmp record``).
-        converged: The state ξ is below the convergence tolerance.
-        diverged: The state left the converged set (a push at the goal).
-        stop_requested: SIGINT/SIGTERM arrived.
-    """
-
-    message: bool = False
-    session_started: bool = False
-    silent: bool = False
-    robot_ready: bool = True
-    hold_elapsed: bool = False
-    has_motion: bool = True
-    converged: bool = False
-    diverged: bool = False
-    stop_requested: bool = False
-
-
-def next_mode(mode: Mode, inputs: ModeInputs) -> Mode:
-    """One transition of the mode machine (pure).
-
-    Stopping is absorbing; silence always leads to waiting; a new session
-    always starts by holding, so that its first reply repeats the measured
-    joints and nothing jumps.
-    """
-    if mode is Mode.STOPPING or inputs.stop_requested:
-        return Mode.STOPPING
-    if inputs.silent and not inputs.message:
-        return Mode.WAITING
-    if not inputs.message:
-        return mode
-    if inputs.session_started or mode is Mode.WAITING:
-        return Mode.HOLDING
-    if not inputs.robot_ready or not inputs.has_motion:
-        return Mode.HOLDING
-    if mode is Mode.HOLDING:
-        return Mode.RUNNING if inputs.hold_elapsed else Mode.HOLDING
-    if mode is Mode.RUNNING:
-        return Mode.CONVERGED if inputs.converged else Mode.RUNNING
-    if mode is Mode.CONVERGED:
-        return Mode.RUNNING if inputs.diverged else Mode.CONVERGED
-    return mode

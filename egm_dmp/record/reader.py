@@ -1,6 +1,6 @@
 """Reading session logs back: time series for plots, summaries, and recovery.
 
-Session logs are written by :class:`egm_dmp.recording.SessionRecorder`. This
+Session logs are written by :class:`egm_dmp.record.recorder.SessionRecorder`. This
 module reads them with the record-level MCAP stream reader, in file order,
 so that the same code path works for a finished file and for a file cut short
 by a crash (SIGKILL, power loss): everything up to the last complete chunk is
@@ -29,9 +29,9 @@ from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from egm_dmp.control.telemetry import LAYOUT, TelemetryLayout
 from egm_dmp.errors import SessionLogError
-from egm_dmp.logschema.egm_dmp_log_pb2 import CycleTelemetry, Event, RecorderStats
-from egm_dmp.telemetry import LAYOUT, TelemetryLayout
+from egm_dmp.record.logschema.egm_dmp_log_pb2 import CycleTelemetry, Event, RecorderStats
 
 __all__ = [
     "ArmTelemetry",
@@ -231,7 +231,7 @@ class _TelemetryDecoder:
 
 
 def read_session(path: str | os.PathLike[str]) -> SessionData:
-    """Read a session log written by :class:`~egm_dmp.recording.SessionRecorder`.
+    """Read a session log written by :class:`~egm_dmp.record.recorder.SessionRecorder`.
 
     Args:
         path: The ``.mcap`` file; a truncated file is read up to its last
@@ -456,10 +456,10 @@ def iter_cycles(
 
 
 def figure_series(arm: ArmTelemetry, *, from_first_run: bool = True) -> dict[str, Any]:
-    """The time-series mapping that :mod:`egm_dmp.figures` expects, from one arm's telemetry.
+    """The time series :mod:`egm_dmp.offline.figures` expects, from one arm's telemetry.
 
     Keys: ``t`` [s]; ``norm_<c>`` for every ξ component of
-    :data:`egm_dmp.telemetry.XI_COMPONENTS` (|x| for the phase); ``tau_a`` [s];
+    :data:`egm_dmp.control.telemetry.XI_COMPONENTS` (|x| for the phase); ``tau_a`` [s];
     ``pushed`` (the contact flag); ``q_a``, ``q_c`` (n, 4) wxyz;
     ``goal_orientation`` (4,) wxyz, reconstructed as
     ``q_g = conj(exp(d_cg / 2)) ⊗ q_c`` at the last sample; ``wrench`` (n, 6)
@@ -476,8 +476,8 @@ def figure_series(arm: ArmTelemetry, *, from_first_run: bool = True) -> dict[str
     Raises:
         ValueError: If ``arm`` has no cycles.
     """
-    from egm_dmp import quaternion as quat
-    from egm_dmp.telemetry import XI_COMPONENTS, Mode
+    from egm_dmp.control.telemetry import XI_COMPONENTS, Mode
+    from egm_dmp.dmp import quaternion as quat
 
     if len(arm) == 0:
         raise ValueError(f"arm {arm.arm!r} has no telemetry")

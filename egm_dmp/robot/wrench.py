@@ -39,8 +39,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from egm_dmp.errors import ConfigError, EgmDmpError
-from egm_dmp.kinematics import ArmModel
-from egm_dmp.momentum_observer import MomentumObserver
+from egm_dmp.robot.kinematics import ArmModel
+from egm_dmp.robot.momentum_observer import MomentumObserver
 
 __all__ = [
     "ContactEstimate",

@@ -1,6 +1,6 @@
 """Orientation helpers for the two DMP forms: batch difference maps and the log/exp Jacobian.
 
-Two orientation forms are supported (see :mod:`egm_dmp.dmp`):
+Two orientation forms are supported (see :mod:`egm_dmp.dmp.primitive`):
 
 * ``"paper"``: the spring of the paper acts on q_c directly,
   ``τ_a ω̇_z = α_z(−β_z d_cg − ω_z) + f_o``, ``τ_a ω_c = ω_z``.
@@ -36,7 +36,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from egm_dmp.quaternion import NEAR_MINUS_ONE
+from egm_dmp.dmp.quaternion import NEAR_MINUS_ONE
 
 FloatArray = NDArray[np.float64]
 
@@ -72,7 +72,7 @@ def batch_multiply_conjugate(a: FloatArray, b: FloatArray) -> FloatArray:
 def batch_log_difference(q: FloatArray) -> FloatArray:
     """Row-wise difference map ``d(q_k) = 2 atan2(‖u‖, w) u/‖u‖``, (n, 4) -> (n, 3) [rad].
 
-    Same convention as :func:`egm_dmp.quaternion.log_difference`; rows within
+    Same convention as :func:`egm_dmp.dmp.quaternion.log_difference`; rows within
     NEAR_MINUS_ONE of the removed point −1 get the x axis, as there.
     """
     u = q[:, 1:]
@@ -89,7 +89,7 @@ def batch_log_difference(q: FloatArray) -> FloatArray:
 
 
 def batch_continuous(q: FloatArray) -> FloatArray:
-    """Vectorised :func:`egm_dmp.quaternion.make_continuous` (same rule, same result).
+    """Vectorised :func:`egm_dmp.dmp.quaternion.make_continuous` (same rule, same result).
 
     The sign of sample k is the product of the signs of all consecutive dot
     products up to k, which is what the sequential flip produces.

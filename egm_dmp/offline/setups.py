@@ -1,11 +1,11 @@
 """The paper's three experimental setups, as data for the offline simulation.
 
 The paper ran them on a YuMi with pushes by a human operator; here each push
-is a scripted load-disturbance acceleration (:class:`~egm_dmp.offline.LoadDisturbance`)
+is a scripted load-disturbance acceleration (:class:`~egm_dmp.offline.simulator.LoadDisturbance`)
 added to the ideal robot, which is what the paper did with its force estimate.
 Numbers are YuMi-scale: the right arm's tool in front of the body around
 (0.35, −0.2, 0.25) m, gripper pointing down (tool z along world −z), 4 s
-demonstrations built with :func:`egm_dmp.demos.synthetic_demo`.
+demonstrations built with :func:`egm_dmp.offline.demos.synthetic_demo`.
 
 * **Setup 1** (subsystem a-c of Eq. ``cartesian_entire_control``): the DMP has
   converged (x = 0, y_c = g, q_c = q_g) and the robot is released at rest from
@@ -23,7 +23,7 @@ Both rotate clockwise (−z) so that they fit the right arm: its axis 6 (±229°
 cannot turn the tool +1.5π from the default wrist configuration, and a +0.5π
 turn from there passes close to the wrist singularity, where the damped IK
 stops realising the Cartesian acceleration exactly. From
-:data:`egm_dmp.kinematics.HOME_CONFIGURATION` the −0.5π and −1.5π turns keep
+:data:`egm_dmp.robot.kinematics.HOME_CONFIGURATION` the −0.5π and −1.5π turns keep
 σ_min(S J) ≥ 0.088 m (no damping) and ≥ 0.16 rad from every joint limit.
 """
 
@@ -35,10 +35,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from egm_dmp import coupling, dmp
-from egm_dmp import quaternion as quat
-from egm_dmp.demos import synthetic_demo
-from egm_dmp.offline import LoadDisturbance, RobotState, TimeSeries, robot_at, simulate
+from egm_dmp.dmp import coupling
+from egm_dmp.dmp import primitive as dmp
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.offline.demos import synthetic_demo
+from egm_dmp.offline.simulator import LoadDisturbance, RobotState, TimeSeries, robot_at, simulate
 
 FloatArray = NDArray[np.float64]
 
@@ -112,12 +113,12 @@ class Setup:
         dt: float = 0.004,
         substeps: int = 4,
     ) -> TimeSeries:
-        """Simulate the trial (:func:`egm_dmp.offline.simulate`).
+        """Simulate the trial (:func:`egm_dmp.offline.simulator.simulate`).
 
         Args:
             perturb: If false, drop the pushes (Setup 1: also start the robot
                 at the converged pose).
-            gains: Coupling gains; default :class:`~egm_dmp.coupling.CouplingGains`.
+            gains: Coupling gains; default :class:`~egm_dmp.dmp.coupling.CouplingGains`.
             dt: Control period [s].
             substeps: DMP sub-steps per period.
         """

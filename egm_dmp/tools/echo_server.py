@@ -7,7 +7,7 @@ Python process on this machine, under the same load and scheduling, cannot beat.
 
 Run it as its own process::
 
-    python -m egm_dmp.echo_server --port 6512 [--host 127.0.0.1] [--cpu 1] [--fifo 50]
+    python -m egm_dmp.tools.echo_server --port 6512 [--host 127.0.0.1] [--cpu 1] [--fifo 50]
 
 ``--cpu`` and ``--fifo`` give it the same CPU affinity and SCHED_FIFO priority as the
 daemon it is compared with. It stops on SIGINT or SIGTERM and prints the number of
@@ -53,7 +53,9 @@ def serve(sock: socket.socket) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the echo server from the command line; exit status 0 (2 if the port is taken)."""
-    parser = argparse.ArgumentParser(prog="python -m egm_dmp.echo_server", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="python -m egm_dmp.tools.echo_server", description=__doc__
+    )
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--port", type=int, required=True)
     parser.add_argument("--cpu", type=int, action="append", default=[], help="pin to this CPU")

@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from egm_dmp.kinematics import ArmModel
+from egm_dmp.robot.kinematics import ArmModel
 
 __all__ = ["MomentumObserver"]
 

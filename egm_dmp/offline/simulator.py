@@ -6,7 +6,7 @@ Eq. ``cartesian_entire_control_a``-``b``), and perturbs it by adding a load
 disturbance acceleration to the reference. This module runs exactly that loop:
 
 * once per control period ``dt`` (4 ms, the EGM period) the measured robot
-  pose and twist go into :func:`egm_dmp.coupling.step`, the same function the
+  pose and twist go into :func:`egm_dmp.dmp.coupling.step`, the same function the
   daemon calls; it returns ``ÿ_r``, ``ω̇_r`` and the DMP state advanced by ``dt``;
 * the references are held over the period (zero-order hold, as EGM does) and
   the robot is integrated with ``robot_substeps`` exact constant-acceleration
@@ -21,7 +21,7 @@ disturbance acceleration to the reference. This module runs exactly that loop:
 
 With ``arm=JointArm(...)`` the ideal robot is instead the one egm-sim ``--ideal``
 and the daemon (``daemon.pd_state = "reference"``) see: the references go through
-the same acceleration-level IK (:func:`egm_dmp.ik.ik_step`, semi-implicit Euler in
+the same acceleration-level IK (:func:`egm_dmp.robot.ik.ik_step`, semi-implicit Euler in
 joint space, from the same start joints), and the robot pose and twist are
 ``FK(q_r)`` and ``J(q_r) q̇_r``. Only this model reproduces a loopback run sample
 by sample; the Cartesian double integrator differs from it by the joint-space
@@ -44,9 +44,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from egm_dmp import coupling
-from egm_dmp import quaternion as quat
-from egm_dmp.dmp import DmpParameters
+from egm_dmp.dmp import coupling
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.errors import EgmDmpError
 
 FloatArray = NDArray[np.float64]
@@ -429,10 +429,10 @@ def simulate(
         params: The DMP.
         duration: Simulated time [s]; ``round(duration/dt)`` ticks are run.
         robot: Initial robot state (a :class:`RobotState` or the loop's
-            :class:`~egm_dmp.coupling.Measured`); default: at rest at the DMP's
+            :class:`~egm_dmp.dmp.coupling.Measured`); default: at rest at the DMP's
             start pose.
-        state: Initial loop state; default :func:`egm_dmp.coupling.initial_state`.
-        gains: Coupling and PD gains; default :class:`~egm_dmp.coupling.CouplingGains`.
+        state: Initial loop state; default :func:`egm_dmp.dmp.coupling.initial_state`.
+        gains: Coupling and PD gains; default :class:`~egm_dmp.dmp.coupling.CouplingGains`.
         disturbances: Scripted pushes (simulation time windows).
         disturbance: A further load disturbance as a function of time, added to
             the pushes.
@@ -469,7 +469,7 @@ def simulate(
         rob = robot
     joint_ref = None
     if arm is not None:
-        from egm_dmp.ik import IkConfig, JointReference, ik_step
+        from egm_dmp.robot.ik import IkConfig, JointReference, ik_step
 
         ik_config = arm.ik if arm.ik is not None else IkConfig()
         joint_ref = JointReference.at_rest(np.asarray(arm.q0, dtype=np.float64))

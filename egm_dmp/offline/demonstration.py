@@ -3,7 +3,7 @@
 ``egm-dmp record`` writes a normal session log while a human leads the arm
 (the daemon only holds). :func:`read_demonstration_mcap` turns such a log, or
 any session log of the daemon, into the ``(t, positions, quaternions)`` that
-:func:`egm_dmp.dmp.learn` takes, and is the ``.mcap`` entry of
+:func:`egm_dmp.dmp.primitive.learn` takes, and is the ``.mcap`` entry of
 :data:`egm_dmp.commands.learn.READERS`. The choices it makes:
 
 * **Poses from the measured joints.** Every recorded cycle carries ``q_meas``
@@ -26,11 +26,11 @@ any session log of the daemon, into the ``(t, positions, quaternions)`` that
   :data:`ANGULAR_SPEED_THRESHOLD`. The demonstration runs from the first to
   the last moving sample, extended by :data:`REST_MARGIN` of rest on each
   side (so that it starts and ends at zero velocity, as a DMP does).
-* **Sign-continuous quaternions** (:func:`egm_dmp.quaternion.make_continuous`),
+* **Sign-continuous quaternions** (:func:`egm_dmp.dmp.quaternion.make_continuous`),
   w-first.
 
 Truncated logs (a crash) are read up to their last complete chunk by
-:func:`egm_dmp.session_log.read_session`.
+:func:`egm_dmp.record.reader.read_session`.
 """
 
 from __future__ import annotations
@@ -43,9 +43,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from egm_dmp import quaternion as quat
+from egm_dmp.dmp import quaternion as quat
 from egm_dmp.errors import DemonstrationError, EgmDmpError, ModelError
-from egm_dmp.session_log import ArmTelemetry, SessionData, read_session
+from egm_dmp.record.reader import ArmTelemetry, SessionData, read_session
 
 __all__ = [
     "ANGULAR_SPEED_THRESHOLD",
@@ -117,7 +117,7 @@ def recorded_path(data: SessionData, arm: str) -> RecordedPath:
     Raises:
         DemonstrationError: no such arm, no cycles, or joints that are not finite.
     """
-    from egm_dmp.kinematics import ArmModel
+    from egm_dmp.robot.kinematics import ArmModel
 
     if arm not in data.telemetry or len(data.telemetry[arm]) == 0:
         known = ", ".join(sorted(data.telemetry)) or "none"

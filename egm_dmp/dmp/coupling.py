@@ -16,7 +16,7 @@ Orientation, two forms (``params.orientation_form``):
   ``q̇_c = ½ ω_c ⊗ q_c``.
 * ``"log_linear"``: ``τ_a η̇ = α_z(−β_z ε_c − η) + f_o``, ``τ_a ε̇_c = η``,
   ``q_c = exp(ε_c/2) ⊗ q_g``, ``ω_c = J(ε_c) ε̇_c`` (see
-  :mod:`egm_dmp.orientation_forms`); here ``omega_z`` is defined as τ_a ω_c.
+  :mod:`egm_dmp.dmp.orientation_forms`); here ``omega_z`` is defined as τ_a ω_c.
 
 Feedforward (dmp.md §1.7). Differentiating ẏ_c = z/τ_a and ω_c = ω_z/τ_a,
 
@@ -41,7 +41,7 @@ explicit midpoint rule (default) or classical RK4 (q_c of the paper form as a
 Euclidean). Inside the tick the robot pose seen by the error filter is
 predicted with the paper's double-integrator robot model driven by the
 returned references (``robot_model``). The forcing terms come from the cubic
-table of :class:`egm_dmp.basis.PhaseTable`.
+table of :class:`egm_dmp.dmp.basis.PhaseTable`.
 
 Measured on the synthetic demo (50 Gaussians, dt = 4 ms, one sub-step): the
 midpoint rule reproduces the log-linear DMP to the same 1e-5 rad / 1e-3 mm as
@@ -60,10 +60,10 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from egm_dmp import quaternion as quat
-from egm_dmp.dmp import DmpParameters, StepConstants
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.dmp.orientation_forms import left_jacobian, left_jacobian_rate
+from egm_dmp.dmp.primitive import DmpParameters, StepConstants
 from egm_dmp.errors import ConfigError
-from egm_dmp.orientation_forms import left_jacobian, left_jacobian_rate
 
 FloatArray = NDArray[np.float64]
 
@@ -227,7 +227,7 @@ def _mul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, floa
 
 
 def _log(q: tuple[float, ...]) -> tuple[float, float, float]:
-    """Difference map d(q) (same rule as :func:`egm_dmp.quaternion.log_difference`)."""
+    """Difference map d(q) (same rule as :func:`egm_dmp.dmp.quaternion.log_difference`)."""
     w, x, y, z = q
     n = math.sqrt(x * x + y * y + z * z)
     if n < _NEAR_MINUS_ONE:
@@ -437,7 +437,7 @@ def _rhs_paper(
 def _d_ac(
     qa: tuple[float, ...], qw: float, qx: float, qy: float, qz: float
 ) -> tuple[float, float, float]:
-    """d(q_a ⊗ q̄_c), same near −1 rule as :func:`egm_dmp.quaternion.log_difference`."""
+    """d(q_a ⊗ q̄_c), same near −1 rule as :func:`egm_dmp.dmp.quaternion.log_difference`."""
     aw, ax, ay, az = qa
     dw = aw * qw + ax * qx + ay * qy + az * qz
     dx = -aw * qx + ax * qw - ay * qz + az * qy

@@ -23,7 +23,7 @@ direction is undefined, and :func:`log_difference` returns
 ``(2π − ‖u‖·2) · axis`` along the caller's ``fallback_axis`` (default x).
 The value is finite, bounded by 2π, never NaN, and a spring ``−k d`` along any
 axis rotates the state *away* from -1, towards +1. The control layer
-additionally flags ``‖d‖ > 2π − margin`` (see :mod:`egm_dmp.coupling`).
+additionally flags ``‖d‖ > 2π − margin`` (see :mod:`egm_dmp.dmp.coupling`).
 """
 
 from __future__ import annotations

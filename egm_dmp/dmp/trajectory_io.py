@@ -6,7 +6,7 @@ Two formats, both plain comma-separated text with one header row:
   ``t,x,y,z,qw,qx,qy,qz``: time [s], position [m], unit quaternion (w first).
   Quaternion signs may flip between rows (the learner makes them continuous).
 * **Trajectory** (output of ``egm-dmp simulate``): any set of named numeric
-  columns, all of the same length; see :meth:`egm_dmp.offline.TimeSeries.columns`
+  columns, all of the same length; see :meth:`egm_dmp.offline.simulator.TimeSeries.columns`
   for the names the simulator writes.
 
 Readers validate once, at this boundary, and raise

@@ -7,16 +7,16 @@ tests and any other driver (STYLE.md habit 2); it does no I/O:
    finite difference over the robot's own clock (``feedBack.time``, else the
    header ``tm``; snapped to the EgmClock's microseconds), the TCP pose by our
    model's FK;
-2. contact wrench from ``torqueRef`` (:class:`egm_dmp.wrench.ContactEstimator`)
+2. contact wrench from ``torqueRef`` (:class:`egm_dmp.robot.wrench.ContactEstimator`)
    → load-disturbance acceleration. The finite-difference ``q̇`` is the speed
    at the middle of the last tick, so the observer's momentum difference spans
    midpoint to midpoint; a tick-mean torque reading is averaged with the
    previous one to cover the same interval (``daemon.torque_alignment``);
 3. the temporally coupled DMP with PD and feedforward
-   (:func:`egm_dmp.coupling.step`) → ``ÿ_r``, ``ω̇_r`` (Eqs. our_ddoty,
+   (:func:`egm_dmp.dmp.coupling.step`) → ``ÿ_r``, ``ω̇_r`` (Eqs. our_ddoty,
    our_dotomega), plus the disturbance. The PD's "actual" state is chosen by
    ``daemon.pd_state`` (below);
-4. acceleration-level IK (:func:`egm_dmp.ik.ik_step`) → ``(q_r, q̇_r)``;
+4. acceleration-level IK (:func:`egm_dmp.robot.ik.ik_step`) → ``(q_r, q̇_r)``;
 5. safety: the command is finite, within the position limits minus a margin,
    its speed within ``joint_speed_scale`` × the URDF limits and its
    acceleration within ``joint_accel_limit`` (ramped in over ``ramp_in_time``
@@ -33,7 +33,7 @@ The PD's actual state (``daemon.pd_state``):
   holds the arm. Against egm-sim's dynamic plant (ABB reference handling k = 5,
   20 Hz low-pass, 20 Hz joint servo) Setups 1–3 converge to ξ < 1e-3 and a
   measured final error of a few µm; against ``--ideal`` the loop equals
-  :func:`egm_dmp.offline.simulate` with the joint-space arm to 1e-9.
+  :func:`egm_dmp.offline.simulator.simulate` with the joint-space arm to 1e-9.
 * ``"measured"``: FK of the measured joints and ``J q̇`` of their finite
   difference. The loop then closes through the servo's lag: on egm-sim a 9.6 Hz
   mode grows by ~35 % per second once the motion has converged (0.4 mm and
@@ -61,16 +61,16 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from egm_dmp import coupling
-from egm_dmp import quaternion as quat
 from egm_dmp.config import DaemonConfig
-from egm_dmp.dmp import DmpParameters
+from egm_dmp.control.telemetry import LAYOUT, XI_COMPONENTS, Mode, TelemetryLayout
+from egm_dmp.dmp import coupling
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.egm.codec import MciState, MotorState, RapidState, RobotMessage
 from egm_dmp.errors import EgmDmpError, ProtocolError, SafetyLimitExceeded
-from egm_dmp.ik import IkConfig, JointReference, ik_step
-from egm_dmp.kinematics import ArmModel
-from egm_dmp.telemetry import LAYOUT, XI_COMPONENTS, Mode, TelemetryLayout
-from egm_dmp.wrench import ContactEstimator
+from egm_dmp.robot.ik import IkConfig, JointReference, ik_step
+from egm_dmp.robot.kinematics import ArmModel
+from egm_dmp.robot.wrench import ContactEstimator
 
 __all__ = ["NOMINAL_PERIOD", "ControlCycle", "CycleResult", "robot_ready"]
 

@@ -2,7 +2,7 @@
 
 One benchmark run has two phases with identical simulator settings, back to back:
 
-1. **echo**: a bare UDP echo server (:mod:`egm_dmp.echo_server`) answers the
+1. **echo**: a bare UDP echo server (:mod:`egm_dmp.tools.echo_server`) answers the
    simulator; its reply latency is the floor of this machine under the same load
    and scheduling;
 2. **daemon**: ``egm-dmp run`` as a separate process (recording to an MCAP file in
@@ -22,7 +22,7 @@ From the daemon the benchmark takes: the compute time per cycle (decode to encod
 its own receive-to-send latency from the MCAP telemetry (cycles in RUNNING or
 CONVERGED); garbage-collector pauses through ``gc.callbacks``, installed by a thin
 wrapper that then calls ``egm_dmp.cli.main(["run", ...])`` unchanged
-(``python -m egm_dmp.loopbench --gc-log FILE run ...``); and its resident set size
+(``python -m egm_dmp.tools.loopbench --gc-log FILE run ...``); and its resident set size
 (``VmRSS`` in ``/proc/PID/status``) at the end of the phase, before it is stopped.
 
 Targets (issue 5): daemon p99 within 0.3 ms of the echo's p99, max ≤ 4 ms, 0 missed
@@ -382,9 +382,9 @@ class _Plan:
 
 
 def _prepare(workdir: Path, arms: Sequence[str]) -> _Plan:
-    from egm_dmp import dmp
     from egm_dmp.commands.demo import daemon_setup
-    from egm_dmp.kinematics import HOME_CONFIGURATION
+    from egm_dmp.dmp import primitive as dmp
+    from egm_dmp.robot.kinematics import HOME_CONFIGURATION
 
     setup = daemon_setup(2)
     dmp_path = workdir / "setup2.json"
@@ -449,7 +449,7 @@ def _echo_phase(settings: BenchSettings, plan: _Plan) -> PhaseResult:
         servers = []
         try:
             for port in ports.values():
-                argv = [sys.executable, "-m", "egm_dmp.echo_server", "--port", str(port)]
+                argv = [sys.executable, "-m", "egm_dmp.tools.echo_server", "--port", str(port)]
                 for cpu in settings.daemon_cpus:
                     argv += ["--cpu", str(cpu)]
                 if settings.fifo_priority:
@@ -501,7 +501,7 @@ def _daemon_config(settings: BenchSettings, plan: _Plan, ports: dict[str, int], 
 
 
 def _telemetry(log: Path) -> tuple[LatencySummary, LatencySummary, float, dict[str, Any] | None]:
-    from egm_dmp.session_log import read_session
+    from egm_dmp.record.reader import read_session
 
     data = read_session(log)
     compute: list[np.ndarray] = []
@@ -528,7 +528,7 @@ def _daemon_phase(settings: BenchSettings, plan: _Plan) -> PhaseResult:
     log = plan.workdir / "session.mcap"
     gc_log = plan.workdir / "gc.json"
     config = _daemon_config(settings, plan, ports, log)
-    argv = [sys.executable, "-m", "egm_dmp.loopbench", "--gc-log", str(gc_log)]
+    argv = [sys.executable, "-m", "egm_dmp.tools.loopbench", "--gc-log", str(gc_log)]
     argv += ["run", "--config", str(config), "--quiet"]
     with _cpu_load(settings.load):
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -675,7 +675,7 @@ def format_report(report: BenchReport) -> str:
     return "\n".join(lines)
 
 
-# -- the daemon wrapper (python -m egm_dmp.loopbench --gc-log FILE run ...) -----------------
+# -- the daemon wrapper (python -m egm_dmp.tools.loopbench --gc-log FILE run ...) -----------------
 
 
 def _daemon_main(argv: Sequence[str]) -> int:
@@ -684,7 +684,10 @@ def _daemon_main(argv: Sequence[str]) -> int:
     Each pause is ``[monotonic start ns, duration ns, generation]``.
     """
     if len(argv) < 2 or argv[0] != "--gc-log":
-        print("usage: python -m egm_dmp.loopbench --gc-log FILE egm-dmp-args...", file=sys.stderr)
+        print(
+            "usage: python -m egm_dmp.tools.loopbench --gc-log FILE egm-dmp-args...",
+            file=sys.stderr,
+        )
         return 2
     path, rest = Path(argv[1]), list(argv[2:])
     pauses: list[list[int]] = []

@@ -1,4 +1,4 @@
-"""The writer process of :class:`egm_dmp.recording.SessionRecorder`.
+"""The writer process of :class:`egm_dmp.record.recorder.SessionRecorder`.
 
 Runs in its own process (never in the control loop's), drains the shared-memory
 ring and writes the MCAP file with the low-level ``mcap.writer.Writer``:
@@ -41,9 +41,10 @@ from google.protobuf.descriptor import FieldDescriptor
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
+from egm_dmp.control.telemetry import TelemetryLayout
 from egm_dmp.egm.egm_pb2 import EgmRobot, EgmSensor
-from egm_dmp.logschema.egm_dmp_log_pb2 import CycleTelemetry, Event, RecorderStats
-from egm_dmp.recording import (
+from egm_dmp.record.logschema.egm_dmp_log_pb2 import CycleTelemetry, Event, RecorderStats
+from egm_dmp.record.recorder import (
     _DROPPED,
     _ERRSEQ,
     _FAILED,
@@ -70,7 +71,6 @@ from egm_dmp.recording import (
     _Ring,
     _WriterConfig,
 )
-from egm_dmp.telemetry import TelemetryLayout
 
 __all__ = ["TelemetryEncoder", "package_versions", "run_writer"]
 

@@ -2,7 +2,7 @@
 
 A DMP here is the transformation system of the paper (Eq. ``dotz`` … ``x``)
 plus the forcing-term weights learned from a demonstration. The *running*
-state (phase, τ_a, coupled pose) lives in :mod:`egm_dmp.coupling`, never here.
+state (phase, τ_a, coupled pose) lives in :mod:`egm_dmp.dmp.coupling`, never here.
 
 Conventions and defaults (why):
 
@@ -12,7 +12,7 @@ Conventions and defaults (why):
   spring's natural frequency is α_z/(2τ) ≈ 3.1 rad/s for a 4 s demo.
 * **α_z = 25, β_z = α_z/4** (critically damped, paper).
 * **Basis:** 50 Gaussians evenly spaced in time over the demo, σ = 1.5 × the
-  centre spacing (:mod:`egm_dmp.basis`); fit by ridge least squares (default,
+  centre spacing (:mod:`egm_dmp.dmp.basis`); fit by ridge least squares (default,
   regularisation 1e-9 of the mean feature energy) or by the paper's LWR.
   On the synthetic demo the ridge fit is far more accurate (0.0007 mm and
   ≤ 1e-5 rad against LWR's 0.45 mm and up to 5e-3 rad, 50 Gaussians; printed
@@ -23,7 +23,7 @@ Conventions and defaults (why):
   the same floor in magnitude so an axis with no net displacement keeps its
   forcing term (``reference/dmp.md`` §2.6); ``"none"`` multiplies by x only.
 * **Orientation form:** ``"log_linear"`` (default) or ``"paper"``; see
-  :mod:`egm_dmp.orientation_forms` and :mod:`egm_dmp.coupling`. The paper's
+  :mod:`egm_dmp.dmp.orientation_forms` and :mod:`egm_dmp.dmp.coupling`. The paper's
   spring is locally unstable across the rotation axis when the remaining
   rotation exceeds π, and the tests measure that; the log-linear spring is a
   linear system in ε = d(q q̄_g) and is stable for every remaining rotation.
@@ -52,14 +52,14 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from egm_dmp import quaternion as quat
-from egm_dmp.basis import Basis, BasisLayout, PhaseTable, make_basis
-from egm_dmp.errors import DemonstrationError, DmpFileError
-from egm_dmp.orientation_forms import (
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.dmp.basis import Basis, BasisLayout, PhaseTable, make_basis
+from egm_dmp.dmp.orientation_forms import (
     batch_continuous,
     batch_log_difference,
     batch_multiply_conjugate,
 )
+from egm_dmp.errors import DemonstrationError, DmpFileError
 
 FloatArray = NDArray[np.float64]
 
@@ -289,7 +289,7 @@ class StepConstants:
     orientation_scale: tuple[float, ...]
     table: PhaseTable
     log_linear: bool
-    #: Per-gains memo of the step's packed constants (egm_dmp.coupling), keyed by
+    #: Per-gains memo of the step's packed constants (egm_dmp.dmp.coupling), keyed by
     #: id(gains) and holding the gains object so that the id cannot be reused.
     pack_memo: dict[int, tuple[Any, tuple[Any, ...]]] = field(
         default_factory=dict, compare=False, repr=False

@@ -6,7 +6,7 @@ as much through the GIL. So the MCAP writer runs in a **separate process**, and
 the loop side does only this per cycle:
 
 * :meth:`SessionRecorder.record_cycle` copies the raw EgmRobot datagram, the
-  EgmSensor reply and the telemetry vector (:mod:`egm_dmp.telemetry`) into the
+  EgmSensor reply and the telemetry vector (:mod:`egm_dmp.control.telemetry`) into the
   next fixed-size slot of a shared-memory ring, then publishes the slot by
   advancing a write index. No pickling, no allocation beyond two small slices,
   no system call, no lock.
@@ -20,7 +20,7 @@ order): the slot is written before the index that publishes it.
 The writer process drains the ring, writes the MCAP file with the low-level
 ``mcap.writer.Writer`` (ZSTD chunks), flushes about once per ``flush_interval``
 so that a SIGKILL of the whole session loses at most the last interval
-(recover with :func:`egm_dmp.session_log.recover`), and finishes the file on
+(recover with :func:`egm_dmp.record.reader.recover`), and finishes the file on
 close, SIGTERM, or when its parent dies. Storage failures (unwritable path,
 disk full) are reported in :meth:`SessionRecorder.stats` and every record that
 could not be stored is counted as lost; control continues.
@@ -63,8 +63,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from egm_dmp.control.telemetry import ARM_NAMES, LAYOUT, TelemetryLayout
 from egm_dmp.errors import ConfigError
-from egm_dmp.telemetry import ARM_NAMES, LAYOUT, TelemetryLayout
 
 __all__ = [
     "EventKind",
@@ -641,6 +641,6 @@ def _emergency_close(ring: _Ring, process: Any) -> None:
 
 def _writer_main(config: _WriterConfig) -> None:
     """Entry point of the writer process."""
-    from egm_dmp.recording_writer import run_writer
+    from egm_dmp.record.writer import run_writer
 
     run_writer(config)

@@ -1,11 +1,11 @@
 """Paper-style figures of a closed-loop run (PNG, matplotlib's Agg renderer).
 
-Functions take a recorded run either as an :class:`egm_dmp.offline.TimeSeries`
+Functions take a recorded run either as an :class:`egm_dmp.offline.simulator.TimeSeries`
 or as a plain mapping of arrays with the same keys, so that a log reader
 (MCAP) can build the mapping itself and reuse them. Keys used:
 
 * :func:`plot_state_norms`: ``t`` (n,) [s] and ``norm_<c>`` (n,) for the ξ
-  components of :data:`egm_dmp.offline.XI_COMPONENTS` that the layout shows;
+  components of :data:`egm_dmp.offline.simulator.XI_COMPONENTS` that the layout shows;
   the full layout also needs ``tau_a`` (n,) [s]; ``pushed`` (n,) (1 while a
   disturbance acts) is optional and shades the push windows.
 * :func:`plot_quaternion_spheres`: ``q_c``, ``q_a`` (n, 4) wxyz and
@@ -26,7 +26,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike, NDArray
 
-from egm_dmp import quaternion as quat
+from egm_dmp.dmp import quaternion as quat
 
 FloatArray = NDArray[np.float64]
 
@@ -106,7 +106,7 @@ def plot_state_norms(
     with x, ‖y_c − g‖, ‖z‖, ‖d_cg‖, ‖ω_z‖ and τ_a.
 
     Args:
-        series: A :class:`~egm_dmp.offline.TimeSeries` or a mapping with the
+        series: A :class:`~egm_dmp.offline.simulator.TimeSeries` or a mapping with the
             keys listed in the module docstring.
         path: Output PNG; parent directories are created.
         full: Layout; default: full when the phase starts above 1e-6 (the DMP
@@ -256,7 +256,7 @@ def plot_quaternion_spheres(
     of the page), solid on the upper half sphere and dashed on the lower.
 
     Args:
-        series: A :class:`~egm_dmp.offline.TimeSeries` or a mapping with
+        series: A :class:`~egm_dmp.offline.simulator.TimeSeries` or a mapping with
             ``q_c``, ``q_a`` (n, 4) and ``goal_orientation`` (4,).
         path: Output PNG; parent directories are created.
         demo_quaternions: Demonstrated orientations q_d, shape (m, 4).

@@ -8,7 +8,7 @@ goes through its ``CartesianDMP`` in the same run (§4.4 step 6) and the
 ratios ours/theirs are reported.
 
 Timings are medians over repeated runs with ``time.perf_counter_ns``; the step
-time is the per-call distribution of :func:`egm_dmp.coupling.step` inside the
+time is the per-call distribution of :func:`egm_dmp.dmp.coupling.step` inside the
 offline closed loop (robot integration not timed).
 
 Reproduction is measured twice: the DMP alone (an open-loop rollout, no
@@ -33,9 +33,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from egm_dmp import coupling, dmp, offline
-from egm_dmp import quaternion as quat
-from egm_dmp.demos import resample_pose, synthetic_demo
+from egm_dmp.dmp import coupling
+from egm_dmp.dmp import primitive as dmp
+from egm_dmp.dmp import quaternion as quat
+from egm_dmp.offline import simulator as offline
+from egm_dmp.offline.demos import resample_pose, synthetic_demo
 
 FloatArray = NDArray[np.float64]
 

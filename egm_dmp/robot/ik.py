@@ -51,7 +51,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from egm_dmp.errors import ConfigError, SafetyLimitExceeded
-from egm_dmp.kinematics import ArmModel
+from egm_dmp.robot.kinematics import ArmModel
 
 __all__ = ["IkConfig", "IkResult", "JointReference", "ik_step"]
 

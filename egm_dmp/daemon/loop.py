@@ -13,7 +13,7 @@ Real-time contract (the entry point of the product; STYLE.md habit 3):
   dropped in the transport, counted and never answered.
 * The first message of a session is answered by holding the measured joints
   (no jump); see :mod:`egm_dmp.egm.session` for session and mode rules and
-  :mod:`egm_dmp.step` for the cycle.
+  :mod:`egm_dmp.control.cycle` for the cycle.
 * A ``select`` timeout is the watchdog: silence longer than
   ``daemon.watchdog_timeout`` sets the arm to WAITING and records an event;
   the robot's return starts a new session.
@@ -44,22 +44,16 @@ from typing import Any, Protocol, TextIO
 import numpy as np
 
 from egm_dmp.config import DaemonConfig
-from egm_dmp.dmp import DmpParameters
+from egm_dmp.control.cycle import ControlCycle, CycleResult, robot_ready
+from egm_dmp.control.modes import ModeInputs, next_mode
+from egm_dmp.control.telemetry import ARM_NAMES, LAYOUT, Mode
+from egm_dmp.daemon.realtime import GcGuard, apply_policy
+from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.egm.codec import RobotDecoder, RobotMessage, SensorEncoder
-from egm_dmp.egm.session import (
-    ModeInputs,
-    SessionStart,
-    SessionState,
-    is_silent,
-    next_mode,
-    observe,
-)
+from egm_dmp.egm.session import SessionStart, SessionState, is_silent, observe
 from egm_dmp.egm.transport import Datagram, UdpChannel
 from egm_dmp.errors import ProtocolError
-from egm_dmp.kinematics import ArmModel
-from egm_dmp.realtime import GcGuard, apply_policy
-from egm_dmp.step import ControlCycle, CycleResult, robot_ready
-from egm_dmp.telemetry import ARM_NAMES, LAYOUT, Mode
+from egm_dmp.robot.kinematics import ArmModel
 
 __all__ = ["ArmRuntime", "Daemon", "DaemonSummary"]
 
@@ -68,7 +62,7 @@ _REJECT_LOG_INTERVAL = 1.0
 
 
 class _Recorder(Protocol):
-    """The subset of :class:`egm_dmp.recording.SessionRecorder` the daemon uses."""
+    """The subset of :class:`egm_dmp.record.recorder.SessionRecorder` the daemon uses."""
 
     def record_cycle(
         self, log_time_ns: int, robot_bytes: bytes, sensor_bytes: bytes, telemetry: Any
@@ -87,7 +81,7 @@ class _Recorder(Protocol):
     ) -> bool: ...
 
 
-# Event levels and kinds (numbers of egm_dmp.recording.Level / EventKind).
+# Event levels and kinds (numbers of egm_dmp.record.recorder.Level / EventKind).
 _INFO, _WARNING = 2, 3
 _KIND_MODE, _KIND_REJECTION, _KIND_WATCHDOG, _KIND_SESSION = 1, 2, 3, 4
 
@@ -151,7 +145,7 @@ class Daemon:
     Args:
         config: Validated configuration (``config.arms`` selects the arms).
         dmps: DMP per arm name; an arm without one only holds.
-        recorder: A :class:`egm_dmp.recording.SessionRecorder`, or None.
+        recorder: A :class:`egm_dmp.record.recorder.SessionRecorder`, or None.
         hold_only: Never run a DMP (``egm-dmp record``).
         status_stream: Where the status line goes (None = quiet).
         models: Prebuilt arm models (tests); built from the URDF otherwise.

@@ -1,7 +1,7 @@
 """Synthetic demonstrations: the rerun recipe of ``reference/dmp.md`` §4.4.
 
-One generator serves the bundled paper setups (:mod:`egm_dmp.setups`), the
-benchmark (:mod:`egm_dmp.bench`) and the tests, so that every number we quote
+One generator serves the bundled paper setups (:mod:`egm_dmp.offline.setups`), the
+benchmark (:mod:`egm_dmp.tools.bench`) and the tests, so that every number we quote
 comes from the same movement. The recipe, with progress ``s(t)`` a
 minimum-jerk profile over the duration ``T``:
 
@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from egm_dmp import quaternion as quat
+from egm_dmp.dmp import quaternion as quat
 
 FloatArray = NDArray[np.float64]
 

@@ -5,7 +5,7 @@ dataclasses themselves (their ``Attributes:`` docstrings), so the README
 cannot drift from the code: ``tests/test_config_reference.py`` compares the
 README's block with :func:`markdown_reference`, and
 
-    python -m egm_dmp.config_reference --write README.md
+    python -m egm_dmp.tools.config_reference --write README.md
 
 rewrites the block between the ``config-reference`` markers.
 """
@@ -28,9 +28,9 @@ END = "<!-- config-reference:end -->"
 def sections() -> list[tuple[str, type[Any]]]:
     """The TOML sections in file order, with the dataclass each maps onto."""
     from egm_dmp import config
-    from egm_dmp.coupling import CouplingGains
-    from egm_dmp.ik import IkConfig
-    from egm_dmp.wrench import WrenchConfig
+    from egm_dmp.dmp.coupling import CouplingGains
+    from egm_dmp.robot.ik import IkConfig
+    from egm_dmp.robot.wrench import WrenchConfig
 
     return [
         ("daemon", config.DaemonSection),

@@ -1,0 +1,3 @@
+"""Offline work: the closed-loop simulator, the paper's setups, synthetic and recorded
+demonstrations, figures.
+"""

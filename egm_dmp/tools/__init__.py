@@ -1,0 +1,3 @@
+"""Benchmarks, the UDP echo reference, process helpers for demos and tests, and the
+configuration reference generator.
+"""
