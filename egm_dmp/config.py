@@ -39,8 +39,8 @@ from egm_dmp.errors import ConfigError
 
 __all__ = [
     "ArmChannelConfig",
+    "Config",
     "DaemonConfig",
-    "DaemonSection",
     "LimitsConfig",
     "RealtimeConfig",
     "RecordingConfig",
@@ -145,7 +145,7 @@ class ArmChannelConfig:
 
 
 @dataclass(frozen=True)
-class DaemonSection:
+class DaemonConfig:
     """Process-wide daemon settings.
 
     Attributes:
@@ -302,14 +302,14 @@ class RecordingConfig:
 
 
 @dataclass(frozen=True)
-class DaemonConfig:
+class Config:
     """The whole configuration. Sub-sections are built by :func:`load_config`.
 
     ``coupling``, ``ik`` and ``wrench`` hold the dataclasses of their own
     modules (typed ``Any`` here so that this module stays import-light).
     """
 
-    daemon: DaemonSection = field(default_factory=DaemonSection)
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
@@ -425,7 +425,7 @@ _SECTIONS = ("daemon", "realtime", "limits", "recording", "coupling", "ik", "wre
 
 def load_config(
     path: str | Path | None = None, data: Mapping[str, Any] | None = None
-) -> DaemonConfig:
+) -> Config:
     """Load and validate a configuration.
 
     Args:
@@ -468,8 +468,8 @@ def load_config(
         merged = {"port": DEFAULT_PORTS[name], **dict(table)}
         arms[name] = build_dataclass(ArmChannelConfig, merged, f"arms.{name}")
     check_ports(arms)
-    return DaemonConfig(
-        daemon=build_dataclass(DaemonSection, data.get("daemon", {}), "daemon"),
+    return Config(
+        daemon=build_dataclass(DaemonConfig, data.get("daemon", {}), "daemon"),
         realtime=build_dataclass(RealtimeConfig, data.get("realtime", {}), "realtime"),
         limits=build_dataclass(LimitsConfig, data.get("limits", {}), "limits"),
         recording=build_dataclass(RecordingConfig, data.get("recording", {}), "recording"),

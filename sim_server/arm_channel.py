@@ -41,7 +41,7 @@ from .plant import ArmPlant
 from .scenarios import Scenario, StateEvent
 from .servo import ReferenceHandler
 from .truth import TruthLog, TruthSample
-from .wire import RobotMessage, RobotStatus, SensorReference, parse_sensor
+from .wire import EgmRobotWriter, RobotStatus, SensorReference, parse_sensor
 
 if TYPE_CHECKING:
     from .latency import ReplyLatency
@@ -186,7 +186,7 @@ class ArmChannel:
             self.plant.upper,
             config.session.ramp_in_time,
         )
-        self._message = RobotMessage(epoch)
+        self._message = EgmRobotWriter(epoch)
         out_seed, in_seed, noise_seed = seed.spawn(3)
         faults = config.faults
         self._out = FaultInjector(

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from egm_dmp.egm import egm_pb2
 
 __all__ = [
-    "RobotMessage",
+    "EgmRobotWriter",
     "RobotStatus",
     "SensorReference",
     "chain_from_wire",
@@ -87,7 +87,7 @@ class RobotStatus:
     convergence_met: bool
 
 
-class RobotMessage:
+class EgmRobotWriter:
     """One reusable EgmRobot, refilled and serialized every tick (no allocation of messages).
 
     Args:

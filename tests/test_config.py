@@ -14,7 +14,7 @@ import pytest
 
 from egm_dmp.config import (
     ArmChannelConfig,
-    DaemonSection,
+    DaemonConfig,
     LimitsConfig,
     RealtimeConfig,
     RecordingConfig,
@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 #: TOML table path -> the dataclass it builds.
 SECTIONS: dict[str, type[Any]] = {
-    "daemon": DaemonSection,
+    "daemon": DaemonConfig,
     "realtime": RealtimeConfig,
     "limits": LimitsConfig,
     "recording": RecordingConfig,

@@ -42,7 +42,7 @@ from mcap.stream_reader import StreamReader
 from numpy.typing import NDArray
 
 from egm_dmp.commands.demo import DaemonSetup, daemon_command, daemon_setup, free_udp_port
-from egm_dmp.config import DaemonSection, LimitsConfig
+from egm_dmp.config import DaemonConfig, LimitsConfig
 from egm_dmp.dmp import primitive as dmp
 from egm_dmp.egm import egm_pb2
 from egm_dmp.record.reader import SessionData, read_session
@@ -62,7 +62,7 @@ NETWORK_FAULTS = "drop=0.05,duplicate=0.01,reorder=0.01,delay_prob=0.01,delay=0.
 #: egm-sim's plant: False = dynamic (servo, inertia); True = ``--ideal``.
 IDEAL = False
 #: Convergence tolerance of the daemon [m, rad]: arrival is within it for good.
-TOLERANCE = DaemonSection().convergence_tolerance
+TOLERANCE = DaemonConfig().convergence_tolerance
 DAEMON_CONFIG = """\
 [wrench]
 axis_mask = [false, false, false, false, false, false]
@@ -429,7 +429,7 @@ def test_silent_robot_watchdog_and_clean_resume(harness: Harness) -> None:
     assert len(watchdog) == 1, [e.text for e in events]
     # Watchdog latency: from the last reply before the silence to the event.
     latency = (watchdog[0].log_time_ns - last_before) * 1e-9
-    timeout = DaemonSection().watchdog_timeout
+    timeout = DaemonConfig().watchdog_timeout
     assert timeout <= latency <= timeout + 0.1, latency
     # Resumed: a new session after the silence, started by holding the measured joints.
     restarts = [

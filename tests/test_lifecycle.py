@@ -20,7 +20,7 @@ from lead_through_robot import sensor_joints
 from mcap.reader import make_reader
 from processes import egm_dmp, egm_sim, free_udp_port, running
 
-from egm_dmp.config import DaemonSection
+from egm_dmp.config import DaemonConfig
 from egm_dmp.control.telemetry import Mode
 from egm_dmp.dmp import primitive as dmp
 from egm_dmp.record.reader import read_session
@@ -29,7 +29,7 @@ from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
 pytestmark = pytest.mark.timeout(60)
 
 MOVE_TIME = 2.0
-STOP_HOLD = DaemonSection().stop_hold_cycles
+STOP_HOLD = DaemonConfig().stop_hold_cycles
 
 
 @pytest.fixture(scope="module")

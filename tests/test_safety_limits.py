@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from egm_dmp.commands.demo import daemon_setup
-from egm_dmp.config import DaemonConfig, load_config
+from egm_dmp.config import Config, load_config
 from egm_dmp.control.cycle import ControlCycle, CycleResult
 from egm_dmp.control.telemetry import Mode
 from egm_dmp.daemon.loop import Daemon
@@ -275,7 +275,7 @@ def test_control_cycle_through_a_singularity(name: str) -> None:
 def test_planned_joints_never_jump_over_udp() -> None:
     """Daemon in a thread, a robot on 127.0.0.1 that is where it was told to be: the
     stream of planned.joints never moves more than speed limit × dt between replies."""
-    config: DaemonConfig = load_config(
+    config: Config = load_config(
         data={"arms": {"right": {"port": free_port()}}, "daemon": {"watchdog_timeout": 0.5}}
     )
     daemon = Daemon(config, {"right": SETUP2.params}, status_stream=None, models={"right": MODEL})
@@ -310,7 +310,7 @@ def test_planned_joints_never_jump_over_udp() -> None:
 def test_impossible_measured_joints_are_rejected_not_echoed() -> None:
     """A robot message with axis 1 at 10⁶ degrees (finite, so the codec accepts it) gets
     no reply, is counted as a rejection, and no reference ever leaves the joint range."""
-    config: DaemonConfig = load_config(
+    config: Config = load_config(
         data={"arms": {"right": {"port": free_port()}}, "daemon": {"hold_before_start": 0.02}}
     )
     daemon = Daemon(config, {"right": SETUP2.params}, status_stream=None, models={"right": MODEL})

@@ -36,7 +36,7 @@ import sys
 from pathlib import Path
 
 from egm_dmp.commands.run import add_common_arguments, build_config, serve
-from egm_dmp.config import DaemonConfig
+from egm_dmp.config import Config
 from egm_dmp.errors import ConfigError, EgmDmpError
 
 __all__ = ["record_config", "register", "run"]
@@ -51,7 +51,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bind", default=None, help="local address to bind (default from config)")
 
 
-def record_config(args: argparse.Namespace) -> DaemonConfig:
+def record_config(args: argparse.Namespace) -> Config:
     """The configuration of a recording: the file, the flags, the log path and no DMP.
 
     Raises:

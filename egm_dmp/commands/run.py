@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from egm_dmp.config import DEFAULT_PORTS, ArmChannelConfig, DaemonConfig, load_config, parse_address
+from egm_dmp.config import DEFAULT_PORTS, ArmChannelConfig, Config, load_config, parse_address
 from egm_dmp.errors import ConfigError, EgmDmpError
 
 __all__ = ["add_common_arguments", "build_config", "open_recorder", "register", "run"]
@@ -44,7 +44,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log", type=Path, default=None, help="MCAP session log to write")
 
 
-def build_config(args: argparse.Namespace) -> DaemonConfig:
+def build_config(args: argparse.Namespace) -> Config:
     """The configuration file with the command-line overrides applied.
 
     Raises:
@@ -89,7 +89,7 @@ def build_config(args: argparse.Namespace) -> DaemonConfig:
     return dataclasses.replace(config, arms=arms, daemon=daemon)
 
 
-def _config_json(config: DaemonConfig) -> str:
+def _config_json(config: Config) -> str:
     def plain(value: Any) -> Any:
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
             return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
@@ -102,7 +102,7 @@ def _config_json(config: DaemonConfig) -> str:
     return json.dumps(plain(config), default=str, sort_keys=True)
 
 
-def open_recorder(config: DaemonConfig, path: str, extra: dict[str, str] | None = None) -> Any:
+def open_recorder(config: Config, path: str, extra: dict[str, str] | None = None) -> Any:
     """A :class:`~egm_dmp.record.recorder.SessionRecorder` with config, DMPs and URDF attached."""
     import robot_description
     from egm_dmp.record.recorder import SessionRecorder
@@ -126,7 +126,7 @@ def open_recorder(config: DaemonConfig, path: str, extra: dict[str, str] | None 
     )
 
 
-def serve(config: DaemonConfig, *, hold_only: bool) -> int:
+def serve(config: Config, *, hold_only: bool) -> int:
     """Build the daemon (and recorder), run it until stopped, close everything."""
     from egm_dmp.daemon.loop import Daemon
     from egm_dmp.dmp.primitive import load

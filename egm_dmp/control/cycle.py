@@ -61,7 +61,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from egm_dmp.config import DaemonConfig
+from egm_dmp.config import Config
 from egm_dmp.control.telemetry import LAYOUT, XI_COMPONENTS, Mode, TelemetryLayout
 from egm_dmp.dmp import coupling
 from egm_dmp.dmp import quaternion as quat
@@ -145,7 +145,7 @@ class ControlCycle:
     def __init__(
         self,
         model: ArmModel,
-        config: DaemonConfig,
+        config: Config,
         params: DmpParameters | None,
         *,
         arm_index: int = 0,

@@ -43,7 +43,7 @@ from typing import Any, Protocol, TextIO
 
 import numpy as np
 
-from egm_dmp.config import DaemonConfig
+from egm_dmp.config import Config
 from egm_dmp.control.cycle import ControlCycle, CycleResult, robot_ready
 from egm_dmp.control.modes import ModeInputs, next_mode
 from egm_dmp.control.telemetry import ARM_NAMES, LAYOUT, Mode
@@ -156,7 +156,7 @@ class Daemon:
 
     def __init__(
         self,
-        config: DaemonConfig,
+        config: Config,
         dmps: Mapping[str, DmpParameters | None],
         *,
         recorder: Any = None,

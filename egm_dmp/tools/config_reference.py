@@ -33,7 +33,7 @@ def sections() -> list[tuple[str, type[Any]]]:
     from egm_dmp.robot.wrench import WrenchConfig
 
     return [
-        ("daemon", config.DaemonSection),
+        ("daemon", config.DaemonConfig),
         ("realtime", config.RealtimeConfig),
         ("coupling", CouplingGains),
         ("ik", IkConfig),
