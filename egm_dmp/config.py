@@ -423,9 +423,7 @@ def check_ports(arms: Mapping[str, ArmChannelConfig]) -> None:
 _SECTIONS = ("daemon", "realtime", "limits", "recording", "coupling", "ik", "wrench", "arms")
 
 
-def load_config(
-    path: str | Path | None = None, data: Mapping[str, Any] | None = None
-) -> Config:
+def load_config(path: str | Path | None = None, data: Mapping[str, Any] | None = None) -> Config:
     """Load and validate a configuration.
 
     Args:
