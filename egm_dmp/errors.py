@@ -10,7 +10,6 @@ from __future__ import annotations
 from typing import Any
 
 __all__ = [
-    "CommunicationTimeout",
     "ConfigError",
     "DemonstrationError",
     "DmpFileError",
@@ -72,20 +71,6 @@ class ProtocolError(EgmDmpError, ValueError):
         self.reason = reason
         self.detail = detail
         super().__init__(f"{reason}: {detail}" if detail else reason)
-
-
-class CommunicationTimeout(EgmDmpError):
-    """No datagram arrived within the watchdog period.
-
-    Attributes:
-        channel: Name of the channel (e.g. ``"right"``).
-        silence: How long it has been silent [s].
-    """
-
-    def __init__(self, channel: str, silence: float) -> None:
-        self.channel = channel
-        self.silence = silence
-        super().__init__(f"channel {channel}: no data for {silence:.3f} s")
 
 
 class SafetyLimitExceeded(EgmDmpError):
