@@ -3,7 +3,7 @@
 CPython's cyclic garbage collector stops the world for up to milliseconds
 when a generation fills. The control loop allocates a few small objects per
 cycle, so left alone the collector runs every few hundred cycles and shows up
-as latency spikes. The policy here (STYLE.md habit 10):
+as latency spikes. The policy here:
 
 * after set-up, :func:`gc.freeze` moves every object built so far (models,
   protobuf classes, numpy) into a permanent generation that no collection
@@ -13,7 +13,8 @@ as latency spikes. The policy here (STYLE.md habit 10):
   the loop has had nothing to do for a poll period (no robot); reference
   counting frees almost everything at once (bench-loop: no GC pause in the
   loop with or without the guard);
-* CPU affinity and SCHED_FIFO are requested when configured. With policy
+* CPU affinity and SCHED_FIFO are requested when configured
+  (:func:`egm_dmp.scheduling.apply_scheduling`). With policy
   ``"ignore"`` a refusal is reported and the daemon continues (laptops, CI);
   with ``"enforce"`` it raises :class:`~egm_dmp.errors.ConfigError`.
 """
@@ -21,12 +22,12 @@ as latency spikes. The policy here (STYLE.md habit 10):
 from __future__ import annotations
 
 import gc
-import os
 import time
 from dataclasses import dataclass
 
 from egm_dmp.config import RealtimeConfig
 from egm_dmp.errors import ConfigError
+from egm_dmp.scheduling import apply_scheduling
 
 __all__ = ["GcGuard", "RealtimeReport", "apply_policy"]
 
@@ -56,30 +57,18 @@ def apply_policy(config: RealtimeConfig) -> RealtimeReport:
     Raises:
         ConfigError: under policy ``"enforce"`` when a request is refused.
     """
-    refusals: list[str] = []
-    affinity: tuple[int, ...] = ()
-    if config.cpu_affinity:
-        try:
-            os.sched_setaffinity(0, set(config.cpu_affinity))
-            affinity = tuple(sorted(os.sched_getaffinity(0)))
-        except (OSError, AttributeError) as exc:
-            refusals.append(f"cpu_affinity {config.cpu_affinity}: {exc}")
-    fifo = 0
     throttled = _rt_throttling() if config.fifo_priority and config.busy_poll else None
+    # A SCHED_FIFO task that never sleeps is paused by the kernel's RT throttling for the
+    # rest of every period: then FIFO is not requested at all.
+    fifo_request = 0 if throttled is not None else config.fifo_priority
+    granted = apply_scheduling(config.cpu_affinity, fifo_request)
+    refusals = list(granted.refusals)
     if throttled is not None:
-        # A SCHED_FIFO task that never sleeps is paused by the kernel's RT throttling for
-        # the rest of every period (measured on the benchmark VM: p99 42 ms, max 57 ms).
         refusals.append(
             f"SCHED_FIFO priority {config.fifo_priority} with busy_poll: RT throttling "
             f"(kernel.sched_rt_runtime_us = {throttled}) would pause the spinning loop "
             "every second; set it to -1 on an isolated CPU, or use only one of the two"
         )
-    elif config.fifo_priority:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.fifo_priority))
-            fifo = config.fifo_priority
-        except (OSError, AttributeError) as exc:
-            refusals.append(f"SCHED_FIFO priority {config.fifo_priority}: {exc}")
     if refusals and config.policy == "enforce":
         raise ConfigError("realtime.policy", "enforce", "; ".join(refusals))
     frozen = 0
@@ -87,7 +76,7 @@ def apply_policy(config: RealtimeConfig) -> RealtimeReport:
         gc.collect()
         gc.freeze()
         frozen = gc.get_freeze_count()
-    return RealtimeReport(frozen, affinity, fifo, tuple(refusals))
+    return RealtimeReport(frozen, granted.affinity, granted.fifo_priority, tuple(refusals))
 
 
 def _rt_throttling(path: str = "/proc/sys/kernel/sched_rt_runtime_us") -> int | None:

@@ -10,19 +10,20 @@ Run it as its own process::
     python -m egm_dmp.tools.echo_server --port 6512 [--host 127.0.0.1] [--cpu 1] [--fifo 50]
 
 ``--cpu`` and ``--fifo`` give it the same CPU affinity and SCHED_FIFO priority as the
-daemon it is compared with. It stops on SIGINT or SIGTERM and prints the number of
-datagrams it echoed.
+daemon it is compared with; it exits with status 2 if either is refused. It stops on SIGINT
+or SIGTERM and prints the number of datagrams it echoed.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import socket
 import sys
 from collections.abc import Sequence
 from types import FrameType
+
+from egm_dmp.scheduling import apply_scheduling
 
 __all__ = ["main", "serve"]
 
@@ -52,7 +53,11 @@ def serve(sock: socket.socket) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the echo server from the command line; exit status 0 (2 if the port is taken)."""
+    """Run the echo server from the command line.
+
+    Returns:
+        0; 2 if the port is taken or the affinity or priority is refused.
+    """
     parser = argparse.ArgumentParser(
         prog="python -m egm_dmp.tools.echo_server", description=__doc__
     )
@@ -67,10 +72,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    if args.cpu:
-        os.sched_setaffinity(0, set(args.cpu))
-    if args.fifo:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
+    refusals = apply_scheduling(args.cpu, args.fifo).refusals
+    if refusals:
+        # The comparison with the daemon is only fair under the same scheduling.
+        print(f"echo_server: {'; '.join(refusals)}", file=sys.stderr)
+        return 2
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         sock.bind((args.host, args.port))
