@@ -1,21 +1,20 @@
 """MCAP session recorder that never stalls the control loop.
 
-Real-time contract (STYLE.md habit 9, ecosystem.md §5.3-5.4): closing a 1 MiB
-ZSTD chunk stalls for about 20 ms, and a writer *thread* would delay the loop by
-as much through the GIL. So the MCAP writer runs in a **separate process**, and
-the loop side does only this per cycle:
+Real-time contract: closing a 1 MiB ZSTD chunk stalls the writing process for
+milliseconds, and a writer *thread* would delay the loop by as much through the GIL.
+So the MCAP writer runs in a **separate process**, and the loop side does only this
+per cycle:
 
 * :meth:`SessionRecorder.record_cycle` copies the raw EgmRobot datagram, the
   EgmSensor reply and the telemetry vector (:mod:`egm_dmp.control.telemetry`) into the
-  next fixed-size slot of a shared-memory ring, then publishes the slot by
-  advancing a write index. No pickling, no allocation beyond two small slices,
+  next fixed-size slot of a shared-memory ring (:mod:`egm_dmp.record.ring`), then
+  publishes the slot by advancing a write index. No pickling, no allocation beyond two small slices,
   no system call, no lock.
 * If the ring is full the record is **dropped and counted**; the call never
   blocks and never raises after construction.
 
 Single producer: call ``record_cycle`` and ``record_event`` from one thread
-(the control loop). The ring relies on the store order of x86-64 (total store
-order): the slot is written before the index that publishes it.
+(the control loop).
 
 The writer process drains the ring, writes the MCAP file with the low-level
 ``mcap.writer.Writer`` (ZSTD chunks), flushes about once per ``flush_interval``
@@ -50,12 +49,10 @@ import logging
 import multiprocessing as mp
 import os
 import signal
-import struct
 import time
 import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from enum import IntEnum
 from multiprocessing.context import ForkServerContext, SpawnContext
 from multiprocessing.shared_memory import SharedMemory
 from typing import Any
@@ -65,71 +62,39 @@ import numpy.typing as npt
 
 from egm_dmp.control.telemetry import ARM_NAMES, LAYOUT, TelemetryLayout
 from egm_dmp.errors import ConfigError
+from egm_dmp.record.ring import (
+    DROPPED,
+    ERROR_SEQUENCE,
+    FLUSHES,
+    HEADER,
+    HIGH_WATER,
+    KIND_CYCLE,
+    KIND_EVENT,
+    LOST,
+    MAX_FLUSH_NS,
+    READ_INDEX,
+    REJECTED,
+    STATE,
+    STATE_FINISHED,
+    STATE_STARTING,
+    STOP,
+    WRITE_INDEX,
+    WRITTEN,
+    EventKind,
+    Geometry,
+    Level,
+    Ring,
+    WriterConfig,
+)
 
 __all__ = [
     "EventKind",
     "Level",
     "RecorderStats",
     "SessionRecorder",
-    "Topics",
 ]
 
 _log = logging.getLogger(__name__)
-
-
-class Level(IntEnum):
-    """Event levels; same numbers as ``foxglove.Log.Level`` and ``egm_dmp.log.Event.Level``."""
-
-    DEBUG = 1
-    INFO = 2
-    WARNING = 3
-    ERROR = 4
-    FATAL = 5
-
-
-class EventKind(IntEnum):
-    """Event kinds; same numbers as ``egm_dmp.log.Event.Kind``."""
-
-    GENERIC = 0
-    MODE_CHANGE = 1
-    REJECTION = 2
-    WATCHDOG = 3
-    SESSION = 4
-    SAFETY = 5
-    RECORDER = 6
-
-
-@dataclass(frozen=True)
-class Topics:
-    """Topic names of one arm (see the module docstring)."""
-
-    arm: str
-
-    @property
-    def robot(self) -> str:
-        return f"/egm/{self.arm}/robot"
-
-    @property
-    def sensor(self) -> str:
-        return f"/egm/{self.arm}/sensor"
-
-    @property
-    def telemetry(self) -> str:
-        return f"/{self.arm}/telemetry"
-
-    @property
-    def tcp_pose(self) -> str:
-        return f"/{self.arm}/tcp_pose"
-
-    @property
-    def coupled_pose(self) -> str:
-        return f"/{self.arm}/coupled_pose"
-
-
-TF_TOPIC = "/tf"
-EVENTS_TOPIC = "/events"
-LOG_TOPIC = "/log"
-STATS_TOPIC = "/recorder/stats"
 
 
 @dataclass(frozen=True)
@@ -163,117 +128,6 @@ class RecorderStats:
     writer_alive: bool
     finished: bool
     last_error: str
-
-
-# --- shared-memory layout --------------------------------------------------------------------
-# Control block: int64 words, then the UTF-8 text of the last error.
-_W, _R, _STOP, _STATE, _WRITTEN, _LOST, _ERRSEQ, _ERRLEN = range(8)
-_FLUSHES, _HIGH, _DROPPED, _REJECTED, _MAXFLUSH_NS = range(8, 13)
-_N_WORDS = 32
-_ERR_OFFSET = _N_WORDS * 8
-_ERR_MAX = 1024
-_CTRL_BYTES = 2048
-_STARTING, _READY, _FAILED, _FINISHED = range(4)
-
-# Slot: header, robot datagram (or event text), sensor datagram, telemetry vector.
-# header = log_time_ns, kind, robot_len, sensor_len, level, event_kind, arm, mode_from, mode_to
-_HEADER = struct.Struct("<qiiiiiiii")
-_HEADER_BYTES = 64
-_KIND_CYCLE, _KIND_EVENT = 1, 2
-
-
-def _round_up(n: int, k: int) -> int:
-    return (n + k - 1) // k * k
-
-
-@dataclass(frozen=True)
-class _Geometry:
-    """Byte layout of the ring, shared by both processes."""
-
-    capacity: int
-    max_robot_bytes: int
-    max_sensor_bytes: int
-    telemetry_size: int
-
-    @property
-    def robot_offset(self) -> int:
-        return _HEADER_BYTES
-
-    @property
-    def sensor_offset(self) -> int:
-        return _HEADER_BYTES + _round_up(self.max_robot_bytes, 8)
-
-    @property
-    def telemetry_offset(self) -> int:
-        return self.sensor_offset + _round_up(self.max_sensor_bytes, 8)
-
-    @property
-    def slot_bytes(self) -> int:
-        return _round_up(self.telemetry_offset + 8 * self.telemetry_size, 64)
-
-    @property
-    def total_bytes(self) -> int:
-        return _CTRL_BYTES + self.capacity * self.slot_bytes
-
-
-class _Ring:
-    """Views on the shared memory; owns nothing but the mapping."""
-
-    def __init__(self, shm: SharedMemory, geometry: _Geometry) -> None:
-        self.shm = shm
-        self.geometry = geometry
-        buf = shm.buf
-        assert buf is not None  # an open mapping always has a buffer
-        self.buf: memoryview = buf
-        self.ctrl: npt.NDArray[np.int64] = np.ndarray((_N_WORDS,), np.int64, buffer=shm.buf)
-        self.telemetry: npt.NDArray[np.float64] = np.ndarray(
-            (geometry.capacity, geometry.telemetry_size),
-            np.float64,
-            buffer=shm.buf,
-            offset=_CTRL_BYTES + geometry.telemetry_offset,
-            strides=(geometry.slot_bytes, 8),
-        )
-
-    def slot_base(self, index: int) -> int:
-        return _CTRL_BYTES + (index % self.geometry.capacity) * self.geometry.slot_bytes
-
-    def set_error(self, text: str) -> None:
-        data = text.encode("utf-8", "replace")[:_ERR_MAX]
-        self.buf[_ERR_OFFSET : _ERR_OFFSET + len(data)] = data
-        self.ctrl[_ERRLEN] = len(data)
-        self.ctrl[_ERRSEQ] += 1
-
-    def error(self) -> str:
-        n = int(self.ctrl[_ERRLEN])
-        return bytes(self.buf[_ERR_OFFSET : _ERR_OFFSET + n]).decode("utf-8", "replace")
-
-    def release(self) -> None:
-        """Drop the views so that the mapping can be closed."""
-        del self.ctrl, self.telemetry
-        self.buf.release()
-        self.shm.close()
-
-
-@dataclass(frozen=True)
-class _WriterConfig:
-    """Everything the writer process needs; pickled once at start."""
-
-    path: str
-    shm_name: str
-    geometry: _Geometry
-    layout_json: str
-    arm_names: tuple[str, ...]
-    metadata: dict[str, str]
-    attachments: tuple[tuple[str, str, bytes], ...]
-    flush_interval: float
-    chunk_size: int
-    tf_rate: float
-    base_frame: str
-    ignore_sigint: bool
-    parent_pid: int
-    cpus: tuple[int, ...] | None
-    nice: int = 0
-    poll_interval: float = 0.002
 
 
 class SessionRecorder:
@@ -351,14 +205,14 @@ class SessionRecorder:
 
         self._path = str(path)
         self._layout = layout
-        self._geometry = _Geometry(capacity, max_robot_bytes, max_sensor_bytes, layout.size)
+        self._geometry = Geometry(capacity, max_robot_bytes, max_sensor_bytes, layout.size)
         shm = SharedMemory(create=True, size=self._geometry.total_bytes)
-        self._ring = _Ring(shm, self._geometry)
+        self._ring = Ring(shm, self._geometry)
         # Touch every page now, so that no record pays for a first-touch page fault.
         np.frombuffer(self._ring.buf, dtype=np.uint8)[:] = 0
         self._shm_name = shm.name
 
-        config = _WriterConfig(
+        config = WriterConfig(
             path=self._path,
             shm_name=shm.name,
             geometry=self._geometry,
@@ -397,11 +251,11 @@ class SessionRecorder:
         self._finalizer = weakref.finalize(self, _emergency_close, self._ring, self._process)
 
         deadline = time.monotonic() + start_timeout
-        while int(self._ring.ctrl[_STATE]) == _STARTING and time.monotonic() < deadline:
+        while int(self._ring.ctrl[STATE]) == STATE_STARTING and time.monotonic() < deadline:
             if not self._process.is_alive():
                 break
             time.sleep(0.005)
-        if int(self._ring.ctrl[_STATE]) == _STARTING and self._process.is_alive():
+        if int(self._ring.ctrl[STATE]) == STATE_STARTING and self._process.is_alive():
             self._ring.set_error(f"writer did not start within {start_timeout} s")
         self.stats()  # log a start-up error once, now
 
@@ -459,7 +313,7 @@ class SessionRecorder:
             return False
         w = self._write_index
         ring = self._ring
-        if w - int(ring.ctrl[_R]) >= self._capacity:
+        if w - int(ring.ctrl[READ_INDEX]) >= self._capacity:
             self._count_full()
             return False
         n_robot = len(robot_bytes)
@@ -471,18 +325,18 @@ class SessionRecorder:
             or telemetry.shape != ring.telemetry.shape[1:]
         ):
             self._rejected += 1
-            ring.ctrl[_REJECTED] = self._rejected
+            ring.ctrl[REJECTED] = self._rejected
             return False
         base = ring.slot_base(w)
         buf = ring.buf
-        _HEADER.pack_into(buf, base, log_time_ns, _KIND_CYCLE, n_robot, n_sensor, 0, 0, 0, 0, 0)
+        HEADER.pack_into(buf, base, log_time_ns, KIND_CYCLE, n_robot, n_sensor, 0, 0, 0, 0, 0)
         start = base + geometry.robot_offset
         buf[start : start + n_robot] = robot_bytes
         start = base + geometry.sensor_offset
         buf[start : start + n_sensor] = sensor_bytes
         ring.telemetry[w % self._capacity] = telemetry
         self._write_index = w + 1
-        ring.ctrl[_W] = w + 1  # publish: after the slot is complete
+        ring.ctrl[WRITE_INDEX] = w + 1  # publish: after the slot is complete
         return True
 
     def record_event(
@@ -514,17 +368,17 @@ class SessionRecorder:
             return False
         w = self._write_index
         ring = self._ring
-        if w - int(ring.ctrl[_R]) >= self._capacity:
+        if w - int(ring.ctrl[READ_INDEX]) >= self._capacity:
             self._count_full()
             return False
         data = text.encode("utf-8", "replace")[: self._geometry.max_robot_bytes]
         data = data.decode("utf-8", "ignore").encode("utf-8")  # no split character
         base = ring.slot_base(w)
-        _HEADER.pack_into(
+        HEADER.pack_into(
             ring.buf,
             base,
             int(log_time_ns),
-            _KIND_EVENT,
+            KIND_EVENT,
             len(data),
             0,
             int(level),
@@ -536,7 +390,7 @@ class SessionRecorder:
         start = base + self._geometry.robot_offset
         ring.buf[start : start + len(data)] = data
         self._write_index = w + 1
-        ring.ctrl[_W] = w + 1
+        ring.ctrl[WRITE_INDEX] = w + 1
         return True
 
     def _count_full(self) -> None:
@@ -546,30 +400,30 @@ class SessionRecorder:
             self._lost_dead += 1
         else:
             self._dropped += 1
-            self._ring.ctrl[_DROPPED] = self._dropped
+            self._ring.ctrl[DROPPED] = self._dropped
 
     def stats(self) -> RecorderStats:
         """Current counters. Not for the hot path (one ``waitpid``); logs a new error once."""
         if self._final is not None:
             return self._final
         ctrl = self._ring.ctrl
-        state = int(ctrl[_STATE])
+        state = int(ctrl[STATE])
         alive = self._process.is_alive()
-        written = int(ctrl[_WRITTEN])
-        error = self._ring.error() if int(ctrl[_ERRSEQ]) else ""
-        if not alive and state != _FINISHED:
+        written = int(ctrl[WRITTEN])
+        error = self._ring.error() if int(ctrl[ERROR_SEQUENCE]) else ""
+        if not alive and state != STATE_FINISHED:
             # Everything accepted but not confirmed by a flush is gone.
             lost_in_writer = self._write_index - written
             if self._process.exitcode is not None:
                 died = f"writer process exited unexpectedly (exit code {self._process.exitcode})"
                 error = f"{error}; {died}" if error else died
         else:
-            lost_in_writer = int(ctrl[_LOST])
-        seq = int(ctrl[_ERRSEQ])
+            lost_in_writer = int(ctrl[LOST])
+        seq = int(ctrl[ERROR_SEQUENCE])
         if seq != self._seen_error_seq:
             self._seen_error_seq = seq
             _log.error("session recorder %s: %s", self._path, self._ring.error())
-        if not alive and state != _FINISHED and not self._death_logged:
+        if not alive and state != STATE_FINISHED and not self._death_logged:
             self._death_logged = True
             _log.error("session recorder %s: %s", self._path, error)
         return RecorderStats(
@@ -579,11 +433,11 @@ class SessionRecorder:
             rejected=self._rejected,
             lost=lost_in_writer + self._lost_dead,
             pending=max(0, self._write_index - written - lost_in_writer),
-            ring_high_water=int(ctrl[_HIGH]),
-            flushes=int(ctrl[_FLUSHES]),
-            max_flush_time=int(ctrl[_MAXFLUSH_NS]) * 1e-9,
+            ring_high_water=int(ctrl[HIGH_WATER]),
+            flushes=int(ctrl[FLUSHES]),
+            max_flush_time=int(ctrl[MAX_FLUSH_NS]) * 1e-9,
             writer_alive=alive,
-            finished=state == _FINISHED,
+            finished=state == STATE_FINISHED,
             last_error=error,
         )
 
@@ -599,7 +453,7 @@ class SessionRecorder:
         if self._final is not None:
             return self._final
         self._closed = True
-        self._ring.ctrl[_STOP] = 1
+        self._ring.ctrl[STOP] = 1
         self._process.join(timeout)
         if self._process.is_alive():
             self._process.terminate()
@@ -630,16 +484,16 @@ def _unlink(name: str) -> None:
     shm.unlink()
 
 
-def _emergency_close(ring: _Ring, process: Any) -> None:
+def _emergency_close(ring: Ring, process: Any) -> None:
     """Finaliser for a recorder that was never closed: let the writer finish the file."""
-    ring.ctrl[_STOP] = 1
+    ring.ctrl[STOP] = 1
     process.join(10.0)
     name = ring.shm.name
     ring.release()
     _unlink(name)
 
 
-def _writer_main(config: _WriterConfig) -> None:
+def _writer_main(config: WriterConfig) -> None:
     """Entry point of the writer process."""
     from egm_dmp.record.writer import run_writer
 

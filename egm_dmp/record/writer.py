@@ -44,35 +44,79 @@ from mcap_protobuf.schema import register_schema
 from egm_dmp.control.telemetry import TelemetryLayout
 from egm_dmp.egm.egm_pb2 import EgmRobot, EgmSensor
 from egm_dmp.record.logschema.egm_dmp_log_pb2 import CycleTelemetry, Event, RecorderStats
-from egm_dmp.record.recorder import (
-    _DROPPED,
-    _ERRSEQ,
-    _FAILED,
-    _FINISHED,
-    _FLUSHES,
-    _HEADER,
-    _HIGH,
-    _KIND_CYCLE,
-    _KIND_EVENT,
-    _LOST,
-    _MAXFLUSH_NS,
-    _R,
-    _READY,
-    _REJECTED,
-    _STATE,
-    _STOP,
-    _W,
-    _WRITTEN,
-    EVENTS_TOPIC,
-    LOG_TOPIC,
-    STATS_TOPIC,
-    TF_TOPIC,
-    Topics,
-    _Ring,
-    _WriterConfig,
+from egm_dmp.record.ring import (
+    DROPPED,
+    ERROR_SEQUENCE,
+    FLUSHES,
+    HEADER,
+    HIGH_WATER,
+    KIND_CYCLE,
+    KIND_EVENT,
+    LOST,
+    MAX_FLUSH_NS,
+    READ_INDEX,
+    REJECTED,
+    STATE,
+    STATE_FAILED,
+    STATE_FINISHED,
+    STATE_READY,
+    STOP,
+    WRITE_INDEX,
+    WRITTEN,
+    EventKind,
+    Ring,
+    WriterConfig,
 )
+from egm_dmp.scheduling import apply_scheduling
 
-__all__ = ["TelemetryEncoder", "package_versions", "run_writer"]
+__all__ = [
+    "EVENTS_TOPIC",
+    "LOG_TOPIC",
+    "STATS_TOPIC",
+    "TF_TOPIC",
+    "TelemetryEncoder",
+    "Topics",
+    "package_versions",
+    "run_writer",
+]
+
+
+@dataclass(frozen=True)
+class Topics:
+    """Topic names of one arm (table in :mod:`egm_dmp.record.recorder`)."""
+
+    arm: str
+
+    @property
+    def robot(self) -> str:
+        """Raw EgmRobot datagrams."""
+        return f"/egm/{self.arm}/robot"
+
+    @property
+    def sensor(self) -> str:
+        """Raw EgmSensor datagrams."""
+        return f"/egm/{self.arm}/sensor"
+
+    @property
+    def telemetry(self) -> str:
+        """``egm_dmp.log.CycleTelemetry`` per cycle."""
+        return f"/{self.arm}/telemetry"
+
+    @property
+    def tcp_pose(self) -> str:
+        """The measured TCP pose (y_a, q_a)."""
+        return f"/{self.arm}/tcp_pose"
+
+    @property
+    def coupled_pose(self) -> str:
+        """The coupled pose (y_c, q_c)."""
+        return f"/{self.arm}/coupled_pose"
+
+
+TF_TOPIC = "/tf"
+EVENTS_TOPIC = "/events"
+LOG_TOPIC = "/log"
+STATS_TOPIC = "/recorder/stats"
 
 _VERSIONED = (
     "egm-dmp",
@@ -143,7 +187,7 @@ def _converter(fd: Any, start: int, stop: int) -> Callable[[list[float]], Any]:
 class _Writer:
     """State of the writer process."""
 
-    def __init__(self, config: _WriterConfig, ring: _Ring) -> None:
+    def __init__(self, config: WriterConfig, ring: Ring) -> None:
         self.config = config
         self.ring = ring
         self.geometry = ring.geometry
@@ -225,11 +269,11 @@ class _Writer:
         text = f"{type(exc).__name__}: {errno_text or exc} ({self.config.path})"
         if not self.failed:
             self.failed = True
-            self.ring.ctrl[_STATE] = _FAILED
+            self.ring.ctrl[STATE] = STATE_FAILED
         self.ring.set_error(text)
         self.lost += self.pending
         self.pending = 0
-        self.ring.ctrl[_LOST] = self.lost
+        self.ring.ctrl[LOST] = self.lost
 
     def channel(self, topic: str, schema_name: str) -> int:
         channel_id = self.channels.get(topic)
@@ -260,23 +304,23 @@ class _Writer:
         self.pending = 0
         self.flushes += 1
         ctrl = self.ring.ctrl
-        ctrl[_WRITTEN] = self.written
-        ctrl[_FLUSHES] = self.flushes
-        ctrl[_MAXFLUSH_NS] = self.max_flush_ns
+        ctrl[WRITTEN] = self.written
+        ctrl[FLUSHES] = self.flushes
+        ctrl[MAX_FLUSH_NS] = self.max_flush_ns
 
     def stats_bytes(self) -> bytes:
         ctrl = self.ring.ctrl
         msg = RecorderStats(
-            recorded=int(ctrl[_W]),
+            recorded=int(ctrl[WRITE_INDEX]),
             written=self.written + self.pending,
-            dropped=int(ctrl[_DROPPED]),
-            rejected=int(ctrl[_REJECTED]),
+            dropped=int(ctrl[DROPPED]),
+            rejected=int(ctrl[REJECTED]),
             lost=self.lost,
             ring_capacity=self.geometry.capacity,
-            ring_high_water=int(ctrl[_HIGH]),
+            ring_high_water=int(ctrl[HIGH_WATER]),
             flushes=self.flushes,
             max_flush_time=self.max_flush_ns * 1e-9,
-            last_error=self.ring.error() if int(ctrl[_ERRSEQ]) else "",
+            last_error=self.ring.error() if int(ctrl[ERROR_SEQUENCE]) else "",
         )
         data: bytes = msg.SerializeToString()
         return data
@@ -291,14 +335,14 @@ class _Writer:
                 self.file = None
                 self.written += self.pending
                 self.pending = 0
-                self.ring.ctrl[_WRITTEN] = self.written
+                self.ring.ctrl[WRITTEN] = self.written
             except Exception as exc:
                 self.fail(exc)
         if self.file is not None:
             # The failure is already reported; nothing else can be saved.
             with contextlib.suppress(OSError):
                 self.file.close()
-        self.ring.ctrl[_STATE] = _FINISHED
+        self.ring.ctrl[STATE] = STATE_FINISHED
 
     # --- records -----------------------------------------------------------------------------
     def consume(self, index: int) -> int:
@@ -306,23 +350,23 @@ class _Writer:
         ring = self.ring
         geometry = self.geometry
         base = ring.slot_base(index)
-        header = _HEADER.unpack_from(ring.buf, base)
+        header = HEADER.unpack_from(ring.buf, base)
         log_time_ns, kind, n_robot, n_sensor, level, event_kind, arm, mode_from, mode_to = header
         start = base + geometry.robot_offset
         first = bytes(ring.buf[start : start + n_robot])
         start = base + geometry.sensor_offset
         second = bytes(ring.buf[start : start + n_sensor])
-        is_cycle = kind == _KIND_CYCLE
+        is_cycle = kind == KIND_CYCLE
         telemetry = ring.telemetry[index % geometry.capacity].copy() if is_cycle else None
-        ring.ctrl[_R] = index + 1  # the slot is free from here on
+        ring.ctrl[READ_INDEX] = index + 1  # the slot is free from here on
         if self.failed:
             self.lost += 1
-            ring.ctrl[_LOST] = self.lost
+            ring.ctrl[LOST] = self.lost
             return int(log_time_ns)
         try:
             if telemetry is not None:
                 self.store_cycle(log_time_ns, first, second, telemetry)
-            elif kind == _KIND_EVENT:
+            elif kind == KIND_EVENT:
                 self.store_event(log_time_ns, first, level, event_kind, arm, mode_from, mode_to)
             self.pending += 1
         except Exception as exc:
@@ -392,7 +436,7 @@ class _Writer:
     ) -> None:
         text = text_bytes.decode("utf-8", "replace")
         event = Event(level=level, kind=kind, arm=arm, text=text)  # type: ignore[arg-type]
-        if kind == 1:
+        if kind == EventKind.MODE_CHANGE:
             event.mode_from = mode_from  # type: ignore[assignment]
             event.mode_to = mode_to  # type: ignore[assignment]
         self.add(EVENTS_TOPIC, "egm_dmp.log.Event", t, event.SerializeToString())
@@ -408,7 +452,7 @@ def _unit(q: npt.NDArray[np.float64]) -> bool:
     return abs(n - 1.0) < 1e-3
 
 
-def run_writer(config: _WriterConfig) -> None:
+def run_writer(config: WriterConfig) -> None:
     """Writer process main loop (see the module docstring)."""
     from multiprocessing.shared_memory import SharedMemory
 
@@ -419,21 +463,20 @@ def run_writer(config: _WriterConfig) -> None:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, signal.SIG_IGN if config.ignore_sigint else on_signal)
-    if config.cpus is not None and hasattr(os, "sched_setaffinity"):
-        with contextlib.suppress(OSError):  # pinning is an optimisation only
-            os.sched_setaffinity(0, set(config.cpus))
+    if config.cpus is not None:
+        apply_scheduling(config.cpus)  # pinning is an optimisation only: refusals ignored
     if config.nice > 0:
         with contextlib.suppress(OSError):  # an optimisation only
             os.nice(config.nice)
 
-    ring = _Ring(SharedMemory(name=config.shm_name), config.geometry)
+    ring = Ring(SharedMemory(name=config.shm_name), config.geometry)
     writer = _Writer(config, ring)
     ctrl = ring.ctrl
     last_time_ns = 0
     try:
         writer.open()
         if not writer.failed:
-            ctrl[_STATE] = _READY
+            ctrl[STATE] = STATE_READY
         flush_ns = int(config.flush_interval * 1e9)
         next_flush = time.monotonic_ns() + flush_ns
         read = 0
@@ -441,11 +484,11 @@ def run_writer(config: _WriterConfig) -> None:
         while True:
             # Read the stop conditions before the write index: a record published
             # before the stop request is then always drained.
-            stopping = bool(ctrl[_STOP]) or stop["signal"] or os.getppid() != config.parent_pid
-            available = int(ctrl[_W]) - read
+            stopping = bool(ctrl[STOP]) or stop["signal"] or os.getppid() != config.parent_pid
+            available = int(ctrl[WRITE_INDEX]) - read
             if available > high:
                 high = available
-                ctrl[_HIGH] = high
+                ctrl[HIGH_WATER] = high
             for _ in range(min(available, 256)):
                 last_time_ns = writer.consume(read)
                 read += 1
