@@ -44,7 +44,7 @@ from .truth import TruthLog, TruthSample
 from .wire import EgmRobotWriter, RobotStatus, SensorReference, parse_sensor
 
 if TYPE_CHECKING:
-    from .latency import ReplyLatency
+    from .latency_probe import ReplyLatency
 
 __all__ = ["ArmChannel", "ChannelStats"]
 
@@ -299,7 +299,7 @@ class ArmChannel:
         )
 
     def attach_latency_probe(self, probe: ReplyLatency) -> None:
-        """Time every EgmRobot sent and every reply received (benchmarks, sim_server.latency)."""
+        """Time every EgmRobot sent and every reply received (``python -m sim_server.latency``)."""
         probe.attach(self._sock)
         self._probe = probe
 

@@ -34,6 +34,7 @@ import sys
 from collections.abc import Sequence
 from types import FrameType
 
+from egm_dmp.config import parse_address as config_address
 from egm_dmp.errors import ConfigError
 
 from .config import (
@@ -56,15 +57,15 @@ __all__ = ["build_config", "build_scenario", "main", "parse_address", "parse_flo
 
 
 def parse_address(text: str) -> tuple[str, int]:
-    """``"HOST:PORT"`` → ``(host, port)``.
+    """``"HOST:PORT"`` → ``(host, port)``: :func:`egm_dmp.config.parse_address`, port required.
 
     Raises:
-        ConfigError: Not of that form.
+        ConfigError: Not of that form (field ``sensor``).
     """
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit():
+    host, port = config_address(text, "sensor")
+    if port is None:
         raise ConfigError("sensor", text, "expected HOST:PORT")
-    return host, int(port)
+    return host, port
 
 
 def parse_floats(text: str, name: str, counts: tuple[int, ...]) -> tuple[float, ...]:
