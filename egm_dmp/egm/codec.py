@@ -10,7 +10,7 @@ Us → robot: :class:`SensorEncoder` keeps one ``EgmSensor`` and updates it in p
 each cycle (position guidance, ``MSGTYPE_CORRECTION``), refusing to produce bytes
 from a non-finite or wrongly shaped command.
 
-Conventions (``reference/egm.md`` §4.1, §5):
+Conventions (``docs/egm-protocol.md`` explains them):
 
 * joints [deg] ↔ [rad], joint speeds [deg/s] ↔ [rad/s], positions [mm] ↔ [m];
 * quaternion ``(u0, u1, u2, u3) = (w, x, y, z)``, kept w first;
@@ -40,7 +40,7 @@ from egm_dmp.errors import ProtocolError
 
 
 def _require_upb_backend() -> None:
-    """Refuse the pure-Python (60× slower) or broken ``cpp`` protobuf backends.
+    """Refuse the pure-Python (far slower) or broken ``cpp`` protobuf backends.
 
     Runs before ``egm_pb2`` is imported, because with ``cpp`` selected in
     protobuf 7 that import itself fails with an obscure error.
@@ -79,7 +79,7 @@ MAX_UDP_PAYLOAD = 65507
 """Largest UDP payload over IPv4 [bytes]."""
 
 DEFAULT_MAX_DATAGRAM = 4096
-"""Default size limit for an ``EgmRobot`` [bytes]; the largest RW 7.16 message is ≈ 1116."""
+"""Default limit for an ``EgmRobot`` [bytes]; one with every RobotWare 7.16 field is ≈ 1.1 kB."""
 
 PROTOCOL_ERROR_REASONS = frozenset(
     {"oversized", "parse", "wrong_type", "missing", "joint_count", "not_finite", "bad_quaternion"}
@@ -122,8 +122,8 @@ class RapidState(IntEnum):
     RUNNING = 2
 
 
-# Tuple lookups: IntEnum(value) costs ~0.5 µs per call. Closed proto2 enums only ever
-# read back known values (unknown ones go to the unknown fields), so indexing is safe.
+# Tuple lookups, cheaper than calling IntEnum(value). Closed proto2 enums only ever read
+# back known values (unknown ones go to the unknown fields), so indexing is safe.
 _MOTOR_STATES = tuple(MotorState)
 _MCI_STATES = tuple(MciState)
 _RAPID_STATES = tuple(RapidState)
@@ -132,7 +132,7 @@ _RAPID_STATES = tuple(RapidState)
 class TcpPose(NamedTuple):
     """A tool pose as reported by the robot (active tool in the active work object).
 
-    Immutable (a named tuple: building one costs a quarter of a frozen dataclass).
+    Immutable (a named tuple: cheaper to build than a frozen dataclass).
 
     Attributes:
         position: (3,) TCP position [m].
@@ -146,8 +146,8 @@ class TcpPose(NamedTuple):
 class RobotMessage(NamedTuple):
     """One decoded ``EgmRobot`` in SI units and chain order (read-only arrays).
 
-    Immutable: a named tuple, because a frozen dataclass of 18 fields costs ≈ 1.5 µs
-    more to build per cycle. The arrays are read-only views of one buffer per message.
+    Immutable: a named tuple, because it is cheaper to build each cycle than a frozen
+    dataclass of 18 fields. The arrays are read-only views of one buffer per message.
 
     Attributes:
         seqno: Robot's sequence number (uint32).
@@ -222,11 +222,12 @@ def _wire_to_chain_rad(
     joints: Sequence[float], external: Sequence[float], n_axes: int
 ) -> list[float]:
     """Reorder wire joints to chain order and convert [deg] → [rad] (or [deg/s] → [rad/s])."""
-    k = _DEG_TO_RAD
+    to_rad = _DEG_TO_RAD
     if n_axes == 7:
-        j = joints
-        return [j[0] * k, j[1] * k, external[0] * k, j[2] * k, j[3] * k, j[4] * k, j[5] * k]
-    return [v * k for v in joints]
+        ax1, ax2, ax3, ax4, ax5, ax6 = joints
+        ax7 = external[0]
+        return [v * to_rad for v in (ax1, ax2, ax7, ax3, ax4, ax5, ax6)]
+    return [v * to_rad for v in joints]
 
 
 def joints_wire_to_chain(
@@ -288,15 +289,23 @@ def _add_joints(values: list[float], part: Any, name: str, n_axes: int) -> None:
     if len(joints) != _ABB_JOINTS:
         raise ProtocolError("joint_count", f"{name}.joints has {len(joints)} values, expected 6")
     external = part.externalJoints.joints
-    k = _DEG_TO_RAD
+    to_rad = _DEG_TO_RAD
     if n_axes == 7:
         if len(external) < 1:
             raise ProtocolError("joint_count", f"{name}.externalJoints is empty, need axis 7")
         # A slice copies the upb container into a list once; indexing the list is cheaper.
-        j = joints[:]
-        chain = [j[0] * k, j[1] * k, external[0] * k, j[2] * k, j[3] * k, j[4] * k, j[5] * k]
+        wire = joints[:]
+        chain = [
+            wire[0] * to_rad,  # axis 1
+            wire[1] * to_rad,  # axis 2
+            external[0] * to_rad,  # axis 7
+            wire[2] * to_rad,  # axis 3
+            wire[3] * to_rad,  # axis 4
+            wire[4] * to_rad,  # axis 5
+            wire[5] * to_rad,  # axis 6
+        ]
     else:
-        chain = [v * k for v in joints]
+        chain = [v * to_rad for v in joints]
     total = sum(chain)
     if total - total != 0.0 and not _all_finite(chain):
         raise _not_finite(chain, name + ".joints (chain order)")
@@ -344,7 +353,10 @@ def _clock_seconds(part: Any) -> float | None:
 
 
 def _legacy_force(force_msg: Any) -> list[float]:
-    """V1.1 ``force = 1`` values found among the unknown fields (egm.md §2.4)."""
+    """V1.1 ``force = 1`` values, found among the unknown fields under the RobotWare 7 schema.
+
+    The two ``EgmMeasuredForce`` layouts are described in ``docs/egm-protocol.md``.
+    """
     values: list[float] = []
     unknown = UnknownFieldSet(force_msg)
     for index in range(len(unknown)):
@@ -387,7 +399,7 @@ def _convert(msg: Any, length: int, n_axes: int, tolerance: float) -> RobotMessa
     if not msg.HasField("feedBack"):
         raise ProtocolError("missing", "feedBack")
     feedback = msg.feedBack
-    # proto2 "required" leaves are not enforced by the parser (egm.md §3). One check per
+    # The parser accepts a message whose proto2 "required" leaves are unset. One check per
     # used part covers pos x/y/z, orient u0..u3, euler and time sec/usec. The state
     # messages are left out on purpose: an enum value newer than our schema reads as
     # "unset" there, and is reported as UNDEFINED instead of rejecting the datagram.
@@ -418,14 +430,18 @@ def _convert(msg: Any, length: int, n_axes: int, tolerance: float) -> RobotMessa
         planned_time_s = _clock_seconds(planned)
 
     if msg.HasField("torqueRef"):
-        t = msg.torqueRef.joints[:]
-        if len(t) == n_axes:
+        wire_torques = msg.torqueRef.joints[:]
+        if len(wire_torques) == n_axes:
             # Project extension: axis 7 is the 7th element (EGM axis order), see module doc.
-            order = [t[0], t[1], t[6], t[2], t[3], t[4], t[5]] if n_axes == 7 else t
-            if not _all_finite(order):
-                raise _not_finite(order, "torqueRef")
+            if n_axes == 7:
+                ax1, ax2, ax3, ax4, ax5, ax6, ax7 = wire_torques
+                chain_torques = [ax1, ax2, ax7, ax3, ax4, ax5, ax6]
+            else:
+                chain_torques = wire_torques
+            if not _all_finite(chain_torques):
+                raise _not_finite(chain_torques, "torqueRef")
             at_torques = len(values)
-            values += order
+            values += chain_torques
 
     fc_active = None
     if msg.HasField("measuredForce"):
@@ -478,7 +494,7 @@ _EgmRobot = egm_pb2.EgmRobot
 
 
 class RobotDecoder:
-    """Decodes ``EgmRobot`` datagrams, reusing one preallocated protobuf message.
+    """Decodes ``EgmRobot`` datagrams, parsing each into a fresh protobuf message.
 
     Not thread-safe: use one decoder per channel (per receiving thread).
 
@@ -541,8 +557,8 @@ class RobotDecoder:
             raise ProtocolError("oversized", f"{length} bytes > {self._max_datagram}")
         try:
             # A fresh message per datagram: re-parsing into one reused message grows its
-            # upb arena by about 1 kB per call (measured: 190 MB per 200k calls), while a
-            # dropped message frees its arena, and FromString is no slower.
+            # upb arena with every call, while a dropped message frees its arena, and
+            # FromString is no slower (docs/benchmarks.md).
             msg = _EgmRobot.FromString(data)
         except Exception as exc:  # DecodeError, but upb may raise other types on odd input
             raise ProtocolError("parse", f"{type(exc).__name__}: {exc}") from exc
@@ -607,8 +623,8 @@ class SensorEncoder:
         if arr.dtype != np.float64:
             arr = arr.astype(np.float64)
         # tolist() then float arithmetic: cheaper than numpy ufuncs on 7 values.
-        k = _RAD_TO_DEG
-        deg = [v * k for v in arr.tolist()]
+        to_deg = _RAD_TO_DEG
+        deg = [v * to_deg for v in arr.tolist()]
         total = sum(deg)
         if total - total != 0.0 and not all(math.isfinite(v) for v in deg):
             index = next(i for i, v in enumerate(deg) if not math.isfinite(v))
