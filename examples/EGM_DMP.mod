@@ -8,6 +8,9 @@ MODULE EGM_DMP
     !   Name "EGM_L", Type UDPUC, Remote Address <PC IP>, Remote Port 6511
     ! Topic Motion, type External Motion Interface Data: use a set with
     ! Level = Filtering and Default Proportional Position Gain = 5 ("default").
+    ! Contact estimation needs EgmRobot.torqueRef, which the controller fills
+    ! only at Level = Raw: then use a set with Level = Raw instead (Raw adds the
+    ! corrections just before the servos, so keep \LpFilter below).
     !
     ! egm-dmp must be running before EGMRunJoint starts: the controller sends
     ! the first EgmRobot and the daemon answers it by holding the measured pose.
