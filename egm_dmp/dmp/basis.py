@@ -5,7 +5,7 @@ averages of Gaussians on the phase x:
 
     A_i(x) = Σ_j Ψ_j(x) w_ij / Σ_j Ψ_j(x),   Ψ_j(x) = exp(−(x − c_j)² / (2 σ_j²)).
 
-Two centre layouts are provided (``reference/dmp.md`` §2.3):
+Two centre layouts are provided:
 
 * ``"time"`` (default): centres evenly spaced in *time* over the demonstration,
   ``c_j = x_end^(j/(N−1))``, so every part of the movement gets the same number
@@ -22,10 +22,10 @@ all weights, a spurious bump after the movement.
 
 :class:`PhaseTable` tabulates A(x) and dA/ds on a uniform grid of s = −ln x and
 interpolates with cubic Hermite polynomials. The control step uses it because
-evaluating 50 Gaussians costs about 5 µs per call (NumPy), against under 1 µs
-here, and each integrator stage needs one call. With 64 grid points per basis
-function the interpolation error is below 1e-9 of the weight scale (checked in
-``tests/test_dmp.py``).
+it is several times cheaper than evaluating the Gaussians with NumPy
+(``docs/benchmarks.md``), and each integrator stage needs one call. With 64 grid
+points per basis function the interpolation error is below 1e-9 of the weight
+scale (checked in ``tests/test_dmp.py``).
 """
 
 from __future__ import annotations
@@ -78,8 +78,8 @@ class Basis:
     def normalized(self, x: FloatArray) -> FloatArray:
         """Normalised activations Ψ_j(x)/Σ_k Ψ_k(x), shape (len(x), N); rows sum to 1."""
         xs = np.clip(np.asarray(x, dtype=np.float64), self.centers.min(), self.centers.max())
-        a = -0.5 * ((xs[:, None] - self.centers[None, :]) / self.widths[None, :]) ** 2
-        psi = np.exp(a - a.max(axis=1, keepdims=True))
+        exponent = -0.5 * ((xs[:, None] - self.centers[None, :]) / self.widths[None, :]) ** 2
+        psi = np.exp(exponent - exponent.max(axis=1, keepdims=True))
         out: FloatArray = psi / psi.sum(axis=1, keepdims=True)
         return out
 
@@ -92,12 +92,12 @@ class Basis:
         self, x: FloatArray, weights: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
         """A(x) (M, R) and dA/dx (M, R) for weights (R, N), without clamping."""
-        d = x[:, None] - self.centers[None, :]
+        offset = x[:, None] - self.centers[None, :]
         inv_var = 1.0 / self.widths**2
-        a = -0.5 * d * d * inv_var[None, :]
-        psi = np.exp(a - a.max(axis=1, keepdims=True))
+        exponent = -0.5 * offset * offset * inv_var[None, :]
+        psi = np.exp(exponent - exponent.max(axis=1, keepdims=True))
         total = psi.sum(axis=1, keepdims=True)
-        dpsi = -d * inv_var[None, :] * psi
+        dpsi = -offset * inv_var[None, :] * psi
         dtotal = dpsi.sum(axis=1, keepdims=True)
         avg = (psi @ weights.T) / total
         slope = (dpsi @ weights.T) / total - avg * dtotal / total
@@ -133,7 +133,7 @@ def make_basis(
 class PhaseTable:
     """Cubic Hermite table of A(x) for the 6 weight rows (f_p, f_o) on a uniform grid of s = −ln x.
 
-    Built once per DMP; :meth:`evaluate` is pure Python and costs under 1 µs.
+    Built once per DMP; :meth:`evaluate` is pure Python, to avoid NumPy's per-call cost.
     """
 
     __slots__ = ("_inv_h", "_nodes", "_s_max", "_s_min", "_tail")
@@ -170,6 +170,8 @@ class PhaseTable:
             return self._nodes[0][:6]
         i = int(u)
         t = u - i
+        # Node i holds the six values a* and their h-scaled slopes m*; node i + 1 the
+        # same as b*, n*. h00 … h11 are the cubic Hermite basis polynomials in t.
         a0, a1, a2, a3, a4, a5, m0, m1, m2, m3, m4, m5 = self._nodes[i]
         b0, b1, b2, b3, b4, b5, n0, n1, n2, n3, n4, n5 = self._nodes[i + 1]
         t2 = t * t

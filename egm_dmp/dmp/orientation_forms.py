@@ -10,7 +10,7 @@ Two orientation forms are supported (see :mod:`egm_dmp.dmp.primitive`):
 
 For the second form the world-frame angular velocity is ``ω_c = J(ε_c) ε̇_c``
 where J is the *left* Jacobian of the exponential map with rotation vector ε
-(q̇ = ½ ω ⊗ q, left multiplication, option A of ``reference/dmp.md`` §1.9):
+(q̇ = ½ ω ⊗ q, left multiplication, as everywhere in :mod:`egm_dmp.dmp`):
 
     J(ε) = I + a(θ) [ε]× + b(θ) [ε]×²,   θ = ‖ε‖,
     a(θ) = (1 − cos θ)/θ²,   b(θ) = (θ − sin θ)/θ³.

@@ -7,21 +7,22 @@ state (phase, τ_a, coupled pose) lives in :mod:`egm_dmp.dmp.coupling`, never he
 Conventions and defaults (why):
 
 * **τ = T, α_x = 3.** τ is the demonstration duration T and the phase ends the
-  demonstration at x(T) = e⁻³ ≈ 0.05. ``reference/dmp.md`` §2.5 shows that τ = T/3
-  makes rotations above π very sensitive to the integration step; with τ = T the
-  spring's natural frequency is α_z/(2τ) ≈ 3.1 rad/s for a 4 s demo.
+  demonstration at x(T) = e⁻³ ≈ 0.05 (the same phase as the Julia package's τ = T/3,
+  α_x = 1). τ alone sets the spring's time scale, and with τ = T/3 the reproduction
+  of rotations above π becomes very sensitive to the integration step; with τ = T
+  the spring's natural frequency is α_z/(2τ) ≈ 3.1 rad/s for a 4 s demo.
 * **α_z = 25, β_z = α_z/4** (critically damped, paper).
 * **Basis:** 50 Gaussians evenly spaced in time over the demo, σ = 1.5 × the
   centre spacing (:mod:`egm_dmp.dmp.basis`); fit by ridge least squares (default,
   regularisation 1e-9 of the mean feature energy) or by the paper's LWR.
-  On the synthetic demo the ridge fit is far more accurate (0.0007 mm and
-  ≤ 1e-5 rad against LWR's 0.45 mm and up to 5e-3 rad, 50 Gaussians; printed
-  by ``egm-dmp bench`` for both fits, bounded in ``tests/test_dmp.py``).
+  On the synthetic demo the ridge fit reproduces the demonstration far more
+  accurately than LWR with the same 50 Gaussians (``egm-dmp bench`` prints both
+  fits' errors; ``tests/test_dmp.py`` bounds them).
 * **Scaling** of the forcing term: ``"scalar"`` (default) multiplies by
   x·max(‖g − y_0‖, 1 mm) and x·max(‖d(q_g q̄_0)‖, 1 mrad); ``"per_axis"`` is the
   paper's x·(g − y_0)_i and x·d_i(q_g q̄_0), with each factor kept at least
-  the same floor in magnitude so an axis with no net displacement keeps its
-  forcing term (``reference/dmp.md`` §2.6); ``"none"`` multiplies by x only.
+  the same floor in magnitude so an axis with no net displacement (one the demo
+  leaves and comes back to) keeps its forcing term; ``"none"`` multiplies by x only.
 * **Orientation form:** ``"log_linear"`` (default) or ``"paper"``; see
   :mod:`egm_dmp.dmp.orientation_forms` and :mod:`egm_dmp.dmp.coupling`. The paper's
   spring is locally unstable across the rotation axis when the remaining
@@ -30,8 +31,9 @@ Conventions and defaults (why):
 * **Differentiation:** second-order central differences on the (possibly
   non-uniform) sample times (``numpy.gradient``). Angular velocity is the
   non-uniform central difference of the world-frame log map,
-  ω_k = (h₋ d(q_{k+1} q̄_k)/h₊ + h₊ d(q_k q̄_{k−1})/h₋)/(h₊ + h₋), which is
-  ``reference/dmp.md`` §1.9 option A for uniform steps. Least-squares rows are
+  ω_k = (h₋ d(q_{k+1} q̄_k)/h₊ + h₊ d(q_k q̄_{k−1})/h₋)/(h₊ + h₋): for uniform
+  steps the mean of the forward and backward differences, taken on the left as
+  q̇ = ½ ω ⊗ q requires (:mod:`egm_dmp.dmp.quaternion`). Least-squares rows are
   weighted by the local sample spacing, so unevenly sampled demos are not
   biased towards the densely sampled parts.
 * **Signs:** the demonstration is made sign-continuous first; q_0 and q_g come
@@ -384,7 +386,11 @@ def learn(
     layout: BasisLayout = "time",
     width_factor: float | None = None,
 ) -> DmpParameters:
-    """Learn a Cartesian DMP from one demonstration (regression targets: dmp.md §2.2).
+    """Learn a Cartesian DMP from one demonstration.
+
+    The regression targets are the forcing terms that make the transformation
+    system (with τ_a = τ) follow the demonstration exactly, e.g. for position
+    f = τ² ÿ − α_z(β_z(g − y) − τ ẏ), divided by the scaling of the forcing term.
 
     Args:
         t: Sample times, shape (n,) [s], strictly increasing, possibly non-uniform.
@@ -400,13 +406,18 @@ def learn(
         regularization: Ridge factor, relative to the mean diagonal of the Gram matrix.
         layout: Basis centre layout, ``"time"`` or ``"linear"``.
         width_factor: Basis width as a multiple of the centre spacing; default 1.5 for
-            ridge and 0.5 for LWR (LWR needs little overlap, dmp.md §2.4).
+            ridge and 0.5 for LWR (LWR fits each Gaussian on its own, so its
+            Gaussians should overlap little).
 
     Returns:
         The learned parameters.
 
     Raises:
         DemonstrationError: on bad shapes, NaN, non-increasing time, non-unit quaternions.
+
+    Warns:
+        UserWarning: if the demonstrated rotation exceeds ``LARGE_ROTATION_WARNING``
+            (1.8π): close to a full turn the fit loses accuracy (see the warning).
     """
     ts, ps, qs = _validate_demo(t, positions, quaternions)
     if method not in ("ridge", "lwr"):
@@ -421,8 +432,11 @@ def learn(
     rotation = float(np.linalg.norm(quat.difference(qg, q0)))
     if rotation > LARGE_ROTATION_WARNING:
         warnings.warn(
-            f"demonstrated rotation {rotation:.3f} rad exceeds 1.8π: close to the removed "
-            "point −1 the difference map is ill conditioned (reference/dmp.md §2.7)",
+            f"demonstrated rotation {rotation:.3f} rad exceeds 1.8π: the rotation to the goal "
+            "starts close to the quaternion −1, where the difference map d(q) is undefined; "
+            "near it d(q) magnifies orientation errors across the rotation axis by "
+            "θ/(2 sin(θ/2)) (about 19 at 1.9π), so expect a less accurate fit and "
+            "reproduction. Demonstrate less than 1.8π if you can",
             stacklevel=2,
         )
 

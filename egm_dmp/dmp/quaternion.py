@@ -2,8 +2,11 @@
 
 Quaternions are NumPy arrays ``q = (w, x, y, z)`` (scalar first, Hamilton
 product). Angular velocities are world-frame (spatial) vectors, so the
-kinematics is ``q̇ = ½ ω ⊗ q`` (left multiplication), as in option A of
-``reference/dmp.md`` §1.9.
+kinematics is ``q̇ = ½ ω ⊗ q`` (left multiplication). The paper leaves this
+open; the consistent choice used throughout is to take every difference on the
+left as well, ``d(q_a ⊗ q̄_b)``, which also matches the world-aligned Jacobian rows
+of the kinematics. Mixing left and right conventions gives a controller that
+works near the identity but turns the error direction for large errors.
 
 The difference map of the paper (Eq. ``quat_diff``) is
 

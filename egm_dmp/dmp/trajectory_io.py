@@ -136,18 +136,18 @@ def read_demo_csv(path: str | Path) -> tuple[FloatArray, FloatArray, FloatArray]
     t = data[:, 0].copy()
     steps = np.diff(t)
     if np.any(steps <= 0.0):
-        k = int(np.argmax(steps <= 0.0))
+        row = int(np.argmax(steps <= 0.0))  # the first row followed by no later time
         raise DemonstrationError(
-            f"{p}: time not strictly increasing at line {k + 3} "
-            f"(t = {t[k + 1]:.9g} after {t[k]:.9g})"
+            f"{p}: time not strictly increasing at line {row + 3} "
+            f"(t = {t[row + 1]:.9g} after {t[row]:.9g})"
         )
     quaternions = data[:, 4:8].copy()
     norms = np.linalg.norm(quaternions, axis=1)
     bad = np.abs(norms - 1.0) > QUATERNION_NORM_TOLERANCE
     if np.any(bad):
-        k = int(np.argmax(bad))
+        row = int(np.argmax(bad))
         raise DemonstrationError(
-            f"{p}: line {k + 2}: quaternion norm {norms[k]:.6g} is not 1 "
+            f"{p}: line {row + 2}: quaternion norm {norms[row]:.6g} is not 1 "
             f"(tolerance {QUATERNION_NORM_TOLERANCE})"
         )
     return t, data[:, 1:4].copy(), quaternions / norms[:, None]
@@ -170,10 +170,10 @@ def write_columns_csv(path: str | Path, columns: Mapping[str, ArrayLike]) -> Non
     arrays = [np.asarray(columns[name], dtype=np.float64) for name in names]
     if not arrays:
         raise ValueError("no columns to write")
-    n = arrays[0].shape
+    shape = arrays[0].shape
     for name, arr in zip(names, arrays, strict=True):
-        if arr.ndim != 1 or arr.shape != n:
-            raise ValueError(f"column {name!r} has shape {arr.shape}, expected {n}")
+        if arr.ndim != 1 or arr.shape != shape:
+            raise ValueError(f"column {name!r} has shape {arr.shape}, expected {shape}")
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     matrix = np.column_stack(arrays)

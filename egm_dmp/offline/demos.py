@@ -1,4 +1,4 @@
-"""Synthetic demonstrations: the rerun recipe of ``reference/dmp.md`` §4.4.
+"""Synthetic demonstrations: one reaching movement with a large rotation, for every figure.
 
 One generator serves the bundled paper setups (:mod:`egm_dmp.offline.setups`), the
 benchmark (:mod:`egm_dmp.tools.bench`) and the tests, so that every number we quote
@@ -8,9 +8,12 @@ minimum-jerk profile over the duration ``T``:
     position     p(s) = origin + (0.3 s, 0.1 sin(π s), 0.05 s²)            [m]
     orientation  q(s) = q_z(θ_tot s) ⊗ q_x(0.3 sin(π s)) ⊗ q_base          (w, x, y, z)
 
-With ``origin = 0`` and ``q_base = 1`` this is exactly the published recipe.
-The world-frame rotation ``q_z ⊗ q_x`` is applied to the tool's base
-orientation, so a gripper pointing down stays a gripper pointing down.
+By default 1000 samples span T = 4 s, endpoints included. The y excursion and the
+wobble about x return to zero at the goal, so they test the forcing term of an axis
+with no net displacement; θ_tot sets how far the rotation gets towards a full turn.
+With ``origin = 0`` and ``q_base = 1`` the path starts at the origin with the
+identity orientation. Otherwise the world-frame rotation ``q_z ⊗ q_x`` is applied to
+the tool's base orientation, so a gripper pointing down stays a gripper pointing down.
 """
 
 from __future__ import annotations
@@ -85,7 +88,7 @@ def synthetic_demo(
     origin: ArrayLike = (0.0, 0.0, 0.0),
     base_orientation: ArrayLike = quat.IDENTITY,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The synthetic demonstration of ``reference/dmp.md`` §4.4.
+    """The synthetic demonstration (see the module docstring).
 
     Args:
         total_rotation: Rotation about world z from start to goal, θ_tot [rad].
@@ -96,8 +99,8 @@ def synthetic_demo(
         nonuniform: If true, the inner sample times are jittered by up to ±40 %
             of the nominal spacing (seeded); they stay strictly increasing.
         seed: Seed of the jitter.
-        origin: Start position [m], shape (3,); zero in the published recipe.
-        base_orientation: Start orientation (w, x, y, z); identity in the recipe.
+        origin: Start position [m], shape (3,); zero by default.
+        base_orientation: Start orientation (w, x, y, z); identity by default.
 
     Returns:
         ``(t, positions, quaternions)``: shapes (n,) [s], (n, 3) [m], (n, 4) wxyz.
@@ -145,12 +148,13 @@ def resample_pose(
     ts = np.asarray(t, dtype=np.float64)
     ps = np.asarray(positions, dtype=np.float64)
     qs = quat.make_continuous(quaternions)
-    tc = np.clip(tq, ts[0], ts[-1])
-    k = np.clip(np.searchsorted(ts, tc, side="right") - 1, 0, len(ts) - 2)
-    alpha = (tc - ts[k]) / (ts[k + 1] - ts[k])
-    p_out = ps[k] + alpha[:, None] * (ps[k + 1] - ps[k])
+    t_clamped = np.clip(tq, ts[0], ts[-1])
+    # Index of the sample that starts each query's interval, and the fraction into it.
+    start = np.clip(np.searchsorted(ts, t_clamped, side="right") - 1, 0, len(ts) - 2)
+    alpha = (t_clamped - ts[start]) / (ts[start + 1] - ts[start])
+    p_out = ps[start] + alpha[:, None] * (ps[start + 1] - ps[start])
     q_out = np.empty((len(tq), 4))
-    for i, (ki, ai) in enumerate(zip(k, alpha, strict=True)):
-        step = quat.difference(qs[ki + 1], qs[ki])
-        q_out[i] = quat.multiply(quat.exp_difference(float(ai) * step), qs[ki])
+    for i, (first, fraction) in enumerate(zip(start, alpha, strict=True)):
+        step = quat.difference(qs[first + 1], qs[first])
+        q_out[i] = quat.multiply(quat.exp_difference(float(fraction) * step), qs[first])
     return p_out, q_out
