@@ -3,7 +3,7 @@
 The Cartesian DMP produces a reference acceleration of the TCP (tool0),
 ``ẍ_r = [ÿ_r; ω̇_r]`` in world-aligned axes (``yumi_body``). EGM wants joint
 position and speed references. One cycle of :func:`ik_step` maps the first to
-the second (``reference/wrench_and_servo.md`` §4):
+the second:
 
     q̈  = J#(ẍ_r − J̇q̇) + (I − J#J) q̈₀                                  (1)
     J# = J_sᵀ (J_s J_sᵀ + λ² I₆)⁻¹ S,   J_s = S J,   S = diag(1, 1, 1, L, L, L)
@@ -33,12 +33,12 @@ the second (``reference/wrench_and_servo.md`` §4):
   is kept within the position limits minus ``limit_margin``; a joint stopped
   at a limit gets zero speed. Either event sets ``saturated``.
 
-One ``ik_step`` costs about a third less than a numpy.linalg version (measured with
-``scripts/bench_cycle.py``): the eigenvalues of the
-6×6 ``J_s J_sᵀ`` give σ_min, one Cholesky factorisation of ``J_s J_sᵀ + λ² I``
-gives the damped inverse (both Eigen, through eigenpy, which ships with
-Pinocchio: a third of numpy.linalg's call overhead), and the per-joint
-clamps run on Python floats, which beats numpy ufuncs on seven values.
+Cost: the eigenvalues of the 6×6 ``J_s J_sᵀ`` give σ_min and one Cholesky
+factorisation of ``J_s J_sᵀ + λ² I`` gives the damped inverse, both through Eigen
+(eigenpy, which ships with Pinocchio and has less per-call overhead than
+numpy.linalg), and the per-joint clamps run on Python floats, which beats numpy
+ufuncs on seven values. ``scripts/bench_choices.py`` compares both choices and
+``scripts/bench_cycle.py`` times the whole step; figures are in ``docs/benchmarks.md``.
 """
 
 from __future__ import annotations
@@ -203,8 +203,8 @@ def ik_step(
     kp, kd, kh = config.posture_gain, config.posture_damping, config.limit_gain / 7.0
     qdd0 = np.array(
         [
-            kp * (r - p) - kd * v - kh * (p - m) / s
-            for r, p, v, m, s in zip(
+            kp * (pref - pos) - kd * vel - kh * (pos - mid) / span_sq
+            for pref, pos, vel, mid, span_sq in zip(
                 np.asarray(q_pref, dtype=np.float64).tolist(),
                 q_list,
                 qd_list,
@@ -227,31 +227,34 @@ def ik_step(
         raise SafetyLimitExceeded("ik.qdd", float("nan"), math.inf)
 
     # Integration and clamps per joint on floats: the same operations as the vector form,
-    # at a third of the cost of numpy ufuncs on seven values.
-    qd_new = [v + a * dt for v, a in zip(qd_list, qdd_list, strict=True)]
+    # cheaper than numpy ufuncs on seven values.
+    qd_new = [vel + acc * dt for vel, acc in zip(qd_list, qdd_list, strict=True)]
     scale = config.speed_scale
     ratio = max(
-        [abs(v) / (scale * vl) for v, vl in zip(qd_new, model.velocity_limit.tolist(), strict=True)]
+        [
+            abs(vel) / (scale * limit)
+            for vel, limit in zip(qd_new, model.velocity_limit.tolist(), strict=True)
+        ]
     )
     saturated = ratio > 1.0
     if saturated:
         qd_new = [v / ratio for v in qd_new]
-    q_new = [p + v * dt for p, v in zip(q_list, qd_new, strict=True)]
+    q_new = [pos + vel * dt for pos, vel in zip(q_list, qd_new, strict=True)]
 
     # Keep q within [lo, hi], lo = min(lower + margin, q), hi = max(upper − margin, q):
     # a reference already outside may not move further out.
     margin = config.limit_margin
     lower, upper = model.lower.tolist(), model.upper.tolist()
     for i in range(7):
-        x, p = q_new[i], q_list[i]
+        new, old = q_new[i], q_list[i]
         lo = lower[i] + margin
         hi = upper[i] - margin
-        if x < lo and x < p:
-            q_new[i] = lo if lo < p else p
+        if new < lo and new < old:
+            q_new[i] = lo if lo < old else old
             qd_new[i] = 0.0
             saturated = True
-        elif x > hi and x > p:
-            q_new[i] = hi if hi > p else p
+        elif new > hi and new > old:
+            q_new[i] = hi if hi > old else old
             qd_new[i] = 0.0
             saturated = True
     return IkResult(

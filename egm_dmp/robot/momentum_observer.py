@@ -2,11 +2,10 @@
 
 The paper perturbs the robot by hand and turns the estimated contact torques into a load
 disturbance (Section "Experiments": "estimating joint torques induced by the contact"). It does
-not say how the torques were estimated; this module uses the momentum observer of De Luca and
-Mattone (2003) in the discrete form of ``reference/wrench_and_servo.md`` §1.3, because it needs no
-joint acceleration.
+not say how the torques were estimated; this module uses the generalised-momentum observer of
+De Luca and Mattone (2003), in the discrete form below, because it needs no joint acceleration.
 
-Model and signs (``wrench_and_servo.md`` §1.1)::
+Model and signs::
 
     M(q) q̈ + C(q, q̇) q̇ + g(q) = τ + τ_ext,      τ = τ_m − τ̂_f(q̇),   τ_ext = Jᵀ F
 

@@ -3,8 +3,8 @@
 The paper's experiments perturb the robot by hand: contact torques are estimated, mapped "to
 Cartesian contact forces and torques using the robot Jacobian", and "a corresponding acceleration
 was then added to the reference acceleration ÿ_r as a load disturbance" (Section "Experiments").
-The paper gives no filter, dead zone or gain. This module implements one concrete chain
-(``reference/wrench_and_servo.md`` §1.3–§1.8), one cycle per EGM sample::
+The paper gives no filter, dead zone or gain. This module implements one concrete chain, one
+cycle per EGM sample::
 
     τ        = τ_m − τ̂_f(q̇),           τ̂_f = F_v q̇ + F_c tanh(q̇ / v_s)        friction allowance
     r        = momentum observer(τ)                                          (momentum_observer)
@@ -234,7 +234,7 @@ def _saturate(values: list[float], start: int, limit: float) -> bool:
 def friction_torque(
     qd: FloatArray, viscous: FloatArray, coulomb: FloatArray, speed_scale: float
 ) -> FloatArray:
-    """Friction model ``τ̂_f = F_v q̇ + F_c tanh(q̇ / v_s)`` (7,) [N·m] (§1.4).
+    """Friction model ``τ̂_f = F_v q̇ + F_c tanh(q̇ / v_s)`` (7,) [N·m]: viscous plus smoothed Coulomb.
 
     Args:
         qd: Joint speeds (7,) [rad/s].
