@@ -52,7 +52,7 @@ __all__ = [
 
 ArmName = Literal["right", "left"]
 
-#: Sensor-side UDP ports used by ABB's YuMi examples (egm.md §1).
+#: Sensor-side UDP ports of ABB's YuMi examples: 6511 for ROB_L, 6512 for ROB_R.
 DEFAULT_PORTS: dict[str, int] = {"left": 6511, "right": 6512}
 
 _HOST_LABEL = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?")
@@ -220,7 +220,7 @@ class DaemonConfig:
 
 @dataclass(frozen=True)
 class RealtimeConfig:
-    """The real-time policy (STYLE.md habit 10).
+    """The real-time policy of the control process: garbage collector, CPUs, scheduling.
 
     Attributes:
         gc_freeze: Call ``gc.freeze()`` after set-up and disable automatic
@@ -231,8 +231,8 @@ class RealtimeConfig:
             granted (laptops, CI); ``"enforce"`` refuses to start.
         busy_poll: Wait for the robot by polling the sockets without
             blocking instead of sleeping in ``select``: the CPU stays awake
-            and its caches warm, which halves the cycle's compute time on the
-            benchmark VM, at the price of one fully busy CPU. Give it its own
+            and its caches warm, which shortens the cycle's compute time
+            (``docs/benchmarks.md``), at the price of one fully busy CPU. Give it its own
             CPU (``cpu_affinity``). With ``fifo_priority`` too, the kernel's RT
             throttling would pause the spinning loop every second, so that
             request is refused unless ``kernel.sched_rt_runtime_us`` is -1.
