@@ -1,4 +1,4 @@
-"""The bundled YuMi URDF: loadable, valid, and kinematically as yumi.md §2 says."""
+"""The bundled YuMi URDF: loadable, valid, and with the kinematics of the public YuMi model."""
 
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ from robot_description import make_urdf
 
 CHAIN = ("1", "2", "7", "3", "4", "5", "6")
 
-# yumi.md §2.1: (lower, upper, velocity) per chain joint [rad, rad/s].
+# ABB's axis ranges and speed limits as in the OrebroUniversity/yumi description:
+# (lower, upper, velocity) per chain joint [rad, rad/s].
 LIMITS = {
     "1": (-2.94087978961, 2.94087978961, 3.14159265359),
     "2": (-2.50454747661, 0.759218224618, 3.14159265359),
@@ -27,7 +28,8 @@ LIMITS = {
     "6": (-3.99680398707, 3.99680398707, 6.98131700798),
 }
 
-# yumi.md §2.5, all q = 0, in yumi_body [m].
+# Frame origins at q = 0 in yumi_body [m], computed once with Pinocchio from the
+# OrebroUniversity/yumi URDF plus ABB's tool0 (robot_description/README.md lists tool0).
 ZERO_POSITIONS = {
     "yumi_link_7_r": (0.56446, 0.00153, 0.41839),
     "yumi_link_7_l": (0.56460, -0.00065, 0.41741),
