@@ -278,7 +278,7 @@ def test_planned_joints_never_jump_over_udp() -> None:
     config: Config = load_config(
         data={"arms": {"right": {"port": free_port()}}, "daemon": {"watchdog_timeout": 0.5}}
     )
-    daemon = Daemon(config, {"right": SETUP2.params}, status_stream=None, models={"right": MODEL})
+    daemon = Daemon(config, {"right": SETUP2.params}, models={"right": MODEL})
     port = daemon.local_address("right")[1]
     stop = threading.Event()
     summary: list[object] = []
@@ -313,7 +313,7 @@ def test_impossible_measured_joints_are_rejected_not_echoed() -> None:
     config: Config = load_config(
         data={"arms": {"right": {"port": free_port()}}, "daemon": {"hold_before_start": 0.02}}
     )
-    daemon = Daemon(config, {"right": SETUP2.params}, status_stream=None, models={"right": MODEL})
+    daemon = Daemon(config, {"right": SETUP2.params}, models={"right": MODEL})
     port = daemon.local_address("right")[1]
     stop = threading.Event()
     summary: list[Any] = []

@@ -15,16 +15,26 @@ relative to the file. Exit codes: 0 after a graceful stop (SIGINT, SIGTERM or
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
-import json
+import logging
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from egm_dmp.config import DEFAULT_PORTS, ArmChannelConfig, Config, load_config, parse_address
 from egm_dmp.errors import ConfigError, EgmDmpError
 
-__all__ = ["add_common_arguments", "build_config", "open_recorder", "register", "run"]
+__all__ = [
+    "add_common_arguments",
+    "build_config",
+    "command_line_logging",
+    "open_recorder",
+    "register",
+    "run",
+    "serve",
+]
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
@@ -89,45 +99,50 @@ def build_config(args: argparse.Namespace) -> Config:
     return dataclasses.replace(config, arms=arms, daemon=daemon)
 
 
-def _config_json(config: Config) -> str:
-    def plain(value: Any) -> Any:
-        if dataclasses.is_dataclass(value) and not isinstance(value, type):
-            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-        if isinstance(value, dict):
-            return {k: plain(v) for k, v in value.items()}
-        if isinstance(value, tuple | list):
-            return [plain(v) for v in value]
-        return value
-
-    return json.dumps(plain(config), default=str, sort_keys=True)
-
-
 def open_recorder(config: Config, path: str, extra: dict[str, str] | None = None) -> Any:
-    """A :class:`~egm_dmp.record.recorder.SessionRecorder` with config, DMPs and URDF attached."""
-    import robot_description
-    from egm_dmp.record.recorder import SessionRecorder
+    """A :class:`~egm_dmp.record.recorder.SessionRecorder` with config, DMP files and URDF."""
+    from egm_dmp.daemon.session_log import open_session_log
 
-    metadata = {"config": _config_json(config), "command": " ".join(sys.argv)}
-    metadata.update(extra or {})
-    attachments: list[tuple[str, str, bytes]] = [
-        ("yumi.urdf", "application/xml", robot_description.urdf_text().encode())
-    ]
-    for name, arm in config.arms.items():
-        if arm.dmp:
-            data = Path(arm.dmp).read_bytes()
-            metadata[f"dmp_{name}"] = data.decode("utf-8", "replace")
-            attachments.append((f"dmp_{name}.json", "application/json", data))
-    return SessionRecorder(
-        path,
-        metadata=metadata,
-        attachments=attachments,
-        flush_interval=config.recording.flush_interval,
-        capacity=config.recording.capacity,
-    )
+    return open_session_log(config, path, extra=extra)
+
+
+class _Quiet(logging.Filter):
+    """``--quiet``: no mode changes (the daemon sends no status line then)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return getattr(record, "kind", None) != "mode"
+
+
+@contextlib.contextmanager
+def command_line_logging(quiet: bool) -> Iterator[None]:
+    """Print the package's log records as ``egm-dmp: MESSAGE`` lines on stderr.
+
+    INFO and above; with ``quiet`` mode changes are left out. The handler is
+    removed on the way out, so that an in-process caller of :func:`main` keeps its
+    own logging as it was.
+    """
+    logger = logging.getLogger("egm_dmp")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("egm-dmp: %(message)s"))
+    if quiet:
+        handler.addFilter(_Quiet())
+    level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
 
 
 def serve(config: Config, *, hold_only: bool) -> int:
     """Build the daemon (and recorder), run it until stopped, close everything."""
+    with command_line_logging(config.daemon.quiet):
+        return _serve(config, hold_only=hold_only)
+
+
+def _serve(config: Config, *, hold_only: bool) -> int:
     from egm_dmp.daemon.loop import Daemon
     from egm_dmp.dmp.primitive import load
 

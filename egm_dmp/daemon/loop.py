@@ -1,6 +1,6 @@
 """The EGM daemon: one process, one UDP socket per arm, the robot as the clock.
 
-Real-time contract (the entry point of the product; STYLE.md habit 3):
+Real-time contract:
 
 * Every valid ``EgmRobot`` gets exactly one ``EgmSensor`` reply, at once, to
   its source address; nothing waits for a timer. When several datagrams are
@@ -20,45 +20,105 @@ Real-time contract (the entry point of the product; STYLE.md habit 3):
 * SIGINT/SIGTERM (or ``daemon.seconds``) stops gracefully: hold references for
   ``daemon.stop_hold_cycles`` replies per arm (or until the robot is silent),
   then the session log is finalised. Exit code 0.
-* The hot path records (``SessionRecorder`` in a separate process); it writes
-  to stderr only for rare events (a session start, a mode change, a watchdog,
-  at most one rejection line per second and reason). Latency is
-  ``perf_counter_ns`` from the return of ``recvfrom`` to after the last
-  ``sendto``; compute time spans the same interval minus the receive, i.e.
-  decode, the cycle, encode and the send calls.
+* The hot path records (``SessionRecorder`` in a separate process); it logs
+  only rare events (a session start, a mode change, a watchdog, at most one
+  rejection line per second and reason). Latency is ``perf_counter_ns`` from
+  the return of ``recvfrom`` to after the last ``sendto``; compute time spans
+  the same interval minus the receive, i.e. decode, the cycle, encode and the
+  send calls.
+
+In-process use::
+
+    with Daemon(load_config("sim.toml")) as daemon:
+        summary = daemon.run(seconds=2.0)
+
+Messages go through :mod:`logging`, never straight to a stream: events to the
+``egm_dmp.daemon`` logger (WARNING for rejections, drops, the watchdog and
+real-time requests not granted; INFO for sessions, mode changes, the stop and
+the session log's final counts), each record with a ``kind`` attribute
+(``"session"``, ``"mode"``, ``"rejection"``, ``"watchdog"``, ``"realtime"``,
+``"log"``); the status line to ``egm_dmp.daemon.status`` (INFO, every
+``daemon.status_interval``; never with ``daemon.quiet``). A program that
+configures no logging sees nothing; ``egm-dmp run`` prints them as
+``egm-dmp: ...`` lines on stderr.
+
+Each arm's channel comes from ``transport_factory`` (:func:`udp_transport` by
+default; anything that provides :class:`~egm_dmp.egm.transport.Transport`), and
+:meth:`Daemon.poll_once` serves what is queued, one step at a time, so that a
+test can drive the loop cycle by cycle without sockets.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import selectors
 import signal
-import sys
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
-from types import FrameType
-from typing import Any, Protocol, TextIO
+from types import FrameType, TracebackType
+from typing import Any, Protocol
 
 import numpy as np
 
-from egm_dmp.config import Config
+from egm_dmp.config import ArmChannelConfig, Config
 from egm_dmp.control.cycle import ControlCycle, CycleResult, robot_ready
 from egm_dmp.control.modes import ModeInputs, next_mode
 from egm_dmp.control.telemetry import ARM_NAMES, LAYOUT, Mode
 from egm_dmp.daemon.realtime import GcGuard, apply_policy
+from egm_dmp.daemon.session_log import open_session_log
 from egm_dmp.dmp.primitive import DmpParameters
+from egm_dmp.dmp.primitive import load as load_dmp
 from egm_dmp.egm.codec import RobotDecoder, RobotMessage, SensorEncoder
 from egm_dmp.egm.session import SessionStart, SessionState, is_silent, observe
-from egm_dmp.egm.transport import Datagram, UdpChannel
+from egm_dmp.egm.transport import Datagram, Transport, UdpChannel
 from egm_dmp.errors import ProtocolError
 from egm_dmp.robot.kinematics import ArmModel
 
-__all__ = ["ArmRuntime", "Daemon", "DaemonSummary"]
+__all__ = [
+    "LOGGER_NAME",
+    "STATUS_LOGGER_NAME",
+    "ArmRuntime",
+    "Daemon",
+    "DaemonSummary",
+    "TransportFactory",
+    "udp_transport",
+]
+
+#: Logger of the daemon's events; the status line goes to its child ``.status``.
+LOGGER_NAME = "egm_dmp.daemon"
+STATUS_LOGGER_NAME = "egm_dmp.daemon.status"
+_LOG = logging.getLogger(LOGGER_NAME)
+_STATUS_LOG = logging.getLogger(STATUS_LOGGER_NAME)
 
 _LATENCY_WINDOW = 4096
 _REJECT_LOG_INTERVAL = 1.0
+
+#: Makes one arm's channel from its name and configuration.
+TransportFactory = Callable[[str, ArmChannelConfig], Transport]
+
+
+def _configured_dmps(config: Config) -> dict[str, DmpParameters | None]:
+    """The DMP files named by ``arms.<arm>.dmp`` (None where none is named)."""
+    return {name: load_dmp(arm.dmp) if arm.dmp else None for name, arm in config.arms.items()}
+
+
+def udp_transport(name: str, arm: ArmChannelConfig) -> UdpChannel:
+    """The default transport: a bound :class:`UdpChannel` for ``arms.<name>``.
+
+    Raises:
+        OSError: when the port cannot be bound or the robot host is unknown.
+    """
+    return UdpChannel(
+        name,
+        arm.bind,
+        arm.port,
+        robot_host=arm.robot_host,
+        robot_port=arm.robot_port,
+        max_datagram=arm.max_datagram,
+    )
 
 
 class _Recorder(Protocol):
@@ -84,6 +144,13 @@ class _Recorder(Protocol):
 # Event levels and kinds (numbers of egm_dmp.record.recorder.Level / EventKind).
 _INFO, _WARNING = 2, 3
 _KIND_MODE, _KIND_REJECTION, _KIND_WATCHDOG, _KIND_SESSION = 1, 2, 3, 4
+_LOG_LEVELS = {_INFO: logging.INFO, _WARNING: logging.WARNING}
+_KIND_NAMES = {
+    _KIND_MODE: "mode",
+    _KIND_REJECTION: "rejection",
+    _KIND_WATCHDOG: "watchdog",
+    _KIND_SESSION: "session",
+}
 
 
 @dataclass
@@ -92,7 +159,7 @@ class ArmRuntime:
 
     name: str
     index: int
-    channel: UdpChannel
+    channel: Transport
     decoder: RobotDecoder
     encoder: SensorEncoder
     control: ControlCycle
@@ -142,36 +209,51 @@ class DaemonSummary:
 class Daemon:
     """The EGM control loop over one or two arms.
 
+    The channels are open once the constructor returns (the robot can send);
+    :meth:`run` serves them until a stop, :meth:`close` (or leaving the ``with``
+    block) closes them and a session log the daemon opened itself.
+
     Args:
         config: Validated configuration (``config.arms`` selects the arms).
-        dmps: DMP per arm name; an arm without one only holds.
-        recorder: A :class:`egm_dmp.record.recorder.SessionRecorder`, or None.
+        dmps: DMP per arm name; an arm without one only holds. None loads
+            ``arms.<arm>.dmp`` of the configuration (paths as given there).
+        recorder: A :class:`egm_dmp.record.recorder.SessionRecorder` the caller
+            owns, or None: then ``daemon.log``, if set, names a session log that
+            the daemon opens and closes itself.
         hold_only: Never run a DMP (``egm-dmp record``).
-        status_stream: Where the status line goes (None = quiet).
         models: Prebuilt arm models (tests); built from the URDF otherwise.
+        transport_factory: Makes each arm's channel (default :func:`udp_transport`).
 
     Raises:
         OSError: when a port cannot be bound.
+        DmpFileError: when ``dmps`` is None and a configured DMP file is bad.
     """
 
     def __init__(
         self,
         config: Config,
-        dmps: Mapping[str, DmpParameters | None],
+        dmps: Mapping[str, DmpParameters | None] | None = None,
         *,
         recorder: Any = None,
         hold_only: bool = False,
-        status_stream: TextIO | None = sys.stderr,
         models: Mapping[str, ArmModel] | None = None,
+        transport_factory: TransportFactory = udp_transport,
     ) -> None:
         self.config = config
         self.recorder: _Recorder | None = recorder
-        self.status_stream = None if config.daemon.quiet else status_stream
         self.arms: list[ArmRuntime] = []
+        #: Final counts of the session log the daemon opened itself (after :meth:`close`).
+        self.log_stats: Any = None
+        self._owned_log: Any = None
+        self._quiet = config.daemon.quiet
         self._stop_requested = False
         self._stop_reason = ""
         self._selector = selectors.DefaultSelector()
+        self._polled: list[ArmRuntime] = []
+        log_dmps: Mapping[str, DmpParameters | None] | None = {} if hold_only else dmps
         try:
+            if dmps is None:
+                dmps = {} if hold_only else _configured_dmps(config)
             for name, channel_config in config.arms.items():
                 model = models[name] if models and name in models else ArmModel(name)  # type: ignore[arg-type]
                 params = None if hold_only else dmps.get(name)
@@ -184,14 +266,7 @@ class Daemon:
                     velocity_cutoff=config.daemon.velocity_cutoff,
                     substeps=config.daemon.dmp_substeps,
                 )
-                channel = UdpChannel(
-                    name,
-                    channel_config.bind,
-                    channel_config.port,
-                    robot_host=channel_config.robot_host,
-                    robot_port=channel_config.robot_port,
-                    max_datagram=channel_config.max_datagram,
-                )
+                channel = transport_factory(name, channel_config)
                 arm = ArmRuntime(
                     name=name,
                     index=index,
@@ -201,11 +276,29 @@ class Daemon:
                     control=control,
                 )
                 self.arms.append(arm)
-                self._selector.register(channel.fileno(), selectors.EVENT_READ, arm)
+                fd = channel.fileno()
+                if fd is None:
+                    self._polled.append(arm)
+                else:
+                    self._selector.register(fd, selectors.EVENT_READ, arm)
+            if recorder is None and config.daemon.log:
+                self._owned_log = open_session_log(config, config.daemon.log, dmps=log_dmps)
+                self.recorder = self._owned_log
         except BaseException:
             self.close()
             raise
         self._gc = GcGuard(config.realtime.gc_freeze)
+
+    def __enter__(self) -> Daemon:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        self.close()
 
     # -- control ---------------------------------------------------------------------------
 
@@ -232,17 +325,59 @@ class Daemon:
         raise KeyError(arm)
 
     def close(self) -> None:
-        """Close the sockets (idempotent)."""
+        """Close the channels, and the session log if the daemon opened it (idempotent).
+
+        The log's final counts are then in :attr:`log_stats` and logged at INFO.
+        """
         for arm in self.arms:
             arm.channel.close()
         self._selector.close()
+        owned, self._owned_log = self._owned_log, None
+        if owned is not None:
+            self.recorder = None
+            stats = owned.close()
+            self.log_stats = stats
+            _LOG.info(
+                "log %s: %d records written, %d dropped, %d lost%s",
+                self.config.daemon.log,
+                stats.written,
+                stats.dropped,
+                stats.lost,
+                f", error: {stats.last_error}" if stats.last_error else "",
+                extra={"kind": "log"},
+            )
+
+    def summary(self) -> DaemonSummary:
+        """What the daemon has done so far (what :meth:`run` returns)."""
+        return self._summary()
+
+    def poll_once(self, timeout: float = 0.0) -> int:
+        """Serve one step: what the channels hold now, then the watchdog.
+
+        Waits up to ``timeout`` [s] for a selectable channel to become readable,
+        answers every queued datagram (one cycle per arm, as :meth:`run` does) and
+        checks the watchdog. No real-time policy, GC guard, status line or stop
+        handling: those belong to :meth:`run`.
+
+        Returns:
+            The number of replies sent.
+        """
+        before = sum(a.replies for a in self.arms)
+        self._serve_ready(timeout)
+        self._check_watchdog(time.monotonic())
+        return sum(a.replies for a in self.arms) - before
 
     # -- the loop --------------------------------------------------------------------------
 
     def run(
         self, seconds: float | None = None, *, should_stop: Callable[[], bool] | None = None
     ) -> DaemonSummary:
-        """Serve until stopped; returns the summary (the caller closes the recorder).
+        """Serve until stopped; returns the summary.
+
+        A stop (:meth:`request_stop`, ``seconds``, ``should_stop``) is graceful:
+        ``daemon.stop_hold_cycles`` hold references per arm, or until the robot is
+        silent. Stopping is final: a later call returns at once. The channels stay
+        open until :meth:`close`; a recorder passed in is the caller's to close.
 
         Args:
             seconds: Stop after this long [s]; None uses ``daemon.seconds`` (0 = forever).
@@ -252,7 +387,7 @@ class Daemon:
         duration = cfg.seconds if seconds is None else seconds
         report = apply_policy(self.config.realtime)
         for refusal in report.refusals:
-            self._log(f"real-time request not granted: {refusal}")
+            _LOG.warning("real-time request not granted: %s", refusal, extra={"kind": "realtime"})
         start = time.monotonic()
         deadline = start + duration if duration > 0 else math.inf
         next_status = start + cfg.status_interval
@@ -262,15 +397,12 @@ class Daemon:
         # Busy polling keeps the CPU out of idle states between robot packets
         # (realtime.busy_poll); the watchdog and idle GC keep their timing.
         wait = 0.0 if self.config.realtime.busy_poll else poll_timeout
-        select = self._selector.select
         last_event = start
         with self._gc:
             while True:
-                events = select(wait)
-                for key, _mask in events:
-                    self._serve(key.data)
+                ready = self._serve_ready(wait)
                 now = time.monotonic()
-                if events:
+                if ready:
                     last_event = now
                 if not self._stop_requested:
                     if now >= deadline:
@@ -288,9 +420,23 @@ class Daemon:
                     self._status(now - status_from)
                     status_from = now
                     next_status = now + cfg.status_interval
-                if not events and now - last_event >= poll_timeout:
+                if not ready and now - last_event >= poll_timeout:
                     self._gc.collect_if_idle(now)
         return self._summary()
+
+    def _serve_ready(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` for a readable channel; serve every arm that has data.
+
+        Returns:
+            True if a channel was readable or a polled channel held datagrams.
+        """
+        ready = False
+        for key, _mask in self._selector.select(timeout):
+            self._serve(key.data)
+            ready = True
+        for arm in self._polled:
+            ready = self._serve(arm) or ready
+        return ready
 
     def _stop_done(self, now: float) -> bool:
         need = self.config.daemon.stop_hold_cycles
@@ -318,11 +464,15 @@ class Daemon:
                     _KIND_WATCHDOG,
                 )
 
-    def _serve(self, arm: ArmRuntime) -> None:
-        """Drain one arm's socket, run one cycle from the newest valid message, reply to all."""
+    def _serve(self, arm: ArmRuntime) -> bool:
+        """Drain one arm's channel and answer what it held; False if it held nothing."""
         batch = arm.channel.drain()
-        if not batch:
-            return
+        if batch:
+            self._answer(arm, batch)
+        return bool(batch)
+
+    def _answer(self, arm: ArmRuntime, batch: list[Datagram]) -> None:
+        """Run one cycle from the newest valid message of ``batch``, reply to each valid one."""
         t_compute = time.perf_counter_ns()
         decoder = arm.decoder
         valid: list[tuple[Datagram, RobotMessage]] = []
@@ -503,13 +653,7 @@ class Daemon:
                 mode_from=int(mode_from or 0),
                 mode_to=int(mode_to or 0),
             )
-        if kind == _KIND_MODE and self.status_stream is None:
-            return  # --quiet hides mode changes; warnings and rejections still show
-        self._log(text)
-
-    def _log(self, text: str) -> None:
-        stream = self.status_stream if self.status_stream is not None else sys.stderr
-        print(f"egm-dmp: {text}", file=stream, flush=True)
+        _LOG.log(_LOG_LEVELS[level], text, extra={"kind": _KIND_NAMES[kind]})
 
     def _status(self, interval: float) -> None:
         for arm in self.arms:
@@ -529,7 +673,7 @@ class Daemon:
                     f"{ch.oversized}{where})",
                     _KIND_REJECTION,
                 )
-        if self.status_stream is None:
+        if self._quiet or not _STATUS_LOG.isEnabledFor(logging.INFO):
             for arm in self.arms:
                 arm.n_latencies = 0
             return
@@ -552,7 +696,7 @@ class Daemon:
                 f"tau_a/tau {tau_ratio:5.2f} drops {drops}"
             )
             arm.n_latencies = 0
-        print("egm-dmp: " + "  ".join(parts), file=self.status_stream, flush=True)
+        _STATUS_LOG.info("  ".join(parts), extra={"kind": "status"})
 
     def _summary(self) -> DaemonSummary:
         return DaemonSummary(

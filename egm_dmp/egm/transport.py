@@ -1,13 +1,13 @@
 """UDP transport for one EGM channel: bytes in, bytes out, nothing else.
 
-The robot is the UDP client and we are the server (``reference/egm.md`` §1): we
-bind one port per arm and answer each datagram to its source address. This
-module knows nothing of protobuf or of the math; it only
+The robot is the UDP client and we are the server: we bind one port per arm and
+answer each datagram to its source address. This module knows nothing of
+protobuf or of the math; it only
 
 * drains the socket without blocking, returning every queued datagram (oldest
   first) with its source address and its receive time, because a sender that
   outruns us would otherwise build a queue that delays motion by tens of
-  cycles (egm.md §4.12, LIBEGM #53);
+  cycles;
 * drops datagrams that do not come from the configured robot address (IP, and
   optionally port) and datagrams larger than the configured limit, counting
   each, so that they are never answered;
@@ -16,6 +16,10 @@ module knows nothing of protobuf or of the math; it only
 
 Receive times are :func:`time.perf_counter_ns` values taken right after the
 ``recvfrom`` call returned, the start of the daemon's receive-to-send latency.
+
+:class:`Transport` is what the daemon needs of a channel; :class:`UdpChannel` is
+the one the product uses. Another implementation (an in-memory one in the
+tests, a different network stack) only has to provide the same members.
 """
 
 from __future__ import annotations
@@ -23,9 +27,11 @@ from __future__ import annotations
 import socket
 import time
 from dataclasses import dataclass, field
+from typing import Protocol
 
 __all__ = [
     "Datagram",
+    "Transport",
     "TransportCounters",
     "UdpChannel",
     "resolve_host",
@@ -103,6 +109,47 @@ class TransportCounters:
             "max_batch": self.max_batch,
             "bytes_received": self.bytes_received,
         }
+
+
+class Transport(Protocol):
+    """One arm's channel as the daemon uses it (:class:`UdpChannel` is the real one).
+
+    The daemon waits on :meth:`fileno` with ``selectors`` when it returns a file
+    descriptor; a transport whose :meth:`fileno` returns None is drained once per
+    loop iteration instead (an in-memory transport in a test). Nothing here may
+    raise for a network problem: failures are counted in :attr:`counters`.
+    """
+
+    @property
+    def counters(self) -> TransportCounters:
+        """Running counts; the daemon reports them in its summary and log."""
+        ...
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        """``(ip, port)`` the robot sends to."""
+        ...
+
+    @property
+    def robot_filter(self) -> tuple[str | None, int | None]:
+        """``(ip, port)`` accepted; None means any."""
+        ...
+
+    def fileno(self) -> int | None:
+        """A file descriptor that becomes readable when datagrams wait, or None."""
+        ...
+
+    def drain(self) -> list[Datagram]:
+        """Every accepted datagram queued now, oldest first (possibly none); never blocks."""
+        ...
+
+    def send(self, data: bytes, address: tuple[str, int]) -> bool:
+        """Send one reply; True if it left. Never raises for network errors."""
+        ...
+
+    def close(self) -> None:
+        """Release the channel (idempotent)."""
+        ...
 
 
 class UdpChannel:

@@ -1,0 +1,86 @@
+"""Open the MCAP session log of a daemon run, with what is needed to read it later.
+
+The log carries the configuration (as JSON), the command line, each arm's DMP
+(as metadata and as an attachment) and the URDF, so that a session file can be
+inspected, plotted or learned from without the files it was made with.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from egm_dmp.config import Config
+from egm_dmp.dmp.primitive import DmpParameters, to_dict
+
+if TYPE_CHECKING:
+    from egm_dmp.record.recorder import SessionRecorder
+
+__all__ = ["config_json", "open_session_log"]
+
+
+def config_json(config: Config) -> str:
+    """The whole configuration as one JSON object (sorted keys)."""
+
+    def plain(value: Any) -> Any:
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, dict):
+            return {k: plain(v) for k, v in value.items()}
+        if isinstance(value, tuple | list):
+            return [plain(v) for v in value]
+        return value
+
+    return json.dumps(plain(config), default=str, sort_keys=True)
+
+
+def open_session_log(
+    config: Config,
+    path: str,
+    *,
+    dmps: Mapping[str, DmpParameters | None] | None = None,
+    extra: Mapping[str, str] | None = None,
+) -> SessionRecorder:
+    """A :class:`~egm_dmp.record.recorder.SessionRecorder` with config, DMPs and URDF attached.
+
+    Args:
+        config: The run's configuration (``recording`` sets flush interval and capacity).
+        path: The ``.mcap`` file to write.
+        dmps: The DMP each arm runs, stored as JSON; None stores the bytes of the
+            files ``arms.<arm>.dmp`` names. An arm without a DMP gets nothing.
+        extra: More metadata entries.
+
+    Raises:
+        OSError: when a configured DMP file cannot be read.
+    """
+    import robot_description
+    from egm_dmp.record.recorder import SessionRecorder
+
+    metadata = {"config": config_json(config), "command": " ".join(sys.argv)}
+    metadata.update(extra or {})
+    attachments: list[tuple[str, str, bytes]] = [
+        ("yumi.urdf", "application/xml", robot_description.urdf_text().encode())
+    ]
+    for name, arm in config.arms.items():
+        if dmps is None:
+            if not arm.dmp:
+                continue
+            data = Path(arm.dmp).read_bytes()
+        else:
+            params = dmps.get(name)
+            if params is None:
+                continue
+            data = (json.dumps(to_dict(params), indent=1) + "\n").encode()
+        metadata[f"dmp_{name}"] = data.decode("utf-8", "replace")
+        attachments.append((f"dmp_{name}.json", "application/json", data))
+    return SessionRecorder(
+        path,
+        metadata=metadata,
+        attachments=attachments,
+        flush_interval=config.recording.flush_interval,
+        capacity=config.recording.capacity,
+    )
