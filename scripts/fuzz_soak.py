@@ -1,5 +1,5 @@
 """Fuzz soak of the robot-side input: ≥ 100 000 inputs through the codec and ≥ 100 000
-through the socket of a running ``egm-dmp run`` (issue 5 §1). Not a CI test.
+through the socket of a running ``egm-dmp run``. Not a CI test.
 
 Codec phase: random bytes, truncations, mutations (bit flips, byte overwrites,
 insertions, deletions, splices), the structured hostile classes, sensor-side messages

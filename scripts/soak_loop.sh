@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Soak of the 250 Hz EGM loop under CPU load (issue 5, section 5): not a CI test.
+# Soak of the 250 Hz EGM loop under CPU load: not a CI test.
 #
 #   scripts/soak_loop.sh [SECONDS] [extra egm-dmp bench-loop options...]
 #

@@ -1,5 +1,6 @@
-"""Hostile EGM traffic for the robustness tests and the soak: valid robot messages, the
-hostile classes of issue 5 §1, and an independent validity oracle.
+"""Hostile EGM traffic for the robustness tests and the soak: valid robot messages, classes
+of hostile datagrams (garbage, truncations, wrong types, missing or non-finite fields, bad
+quaternions, oversized ones), and an independent validity oracle.
 
 Everything here is built with the generated ``egm_pb2`` classes in ABB units (mm, degrees,
 wire order), never with egm-dmp's codec, so that a codec bug cannot hide behind the test.

@@ -1,4 +1,4 @@
-"""Who may talk to the daemon (issue 5 §2): only the configured robot address.
+"""Who may talk to the daemon: only the configured robot address.
 
 `egm-dmp run` as a subprocess; the robot and an intruder are UDP sockets on the
 loopback. Linux routes all of 127.0.0.0/8 to ``lo``, so a socket bound to 127.0.0.2

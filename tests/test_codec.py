@@ -83,7 +83,7 @@ def reason_of(data: bytes, **kwargs: Any) -> str:
     return info.value.reason
 
 
-# --- golden vectors (egm.md §7) ------------------------------------------------------------
+# --- golden vectors: fixed bytes of known messages ------------------------------------------
 
 
 def test_decode_robot_vector() -> None:
@@ -280,7 +280,7 @@ def test_states_utilization_and_times() -> None:
     assert m.time_s is None
 
 
-# --- measuredForce: both layouts (egm.md §2.4) ----------------------------------------------
+# --- measuredForce: both layouts (docs/egm-protocol.md) -------------------------------------
 
 
 def test_measured_force_new_layout() -> None:

@@ -82,7 +82,7 @@ def test_every_scaling_reproduces(scaling: dmp.Scaling) -> None:
 
 @pytest.mark.parametrize("turns", [0.5, 1.5])
 def test_lwr_is_paper_faithful_but_coarser(turns: float) -> None:
-    # LWR with 50 Gaussians is limited by its local fits (dmp.md §2.4): about 0.5 mm.
+    # LWR with 50 Gaussians is limited by its local fits: below 1 mm, but coarser than ridge.
     t, p, q = synthetic_demo(turns * math.pi)
     lwr = dmp.learn(t, p, q, method="lwr")
     pos, rot, _ = reproduction_errors(lwr, turns * math.pi)

@@ -1,7 +1,8 @@
 """The vendored EGM schema: descriptor vs. ABB's field table, generated code freshness, vectors.
 
-The field table below is transcribed from ``reference/egm.md`` §2.3 (RobotWare 7.16 layout);
-the schema must match it exactly (no missing, no extra fields).
+The field table below is ABB's RobotWare 7.16 layout, from the EGM application manual
+(3HAC073318-001 rev. K) and the descriptor of the public ABB-EGM-Python package; the
+schema must match it exactly (no missing, no extra fields).
 """
 
 from __future__ import annotations
@@ -178,7 +179,7 @@ def test_presence_and_defaults() -> None:
     assert robot.mciState.state == egm_pb2.EgmMCIState.MCI_UNDEFINED
     assert robot.rapidExecState.state == egm_pb2.EgmRapidCtrlExecState.RAPID_UNDEFINED
     robot.mciConvergenceMet = False
-    assert robot.HasField("mciConvergenceMet")  # proto2 scalar presence (egm.md §3)
+    assert robot.HasField("mciConvergenceMet")  # proto2 scalars have presence, even False
 
 
 def test_required_fields_enforced_on_serialize() -> None:

@@ -2,7 +2,7 @@
 a robot on 127.0.0.1 that sends garbage from its own address between valid messages,
 and a flood from a second process.
 
-What is asserted (issue 5 §1): every hostile datagram is counted by reason (summary and
+What is asserted: every hostile datagram is counted by reason (summary and
 MCAP events) and rejected with a rate-limited line on stderr that names the reason; the
 daemon survives and exits 0; no reply is ever computed from a bad datagram (each reply
 holds exactly the joints of a valid message, never the poison joints the hostile ones

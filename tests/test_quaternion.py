@@ -78,8 +78,8 @@ def test_matrix_round_trip_modulo_sign(q: np.ndarray) -> None:
 def test_integration_matches_demo_velocity_formula(
     q: np.ndarray, axis: tuple[float, ...], h: float
 ) -> None:
-    # dmp.md §1.9 test 2: a constant world-frame ω, integrated forwards and backwards,
-    # is recovered by ω = d(q_{k+1} q̄_{k−1}) / (2h).
+    # Frame consistency: a constant world-frame ω, integrated forwards and backwards,
+    # is recovered by the demo-velocity formula ω = d(q_{k+1} q̄_{k−1}) / (2h).
     omega = 3.0 * np.asarray(axis) / np.linalg.norm(axis)
     q_next = quat.integrate_angular_velocity(q, omega, h)
     q_prev = quat.integrate_angular_velocity(q, omega, -h)
