@@ -7,12 +7,17 @@ Determinism: the fate of the i-th datagram offered to an injector is decided by 
 draws ``[i·D, (i+1)·D)`` of the injector's own random stream (``D`` =
 :data:`DRAWS_PER_DATAGRAM`), whatever the datagram's length or content and whatever
 happened to earlier datagrams; corruption positions and bytes come from the same
-block. So a run is reproducible from the seed, and one direction's traffic never shifts
-the other's faults. Time is the simulator's time [s]: simulated in lock-step (where
-the driver waits for one reply per datagram sent, so each reply is offered at the
-simulated time of the tick it answers), scheduled in real time. A delayed datagram is
-released at the first tick at or after its due time, so a delay is a whole number of
-periods (rounded up) in both modes.
+block. So which faults happen is reproducible from the seed, and one direction's traffic
+never shifts the other's faults. What a corruption does to a message (whether it still
+decodes, which fields survive) depends on the bytes it hits: a byte-identical run also
+needs byte-identical messages, i.e. a fixed ``SimConfig.epoch`` (by default the EgmClock
+stamps follow the wall clock, and their protobuf encoding even changes length).
+
+Time is the simulator's time [s]: simulated in lock-step (where the driver waits for
+one reply per datagram sent, so each reply is offered at the simulated time of the tick
+it answers), scheduled in real time. A delayed datagram is released at the first tick
+at or after its due time, so a delay is a whole number of periods (rounded up) in both
+modes.
 """
 
 from __future__ import annotations

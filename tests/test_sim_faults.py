@@ -18,6 +18,10 @@ from sim_server.faults import FaultInjector
 FAULTS = FaultConfig(
     drop=0.1, duplicate=0.05, reorder=0.05, delay_prob=0.05, delay=0.012, corrupt=0.05
 )
+#: EgmClock of simulated time 0 [s since 1970]. Fixed, so the datagrams are the same bytes
+#: in every run: a corruption's effect (decodable or not, which seqno survives) depends on
+#: the bytes it hits, and a wall-clock epoch changes the stamps and even their lengths.
+EPOCH = 1_700_000_000.0
 
 
 def _run(seed: int, faults: FaultConfig, ticks: int = 300) -> tuple[list[int], int, dict[str, Any]]:
@@ -33,6 +37,7 @@ def _run(seed: int, faults: FaultConfig, ticks: int = 300) -> tuple[list[int], i
         lockstep=True,
         reply_timeout=1.0,
         seed=seed,
+        epoch=EPOCH,
         faults=faults,
         session=SessionConfig(comm_timeout=5.0),
     )
@@ -43,12 +48,16 @@ def _run(seed: int, faults: FaultConfig, ticks: int = 300) -> tuple[list[int], i
         peer.sock.settimeout(0.05)
         hold: Any = None
         while True:
+            # Asked before the wait: a thread that had ended before a silent wait sent
+            # nothing more. Asked after it, the last tick's datagrams could still be
+            # unread when the thread is found ended.
+            finished = not thread.is_alive()
             try:
                 data, address = peer.sock.recvfrom(65536)
             except TimeoutError:
-                if thread.is_alive():
-                    continue
-                break
+                if finished:
+                    break
+                continue
             peer.robot = (str(address[0]), int(address[1]))
             msg = egm_pb2.EgmRobot()
             try:
