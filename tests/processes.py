@@ -6,21 +6,17 @@ import contextlib
 import os
 import selectors
 import signal
-import socket
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from egm_dmp.tools.processes import free_udp_port
+
+__all__ = ["REPO", "Process", "egm_dmp", "egm_sim", "free_udp_port", "running"]
+
 REPO = Path(__file__).resolve().parent.parent
-
-
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that is free right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def egm_dmp(*args: str) -> list[str]:
