@@ -4,9 +4,10 @@ A :class:`Scenario` is a list of :class:`~sim_server.contact.WrenchEvent` (pushe
 TCP) and :class:`StateEvent` (motors off/on, RAPID stop/start, session start/end). Times
 are relative to the arm's current session start (``time_base="session"``, the default)
 or to the simulation start (``"sim"``). To add a scenario, add an entry to
-:data:`SCENARIOS` (or pass a :class:`Scenario` to ``SimRobot``). The DMP side of the
-paper's setups is defined by the daemon; these only script what the environment does.
-Wrenches are on the robot, world axes at tool0 (sign convention: :mod:`sim_server.contact`).
+:data:`SCENARIOS` (or pass a :class:`Scenario` to ``SimRobot``). The scenarios ``setup1``…``setup3``
+are the operator's pushes of the paper's setups, taken from their one definition in
+:mod:`egm_dmp.offline.setups` (which also defines the DMP side). Wrenches are on the
+robot, world axes at tool0 (sign convention: :mod:`sim_server.contact`).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from egm_dmp.errors import ConfigError
+from egm_dmp.offline import setups
 
 from .contact import TimeBase, WrenchEvent
 
@@ -68,6 +70,18 @@ def _push(start: float, duration: float | None, *wrench: float, ramp: float = 0.
     return WrenchEvent(start=start, duration=duration, wrench=w, ramp=ramp)  # type: ignore[arg-type]
 
 
+def _paper_setup(number: int) -> Scenario:
+    pushes = setups.PUSHES[number]
+    return Scenario(
+        setups.scenario_name(number),
+        f"Paper {setups.TITLES[number]}: " + "; ".join(p.describe() for p in pushes) + ".",
+        wrenches=tuple(
+            WrenchEvent(start=p.start, duration=p.duration, wrench=p.wrench, ramp=p.ramp)
+            for p in pushes
+        ),
+    )
+
+
 _ALL = (
     Scenario("hold", "No contact; the arm follows the sensor."),
     Scenario(
@@ -85,26 +99,7 @@ _ALL = (
         "Two human-like pushes: 15 N along +y at 1.0-2.0 s, 15 N along -z at 3.0-4.0 s.",
         wrenches=(_push(1.0, 1.0, 0.0, 15.0), _push(3.0, 1.0, 0.0, 0.0, -15.0)),
     ),
-    Scenario(
-        "setup1",
-        "Paper setup 1: the operator pushes the converged arm away (20 N along +y and "
-        "1 N·m about z, 0.5-3.0 s) and releases it quickly (0.1 s).",
-        wrenches=(
-            WrenchEvent(start=0.5, duration=2.5, wrench=(0.0, 20.0, 0.0, 0.0, 0.0, 1.0), ramp=0.1),
-        ),
-    ),
-    Scenario(
-        "setup2",
-        "Paper setup 2: two perturbations during the reaching motion, 15 N along -x at "
-        "1.5-2.3 s and 15 N along +z at 3.5-4.3 s.",
-        wrenches=(_push(1.5, 0.8, -15.0), _push(3.5, 0.8, 0.0, 0.0, 15.0)),
-    ),
-    Scenario(
-        "setup3",
-        "Paper setup 3 (right arm hands over): two perturbations with torque, "
-        "10 N along +y with 1 N·m about z at 1.5-2.3 s, 1.2 N·m about x at 3.5-4.3 s.",
-        wrenches=(_push(1.5, 0.8, 0.0, 10.0, 0.0, 0.0, 0.0, 1.0), _push(3.5, 0.8, 0, 0, 0, 1.2)),
-    ),
+    *(_paper_setup(number) for number in setups.SETUP_NUMBERS),
     Scenario(
         "motors-off",
         "Motors off at 1.0 s and on again at 1.5 s (references ignored meanwhile).",

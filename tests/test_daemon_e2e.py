@@ -23,26 +23,24 @@ import pytest
 from mcap.reader import make_reader
 
 from egm_dmp.commands.demo import (
-    DaemonSetup,
     check_session,
     daemon_command,
     daemon_config_text,
-    daemon_setup,
-    free_udp_port,
     run_setup,
     sim_command,
 )
 from egm_dmp.dmp import primitive as dmp
 from egm_dmp.dmp import quaternion as quat
 from egm_dmp.offline import simulator as offline
+from egm_dmp.offline.setups import PUSHES, DaemonSetup, daemon_setup
 from egm_dmp.record.reader import SessionData, read_session
 from egm_dmp.robot.kinematics import ArmModel
+from egm_dmp.tools.processes import free_udp_port
 
 pytestmark = pytest.mark.timeout(120)
 
-#: Push windows of each setup in session time [s] (egm-sim scenarios setup1/setup2 and
-#: demo.SETUP3_PUSHES).
-PUSH_WINDOWS = {1: ((0.5, 3.0),), 2: ((1.5, 2.3), (3.5, 4.3)), 3: ((0.5, 1.3), (3.5, 4.3))}
+#: Push windows of each setup in session time [s] (egm-sim scenarios setup1..setup3).
+PUSH_WINDOWS = {n: tuple((p.start, p.end) for p in pushes) for n, pushes in PUSHES.items()}
 
 
 def _run_dynamic(number: int, tmp_path: Path) -> tuple[DaemonSetup, Path, SessionData]:
@@ -267,7 +265,7 @@ def test_sim_cli_home_push_speed_deviation_epoch() -> None:
     assert config.servo.max_speed_deviation_deg_s == 90.0
     assert config.epoch == 0.0
     scenario = cli.build_scenario(args)
-    assert [w.wrench for w in scenario.wrenches] == [p[2:] for p in setup.pushes]
+    assert [w.wrench for w in scenario.wrenches] == [p.wrench for p in setup.pushes]
     for bad in (["--home", "1,2,3"], ["--push", "0,1,2"], ["--push", "0,0.2,1,0,0,0,0,0,0.2"]):
         with pytest.raises(ConfigError):
             a = cli._parser().parse_args(bad)

@@ -27,7 +27,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -41,12 +40,14 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from numpy.typing import NDArray
 
-from egm_dmp.commands.demo import DaemonSetup, daemon_command, daemon_setup, free_udp_port
+from egm_dmp.commands.demo import daemon_command
 from egm_dmp.config import DaemonConfig, LimitsConfig
 from egm_dmp.dmp import primitive as dmp
 from egm_dmp.egm import egm_pb2
+from egm_dmp.offline.setups import DaemonSetup, daemon_setup
 from egm_dmp.record.reader import SessionData, read_session
 from egm_dmp.robot.kinematics import ArmModel
+from egm_dmp.tools.processes import StartupError, free_udp_port, wait_for_bind
 from sim_server import ArmConfig, SessionConfig, SimConfig, SimRobot
 from sim_server.config import ServoConfig
 from sim_server.scenarios import Scenario, StateEvent
@@ -314,18 +315,11 @@ class Harness:
 
 
 def _wait_bound(port: int, proc: Proc, timeout: float = 30.0) -> None:
-    """Wait until the daemon has bound its UDP port."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc.popen.poll() is not None:
-            raise AssertionError(f"the daemon exited early: {proc.stderr}")
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            try:
-                probe.bind(("127.0.0.1", port))
-            except OSError:
-                return
-        time.sleep(0.02)
-    raise AssertionError("the daemon did not bind its port")
+    """Wait until the daemon has bound its UDP port (its stderr is in a file)."""
+    try:
+        wait_for_bind(proc.popen, [port], timeout)
+    except StartupError as exc:
+        raise AssertionError(f"{exc}: {proc.stderr}") from None
 
 
 def _stop(proc: Proc, timeout: float = 30.0) -> int:

@@ -25,7 +25,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from egm_dmp.commands.demo import daemon_setup
 from egm_dmp.config import Config, load_config
 from egm_dmp.control.cycle import ControlCycle, CycleResult
 from egm_dmp.control.telemetry import Mode
@@ -34,6 +33,7 @@ from egm_dmp.dmp import quaternion as quat
 from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.egm.codec import MciState, MotorState, RapidState, RobotMessage
 from egm_dmp.offline import setups
+from egm_dmp.offline.setups import daemon_setup
 from egm_dmp.robot.ik import IkConfig, JointReference, ik_step
 from egm_dmp.robot.kinematics import ArmModel
 

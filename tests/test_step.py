@@ -13,12 +13,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from egm_dmp.commands.demo import daemon_setup
 from egm_dmp.config import load_config
 from egm_dmp.control.cycle import ControlCycle, CycleResult
 from egm_dmp.control.telemetry import LAYOUT, Mode
 from egm_dmp.dmp import quaternion as quat
 from egm_dmp.egm.codec import MciState, MotorState, RapidState, RobotMessage
+from egm_dmp.offline.setups import daemon_setup
 from egm_dmp.robot.kinematics import ArmModel
 
 PERIOD = 0.004

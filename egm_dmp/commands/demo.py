@@ -1,17 +1,15 @@
 """``egm-dmp demo --setup 1|2|3 [--out DIR]``: a paper setup on the bundled simulator.
 
 Starts ``egm-sim`` (package ``sim_server``) and ``egm-dmp run`` as two separate
-processes talking EGM over loopback UDP, with the simulator's scripted human
-pushes (scenarios ``setup1``…``setup3``), then checks the session log:
+processes talking EGM over loopback UDP, with egm-sim's scenario of the setup
+(``setup1``…``setup3``: the operator's pushes as TCP wrenches), then checks the
+session log:
 
-* the DMPs come from :mod:`egm_dmp.offline.setups` and are written to ``DIR``;
+* the setup (DMP, start pose, pushes, run length) is
+  :func:`egm_dmp.offline.setups.daemon_setup`, the DMP is written to ``DIR``;
 * the simulated arm starts at the DMP's start pose (Setup 1: at its goal, the
-  DMP converged), found by inverse kinematics of our model from the default
-  wrist configuration (``HOME_CONFIGURATION``; the setups rotate clockwise so
-  that the wrist has room, see :mod:`egm_dmp.offline.setups`), and is passed to
-  ``egm-sim --home``; the simulator's \\MaxSpeedDeviation is that of the
-  example RAPID program (90 deg/s), and Setup 3's pushes are ``--push`` wrenches
-  (a sideways moment while more than π of the rotation remains);
+  DMP converged), passed to ``egm-sim --home``; the simulator's
+  \\MaxSpeedDeviation is that of the example RAPID program (90 deg/s);
 * the daemon's configuration (``DIR/daemon.toml``) adds the simulator's joint
   friction to the contact estimator, as an identification would;
 * ``DIR/session.mcap`` is the daemon's log; figures go to ``DIR`` via
@@ -29,10 +27,9 @@ import argparse
 import json
 import math
 import os
-import socket
 import subprocess
 import sys
-import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,15 +38,14 @@ from numpy.typing import NDArray
 
 from egm_dmp.dmp import primitive as dmp
 from egm_dmp.dmp import quaternion as quat
-from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
+from egm_dmp.offline.setups import SETUP_NUMBERS, DaemonSetup, Push, daemon_setup
+from egm_dmp.tools.processes import free_udp_port, wait_for_bind
 
 __all__ = [
-    "DaemonSetup",
     "SessionCheck",
     "check_session",
-    "daemon_setup",
-    "free_udp_port",
-    "joint_pose",
+    "daemon_command",
+    "daemon_config_text",
     "register",
     "run",
     "run_setup",
@@ -61,24 +57,13 @@ FloatArray = NDArray[np.float64]
 #: egm-sim's joint friction (sim_server.config.PlantConfig defaults, chain order), given to
 #: the contact estimator as an identified friction model: ``F_v`` [N·m·s/rad], ``F_c`` [N·m],
 #: ``v_s`` [rad/s]. Without it the estimator reads the friction of free motion as contact
-#: (0.35 N·m at the tool in Setup 2) and the load disturbance stalls the DMP.
+#: and the load disturbance stalls the DMP.
 SIM_FRICTION_VISCOUS = (0.5, 0.5, 0.3, 0.3, 0.05, 0.05, 0.02)
 SIM_FRICTION_COULOMB = (0.4, 0.4, 0.3, 0.3, 0.05, 0.05, 0.02)
 SIM_FRICTION_SPEED = 0.05
 
 #: RAPID \MaxSpeedDeviation of examples/EGM_DMP.mod [deg/s]; the simulator gets the same.
 MAX_SPEED_DEVIATION = 90.0
-
-#: Setup 3's pushes for egm-sim ``--push`` (session time [s], duration [s], wrench [N, N·m]):
-#: first sideways (a moment about world x, perpendicular to the rotation axis z) while more
-#: than π of the rotation remains, then a moment about y.
-SETUP3_PUSHES = (
-    (0.5, 0.8, 0.0, 10.0, 0.0, 1.0, 0.0, 0.0),
-    (3.5, 0.8, 0.0, 0.0, 0.0, 0.0, 1.2, 0.0),
-)
-
-#: Simulated time per setup [s]: the DMP, the pushes and the settling of ξ below 1e-3.
-SETUP_DURATIONS = {1: 6.0, 2: 15.0, 3: 16.0}
 
 
 def daemon_config_text(number: int, *, ideal: bool = False) -> str:
@@ -101,81 +86,6 @@ def daemon_config_text(number: int, *, ideal: bool = False) -> str:
     return "\n".join(lines) + "\n"
 
 
-def joint_pose(
-    model: ArmModel, position: FloatArray, orientation: FloatArray, seed: FloatArray
-) -> FloatArray:
-    """Joint configuration (7,) [rad] placing tool0 at a pose, by damped Newton steps.
-
-    Raises:
-        ValueError: if the pose is not reached within 1e-9 (unreachable).
-    """
-    q = np.array(seed, dtype=np.float64)
-    lower, upper = np.asarray(model.lower) + 0.05, np.asarray(model.upper) - 0.05
-    target = quat.as_quaternion(orientation)
-    err_norm = math.inf
-    for _ in range(300):
-        p, q_now = model.fk(q)
-        if float(q_now @ target) < 0.0:
-            q_now = -q_now
-        err = np.concatenate([position - p, quat.difference(target, q_now)])
-        err_norm = float(np.linalg.norm(err))
-        if err_norm < 1e-11:
-            return q
-        jac = model.jacobian(q)
-        q = np.clip(q + jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(6), err), lower, upper)
-    if err_norm > 1e-9:
-        raise ValueError(f"pose not reachable (residual {err_norm:.3g})")
-    return q
-
-
-@dataclass(frozen=True)
-class DaemonSetup:
-    """A paper setup prepared for the daemon and the simulator.
-
-    Attributes:
-        number: 1, 2 or 3.
-        title: Description.
-        params: The DMP to execute.
-        q_start: Simulated arm's start configuration (7,) [rad].
-        scenario: egm-sim scenario with the pushes.
-        duration: Simulated time to run [s].
-    """
-
-    number: int
-    title: str
-    params: dmp.DmpParameters
-    q_start: FloatArray
-    scenario: str
-    duration: float
-    pushes: tuple[tuple[float, ...], ...] = ()
-
-
-def daemon_setup(number: int) -> DaemonSetup:
-    """Build setup ``number`` from :mod:`egm_dmp.offline.setups` for a loopback run."""
-    from egm_dmp.offline import setups
-
-    setup = setups.get_setup(number)
-    params = setup.params
-    model = ArmModel("right")
-    seed = np.asarray(HOME_CONFIGURATION["right"])
-    duration = SETUP_DURATIONS[number]
-    if number == 1:
-        # The DMP has converged: the arm rests at the goal and is pushed away.
-        q_start = joint_pose(model, params.goal_position, params.goal_orientation, seed)
-    else:
-        q_start = joint_pose(model, params.start_position, params.start_orientation, seed)
-    if number == 3:
-        return DaemonSetup(number, setup.title, params, q_start, "hold", duration, SETUP3_PUSHES)
-    return DaemonSetup(number, setup.title, params, q_start, f"setup{number}", duration)
-
-
-def free_udp_port() -> int:
-    """A currently free UDP port on 127.0.0.1."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 def sim_command(
     port: int,
     *,
@@ -184,16 +94,20 @@ def sim_command(
     seconds: float | None = None,
     lockstep: bool = False,
     ideal: bool = False,
-    pushes: tuple[tuple[float, ...], ...] = (),
+    pushes: Sequence[Push] = (),
     extra: tuple[str, ...] = (),
 ) -> list[str]:
-    """argv that starts egm-sim for the right arm, streaming to 127.0.0.1:port."""
+    """argv that starts egm-sim for the right arm, streaming to 127.0.0.1:port.
+
+    ``pushes`` are added to the scenario's own with ``--push``.
+    """
     argv = [sys.executable, "-m", "sim_server", "--sensor", f"127.0.0.1:{port}"]
     argv += ["--scenario", scenario, "--max-speed-deviation", f"{MAX_SPEED_DEVIATION:g}"]
     if q_start is not None:
         argv += ["--home", ",".join(repr(float(v)) for v in q_start)]
     for push in pushes:
-        argv += ["--push", ",".join(f"{v:g}" for v in push)]
+        values = (push.start, push.duration, *push.wrench, push.ramp)
+        argv += ["--push", ",".join(repr(float(v)) for v in values)]
     if seconds is not None:
         argv += ["--seconds", f"{seconds:g}"]
     if lockstep:
@@ -294,7 +208,7 @@ def run_setup(
     )
     sim: subprocess.Popen[str] | None = None
     try:
-        _wait_for_port(port, daemon, timeout=30.0)
+        wait_for_bind(daemon, [port], timeout=30.0)
         sim = subprocess.Popen(
             sim_command(
                 port,
@@ -303,7 +217,6 @@ def run_setup(
                 seconds=setup.duration,
                 lockstep=lockstep,
                 ideal=ideal,
-                pushes=setup.pushes,
             ),
             env=env,
             stdout=subprocess.PIPE,
@@ -323,24 +236,9 @@ def run_setup(
                 proc.wait()
 
 
-def _wait_for_port(port: int, daemon: subprocess.Popen[str], timeout: float) -> None:
-    """Wait until the daemon has bound its port (the port is no longer free)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if daemon.poll() is not None:
-            raise RuntimeError(f"the daemon exited early: {daemon.communicate()[1]}")
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            try:
-                probe.bind(("127.0.0.1", port))
-            except OSError:
-                return
-        time.sleep(0.05)
-    raise RuntimeError("the daemon did not bind its port in time")
-
-
 def register(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``egm-dmp demo``."""
-    parser.add_argument("--setup", type=int, choices=(1, 2, 3), default=2)
+    parser.add_argument("--setup", type=int, choices=SETUP_NUMBERS, default=2)
     parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output directory")
     parser.add_argument("--lockstep", action="store_true", help="simulated time (fast)")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")

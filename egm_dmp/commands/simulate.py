@@ -32,14 +32,16 @@ __all__ = ["register", "run"]
 
 def register(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``egm-dmp simulate``."""
+    from egm_dmp.offline.setups import SETUP_NUMBERS
+
     source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--setup", type=int, choices=(1, 2, 3), help="a paper setup")
+    source.add_argument("--setup", type=int, choices=SETUP_NUMBERS, help="a paper setup")
     source.add_argument("--dmp", type=Path, help="a learned DMP (JSON)")
     parser.add_argument(
         "--perturb",
         choices=("none", "setup"),
         default="setup",
-        help="setup: the setup's pushes/offsets (with --dmp: two pushes); none: unperturbed",
+        help="setup: the setup's pushes/offsets (with --dmp: Setup 2's pushes); none: unperturbed",
     )
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--seed", type=int, default=0, help="seed of the Setup 1 offsets")
@@ -178,15 +180,7 @@ def run(args: argparse.Namespace) -> int:
         if args.setup is not None:
             setup = setups.get_setup(args.setup)
             perturbed = args.perturb == "setup"
-            duration = setup.duration if args.duration is None else args.duration
-            series = offline.simulate(
-                setup.params,
-                duration,
-                robot=setup.robot,
-                state=setup.state,
-                disturbances=setup.disturbances if perturbed else (),
-                dt=args.dt,
-            )
+            series = setup.run(perturb=perturbed, dt=args.dt, duration=args.duration)
             demo, title, label = setup.demo, setup.title, f"setup {args.setup}"
         else:
             params = dmp.load(args.dmp)

@@ -1,23 +1,26 @@
-"""The paper's three experimental setups, as data for the offline simulation.
+"""The paper's three experimental setups, defined once: DMP, start, pushes, run lengths.
 
-The paper ran them on a YuMi with pushes by a human operator; here each push
-is a scripted load-disturbance acceleration (:class:`~egm_dmp.offline.simulator.LoadDisturbance`)
-added to the ideal robot, which is what the paper did with its force estimate.
+Every consumer takes its setup from here: the offline simulation (``egm-dmp simulate
+--setup N``), the loopback demo (``egm-dmp demo --setup N``: egm-sim and the daemon as
+two processes) and egm-sim's scenarios ``setup1``…``setup3``.
+
 Numbers are YuMi-scale: the right arm's tool in front of the body around
 (0.35, −0.2, 0.25) m, gripper pointing down (tool z along world −z), 4 s
 demonstrations built with :func:`egm_dmp.offline.demos.synthetic_demo`.
 
 * **Setup 1** (subsystem a-c of Eq. ``cartesian_entire_control``): the DMP has
-  converged (x = 0, y_c = g, q_c = q_g) and the robot is released at rest from
-  a random offset, up to 5 cm and 0.3 rad; 100 seeded trials.
+  converged (x = 0, y_c = g, q_c = q_g); the operator pushes the arm away and
+  releases it. Offline, 100 seeded trials start at rest from the release, at a random
+  offset of up to 5 cm and 0.3 rad; on egm-sim the arm rests at the goal and
+  :data:`SETUP1_PUSHES` takes it away.
 * **Setup 2** (whole system): a reaching movement from a home pose to the work
   object (0.5π about the vertical, clockwise seen from above), pushed twice on
-  the way: 0.2 s at 2 m/s² with 3 rad/s², then 0.2 s at 2 m/s² with 2 rad/s².
+  the way (:data:`SETUP2_PUSHES`).
 * **Setup 3** (whole system, rotation > π): a hand-over movement rotating the
   tool by 1.5π about the vertical (clockwise seen from above), pushed first
-  *sideways* (the angular push is perpendicular to the rotation axis) at
-  t = 0.8 s while the remaining rotation ‖d_cg‖ is still above π, then again
-  at t = 3 s.
+  *sideways* (a moment perpendicular to the rotation axis) while the remaining
+  rotation ‖d_cg‖ is still above π, then once more near the end of the movement
+  (:data:`SETUP3_PUSHES`).
 
 Both rotate clockwise (−z) so that they fit the right arm: its axis 6 (±229°)
 cannot turn the tool +1.5π from the default wrist configuration, and a +0.5π
@@ -25,12 +28,25 @@ turn from there passes close to the wrist singularity, where the damped IK
 stops realising the Cartesian acceleration exactly. From
 :data:`egm_dmp.robot.kinematics.HOME_CONFIGURATION` the −0.5π and −1.5π turns keep
 σ_min(S J) ≥ 0.088 m (no damping) and ≥ 0.16 rad from every joint limit.
+
+**Pushes.** A :class:`Push` is what the operator does: a wrench on the TCP (on the
+robot, world axes at tool0, the sign convention of egm-sim and of
+:mod:`egm_dmp.robot.wrench`), with raised-cosine ramps. egm-sim applies it as it is.
+The offline simulation has no contact model; it adds the load disturbance the daemon
+would derive from that wrench (:meth:`Push.load_disturbance`): the contact
+estimator's soft dead zones, then ``a = F / m_v`` and ``α = M / I_v`` (virtual mass
+and inertia of :class:`~egm_dmp.robot.wrench.WrenchConfig`, the daemon's defaults),
+saturated like the estimator's output, over the window of the same impulse as the
+ramped wrench.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,21 +57,36 @@ from egm_dmp.dmp import quaternion as quat
 from egm_dmp.offline.demos import synthetic_demo
 from egm_dmp.offline.simulator import LoadDisturbance, RobotState, TimeSeries, robot_at, simulate
 
+if TYPE_CHECKING:
+    from egm_dmp.robot.kinematics import ArmModel
+    from egm_dmp.robot.wrench import WrenchConfig
+
 FloatArray = NDArray[np.float64]
 
 __all__ = [
     "DEMO_DURATION",
     "GRIPPER_DOWN",
+    "LOOPBACK_DURATIONS",
+    "PUSHES",
     "SETUP1_MAX_ANGLE",
     "SETUP1_MAX_OFFSET",
+    "SETUP1_PUSHES",
+    "SETUP2_PUSHES",
     "SETUP2_ROTATION",
+    "SETUP3_PUSHES",
     "SETUP3_ROTATION",
     "SETUP_NUMBERS",
+    "TITLES",
     "WORKSPACE_ORIGIN",
+    "DaemonSetup",
+    "Push",
     "Setup",
+    "daemon_setup",
     "default_duration",
     "get_setup",
+    "joint_pose",
     "scaled_pushes",
+    "scenario_name",
     "setup1_trials",
     "setup2",
     "setup3",
@@ -82,6 +113,127 @@ SETUP3_ROTATION = -1.5 * math.pi
 
 
 @dataclass(frozen=True)
+class Push:
+    """A scripted push of the operator: a wrench on the TCP over a time window.
+
+    The wrench rises from zero over ``ramp`` (raised cosine) from ``start``, holds,
+    and falls back to zero over ``ramp`` ending at ``start + duration``, as egm-sim's
+    :class:`~sim_server.contact.WrenchEvent` does.
+
+    Attributes:
+        start: Begin of the rise [s]; session time on egm-sim, simulation time offline
+            (both start with the movement).
+        duration: Total length including both ramps [s], > 2 ``ramp``.
+        force: Force on the robot at tool0, world axes (3,) [N].
+        moment: Moment on the robot about tool0, world axes (3,) [N·m].
+        ramp: Rise and fall time [s], ≥ 0.
+    """
+
+    start: float
+    duration: float
+    force: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    moment: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ramp: float = 0.25
+
+    def __post_init__(self) -> None:
+        values = (self.start, self.duration, self.ramp, *self.force, *self.moment)
+        if len(self.force) != 3 or len(self.moment) != 3:
+            raise ValueError(f"a push needs 3 force and 3 moment values, got {self}")
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"a push must be finite, got {self}")
+        if not (self.ramp >= 0.0 and self.duration > 2.0 * self.ramp):
+            raise ValueError(f"a push needs duration > 2 ramp >= 0, got {self}")
+
+    @property
+    def wrench(self) -> tuple[float, float, float, float, float, float]:
+        """``(fx, fy, fz, mx, my, mz)`` [N, N·m]."""
+        return (*self.force, *self.moment)
+
+    @property
+    def end(self) -> float:
+        """End of the fall [s]."""
+        return self.start + self.duration
+
+    def load_disturbance(self, config: WrenchConfig | None = None) -> LoadDisturbance:
+        """The acceleration the daemon derives from this push, as an offline disturbance.
+
+        The magnitude is what :class:`~egm_dmp.robot.wrench.ContactEstimator` outputs
+        for the held wrench once its observer has settled: soft dead zones on ‖force‖
+        and ‖moment‖, axis mask, ``a = F / m_v`` and ``α = M / I_v``, each saturated.
+        The window is the rectangle of the same impulse as the ramped wrench: each
+        raised-cosine ramp contributes half its length, so it starts half a ramp
+        after ``start`` and lasts ``duration − ramp``.
+
+        Args:
+            config: The estimator's settings (default: the daemon's defaults).
+        """
+        from egm_dmp.robot.wrench import WrenchConfig, saturate_norm, soft_deadzone_norm
+
+        cfg = WrenchConfig() if config is None else config
+        mask = np.array(cfg.axis_mask, dtype=np.float64)
+        force = mask[:3] * soft_deadzone_norm(np.array(self.force), cfg.force_deadzone)
+        moment = mask[3:] * soft_deadzone_norm(np.array(self.moment), cfg.moment_deadzone)
+        linear, _ = saturate_norm(force / cfg.virtual_mass, cfg.max_linear_accel)
+        angular, _ = saturate_norm(moment / cfg.virtual_inertia, cfg.max_angular_accel)
+        return LoadDisturbance(
+            self.start + 0.5 * self.ramp, self.duration - self.ramp, linear, angular
+        )
+
+    def describe(self) -> str:
+        """One line, e.g. ``"15 N along -x at 1.5-2.3 s"``."""
+        parts = []
+        for vector, unit, what in ((self.force, "N", "along"), (self.moment, "N·m", "about")):
+            axes = [(abs(v), ("-" if v < 0 else "+") + "xyz"[i]) for i, v in enumerate(vector) if v]
+            if len(axes) == 1:
+                parts.append(f"{axes[0][0]:g} {unit} {what} {axes[0][1]}")
+            elif axes:
+                parts.append(f"{', '.join(f'{v:g}' for v in vector)} {unit}")
+        return f"{' with '.join(parts) or 'no wrench'} at {self.start:g}-{self.end:g} s"
+
+
+#: Setup 1: the operator pushes the converged arm away (20 N along +y, 1 N·m about z,
+#: 0.5-3.0 s) and releases it quickly (0.1 s ramp).
+SETUP1_PUSHES = (Push(0.5, 2.5, (0.0, 20.0, 0.0), (0.0, 0.0, 1.0), ramp=0.1),)
+
+#: Setup 2: two pushes during the reaching movement: 15 N towards the body (-x), then
+#: 15 N upwards (+z).
+SETUP2_PUSHES = (
+    Push(1.5, 0.8, (-15.0, 0.0, 0.0)),
+    Push(3.5, 0.8, (0.0, 0.0, 15.0)),
+)
+
+#: Setup 3: first sideways while more than π of the rotation remains (10 N along +y with
+#: 1 N·m about world x, perpendicular to the rotation axis z), then 1.2 N·m about y.
+SETUP3_PUSHES = (
+    Push(0.5, 0.8, (0.0, 10.0, 0.0), (1.0, 0.0, 0.0)),
+    Push(3.5, 0.8, moment=(0.0, 1.2, 0.0)),
+)
+
+#: The pushes of each setup.
+PUSHES: Mapping[int, tuple[Push, ...]] = MappingProxyType(
+    {1: SETUP1_PUSHES, 2: SETUP2_PUSHES, 3: SETUP3_PUSHES}
+)
+
+#: Short description of each setup, for figures, summaries and egm-sim's scenarios.
+TITLES: Mapping[int, str] = MappingProxyType(
+    {
+        1: "Setup 1: converged, pushed away and released",
+        2: "Setup 2: reaching, two pushes",
+        3: "Setup 3: hand-over, rotation 1.5π, sideways push",
+    }
+)
+
+#: Simulated time of each setup on egm-sim [s]: the movement, the pushes and the
+#: settling of every ξ component below 1e-3 of the daemon against the dynamic plant.
+LOOPBACK_DURATIONS: Mapping[int, float] = MappingProxyType({1: 6.0, 2: 15.0, 3: 16.0})
+
+
+def scenario_name(number: int) -> str:
+    """Name of egm-sim's scenario that scripts the pushes of setup ``number``."""
+    return f"setup{number}"
+
+
+@dataclass(frozen=True)
 class Setup:
     """One simulated trial of a paper setup.
 
@@ -92,8 +244,11 @@ class Setup:
         demo: The demonstration it was learned from: ``(t, positions, quaternions)``.
         robot: Initial robot state (at rest).
         state: Initial loop state.
-        disturbances: Scripted pushes (simulation time).
+        disturbances: What the offline run adds: the load disturbances of ``pushes``
+            (:meth:`Push.load_disturbance`); none for Setup 1, whose trials start at
+            the release.
         duration: Simulated time [s].
+        pushes: The operator's pushes (egm-sim scenario :func:`scenario_name`).
     """
 
     number: int
@@ -104,6 +259,7 @@ class Setup:
     state: coupling.LoopState
     disturbances: tuple[LoadDisturbance, ...]
     duration: float
+    pushes: tuple[Push, ...] = field(default=())
 
     def run(
         self,
@@ -112,6 +268,7 @@ class Setup:
         gains: coupling.CouplingGains | None = None,
         dt: float = 0.004,
         substeps: int = 4,
+        duration: float | None = None,
     ) -> TimeSeries:
         """Simulate the trial (:func:`egm_dmp.offline.simulator.simulate`).
 
@@ -121,13 +278,14 @@ class Setup:
             gains: Coupling gains; default :class:`~egm_dmp.dmp.coupling.CouplingGains`.
             dt: Control period [s].
             substeps: DMP sub-steps per period.
+            duration: Simulated time [s] (default :attr:`duration`).
         """
         robot = self.robot
         if not perturb and self.number == 1:
             robot = robot_at(self.params.goal_position, self.params.goal_orientation)
         return simulate(
             self.params,
-            self.duration,
+            self.duration if duration is None else duration,
             robot=robot,
             state=self.state,
             gains=gains,
@@ -151,11 +309,11 @@ def default_duration(params: dmp.DmpParameters, *, perturbed: bool) -> float:
 
 
 def scaled_pushes(params: dmp.DmpParameters) -> tuple[LoadDisturbance, ...]:
-    """Setup-2-like pushes for an arbitrary DMP, at 25 % and 60 % of its duration."""
-    t_demo = params.demo_duration
-    return (
-        LoadDisturbance(0.25 * t_demo, 0.2, np.array([0.0, 2.0, 0.0]), np.array([0.0, 0.0, 3.0])),
-        LoadDisturbance(0.60 * t_demo, 0.2, np.array([0.0, 0.0, -2.0]), np.array([2.0, 0.0, 0.0])),
+    """Setup 2's pushes for an arbitrary DMP, their times scaled to its demonstration."""
+    scale = params.demo_duration / DEMO_DURATION
+    return tuple(
+        replace(d, start=d.start * scale, duration=d.duration * scale)
+        for d in (p.load_disturbance() for p in SETUP2_PUSHES)
     )
 
 
@@ -169,43 +327,29 @@ def _learned(total_rotation: float) -> tuple[dmp.DmpParameters, tuple[FloatArray
     return dmp.learn(*demo), demo
 
 
-def setup2() -> Setup:
-    """Setup 2: reaching (0.5π about the vertical), two pushes during the motion."""
-    params, demo = _learned(SETUP2_ROTATION)
-    pushes = (
-        LoadDisturbance(1.0, 0.2, np.array([0.0, 2.0, 0.0]), np.array([0.0, 0.0, 3.0])),
-        LoadDisturbance(3.0, 0.2, np.array([-1.0, 0.0, -1.7]), np.array([2.0, 0.0, 0.0])),
-    )
+def _moving_setup(number: int, rotation: float) -> Setup:
+    params, demo = _learned(rotation)
     return Setup(
-        number=2,
-        title="Setup 2: reaching, two pushes",
+        number=number,
+        title=TITLES[number],
         params=params,
         demo=(demo[0], demo[1], demo[2]),
         robot=robot_at(params.start_position, params.start_orientation),
         state=coupling.initial_state(params),
-        disturbances=pushes,
+        disturbances=tuple(p.load_disturbance() for p in PUSHES[number]),
         duration=default_duration(params, perturbed=True),
+        pushes=PUSHES[number],
     )
+
+
+def setup2() -> Setup:
+    """Setup 2: reaching (0.5π about the vertical), two pushes during the motion."""
+    return _moving_setup(2, SETUP2_ROTATION)
 
 
 def setup3() -> Setup:
     """Setup 3: hand-over rotating 1.5π; a sideways push while ‖d_cg‖ > π."""
-    params, demo = _learned(SETUP3_ROTATION)
-    pushes = (
-        # Angular part about world x: perpendicular to the rotation axis (z).
-        LoadDisturbance(0.8, 0.2, np.array([0.0, 2.0, 0.0]), np.array([4.0, 0.0, 0.0])),
-        LoadDisturbance(3.0, 0.2, np.array([0.0, -2.0, 0.0]), np.array([0.0, 3.0, 0.0])),
-    )
-    return Setup(
-        number=3,
-        title="Setup 3: hand-over, rotation 1.5π, sideways push",
-        params=params,
-        demo=(demo[0], demo[1], demo[2]),
-        robot=robot_at(params.start_position, params.start_orientation),
-        state=coupling.initial_state(params),
-        disturbances=pushes,
-        duration=default_duration(params, perturbed=True),
-    )
+    return _moving_setup(3, SETUP3_ROTATION)
 
 
 def _offset(rng: np.random.Generator, radius: float) -> FloatArray:
@@ -240,11 +384,12 @@ def setup1_trials(n: int = 100, seed: int = 0, duration: float = 3.0) -> list[Se
             replace(
                 base,
                 number=1,
-                title=f"Setup 1: release from an offset (trial {k})",
+                title=f"{TITLES[1]} (trial {k})",
                 robot=robot_at(params.goal_position + dp, q_a),
                 state=converged,
                 disturbances=(),
                 duration=duration,
+                pushes=SETUP1_PUSHES,
             )
         )
     return trials
@@ -265,3 +410,84 @@ def get_setup(number: int, *, trial: int = 0, seed: int = 0) -> Setup:
     if number == 3:
         return setup3()
     raise ValueError(f"unknown setup {number}, expected one of {SETUP_NUMBERS}")
+
+
+def joint_pose(
+    model: ArmModel, position: FloatArray, orientation: FloatArray, seed: FloatArray
+) -> FloatArray:
+    """Joint configuration (7,) [rad] placing tool0 at a pose, by damped Newton steps.
+
+    Raises:
+        ValueError: if the pose is not reached within 1e-9 (unreachable).
+    """
+    q = np.array(seed, dtype=np.float64)
+    lower, upper = np.asarray(model.lower) + 0.05, np.asarray(model.upper) - 0.05
+    target = quat.as_quaternion(orientation)
+    err_norm = math.inf
+    for _ in range(300):
+        p, q_now = model.fk(q)
+        if float(q_now @ target) < 0.0:
+            q_now = -q_now
+        err = np.concatenate([position - p, quat.difference(target, q_now)])
+        err_norm = float(np.linalg.norm(err))
+        if err_norm < 1e-11:
+            return q
+        jac = model.jacobian(q)
+        q = np.clip(q + jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(6), err), lower, upper)
+    if err_norm > 1e-9:
+        raise ValueError(f"pose not reachable (residual {err_norm:.3g})")
+    return q
+
+
+@dataclass(frozen=True)
+class DaemonSetup:
+    """A paper setup prepared for the daemon against egm-sim (the loopback demo).
+
+    Attributes:
+        number: 1, 2 or 3.
+        title: Description.
+        params: The DMP to execute.
+        q_start: Simulated arm's start configuration (7,) [rad].
+        scenario: egm-sim scenario with the pushes.
+        duration: Simulated time to run [s].
+        pushes: The pushes that scenario applies (session time).
+    """
+
+    number: int
+    title: str
+    params: dmp.DmpParameters
+    q_start: FloatArray
+    scenario: str
+    duration: float
+    pushes: tuple[Push, ...] = ()
+
+
+def daemon_setup(number: int) -> DaemonSetup:
+    """Setup ``number`` for a run of the daemon against egm-sim.
+
+    The simulated arm starts at the DMP's start pose (Setup 1: at its goal, the DMP
+    converged), found by inverse kinematics of our model from the default wrist
+    configuration (:data:`~egm_dmp.robot.kinematics.HOME_CONFIGURATION`).
+
+    Raises:
+        ValueError: for an unknown setup number.
+    """
+    from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
+
+    setup = get_setup(number)
+    params = setup.params
+    model = ArmModel("right")
+    seed = np.asarray(HOME_CONFIGURATION["right"])
+    if number == 1:
+        q_start = joint_pose(model, params.goal_position, params.goal_orientation, seed)
+    else:
+        q_start = joint_pose(model, params.start_position, params.start_orientation, seed)
+    return DaemonSetup(
+        number,
+        TITLES[number],
+        params,
+        q_start,
+        scenario_name(number),
+        LOOPBACK_DURATIONS[number],
+        PUSHES[number],
+    )

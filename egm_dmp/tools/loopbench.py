@@ -21,12 +21,13 @@ core (``python -c 'while True: pass'``) starts before each phase and is killed a
 From the daemon the benchmark takes: the compute time per cycle (decode to encode) and
 its own receive-to-send latency from the MCAP telemetry (cycles in RUNNING or
 CONVERGED); garbage-collector pauses through ``gc.callbacks``, installed by a thin
-wrapper that then calls ``egm_dmp.cli.main(["run", ...])`` unchanged
-(``python -m egm_dmp.tools.loopbench --gc-log FILE run ...``); and its resident set size
-(``VmRSS`` in ``/proc/PID/status``) at the end of the phase, before it is stopped.
+wrapper that then runs the ``egm-dmp`` program unchanged in the same process
+(``python -m egm_dmp.tools.loopbench --gc-log FILE run ...`` runs ``python -m egm_dmp.cli
+run ...``); and its resident set size (``VmRSS`` in ``/proc/PID/status``) at the end of
+the phase, before it is stopped.
 
-Targets (issue 5): daemon p99 within 0.3 ms of the echo's p99, max ≤ 4 ms, 0 missed
-replies, compute median ≤ 150 µs, RSS ≤ 200 MB (:func:`evaluate_targets`).
+Targets: daemon p99 within 0.3 ms of the echo's p99, max ≤ 4 ms, 0 missed replies,
+compute median ≤ 150 µs, RSS ≤ 200 MB (:func:`evaluate_targets`).
 """
 
 from __future__ import annotations
@@ -35,8 +36,8 @@ import contextlib
 import gc
 import json
 import os
+import runpy
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -47,6 +48,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from egm_dmp.tools.processes import free_udp_port, wait_for_bind
 
 __all__ = [
     "BenchReport",
@@ -204,7 +207,7 @@ class PhaseResult:
 
 @dataclass(frozen=True)
 class TargetCheck:
-    """One target of issue 5: ``value`` against ``limit`` (same unit)."""
+    """One target: ``value`` against ``limit`` (same unit)."""
 
     name: str
     value: float
@@ -247,7 +250,7 @@ def _finite(value: Any) -> Any:
 
 
 def evaluate_targets(echo: PhaseResult, daemon: PhaseResult) -> tuple[TargetCheck, ...]:
-    """Compare a daemon phase with the echo phase of the same run against issue 5's targets."""
+    """Compare a daemon phase with the echo phase of the same run against the targets."""
     gap = daemon.latency.p99 - echo.latency.p99
     checks = [
         TargetCheck("p99 gap to echo [ms]", gap * 1e3, _P99_MARGIN * 1e3, bool(gap <= _P99_MARGIN)),
@@ -275,31 +278,6 @@ def evaluate_targets(echo: PhaseResult, daemon: PhaseResult) -> tuple[TargetChec
 
 
 # -- processes -------------------------------------------------------------------------------
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def _wait_bound(ports: Sequence[int], proc: subprocess.Popen[str]) -> None:
-    """Wait until ``proc`` has bound every port (binding it ourselves fails)."""
-    deadline = time.monotonic() + _STARTUP_TIMEOUT
-    pending = list(ports)
-    while pending:
-        if proc.poll() is not None:
-            _out, err = proc.communicate()
-            raise RuntimeError(f"server exited early ({proc.returncode}): {err.strip()[-2000:]}")
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"server did not bind {pending} in {_STARTUP_TIMEOUT:g} s")
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            try:
-                probe.bind(("127.0.0.1", pending[0]))
-            except OSError:
-                pending.pop(0)
-                continue
-        time.sleep(0.05)
 
 
 @contextlib.contextmanager
@@ -378,12 +356,12 @@ class _Plan:
     workdir: Path
     dmp_path: Path
     homes: dict[str, list[float]]
-    scenario: str = "setup2"
+    scenario: str
 
 
 def _prepare(workdir: Path, arms: Sequence[str]) -> _Plan:
-    from egm_dmp.commands.demo import daemon_setup
     from egm_dmp.dmp import primitive as dmp
+    from egm_dmp.offline.setups import daemon_setup
     from egm_dmp.robot.kinematics import HOME_CONFIGURATION
 
     setup = daemon_setup(2)
@@ -392,7 +370,7 @@ def _prepare(workdir: Path, arms: Sequence[str]) -> _Plan:
     homes = {"right": [float(v) for v in setup.q_start]}
     if "left" in arms:
         homes["left"] = [float(v) for v in HOME_CONFIGURATION["left"]]
-    return _Plan(workdir, dmp_path, homes)
+    return _Plan(workdir, dmp_path, homes, setup.scenario)
 
 
 def _sim_argv(settings: BenchSettings, plan: _Plan, ports: dict[str, int], out: Path) -> list[str]:
@@ -444,7 +422,7 @@ def _sim_latency(sim: dict[str, Any]) -> tuple[LatencySummary, int, int, bool]:
 
 
 def _echo_phase(settings: BenchSettings, plan: _Plan) -> PhaseResult:
-    ports = {arm: _free_udp_port() for arm in settings.arms}
+    ports = {arm: free_udp_port() for arm in settings.arms}
     with _cpu_load(settings.load):
         servers = []
         try:
@@ -458,7 +436,7 @@ def _echo_phase(settings: BenchSettings, plan: _Plan) -> PhaseResult:
                     argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
                 )
                 servers.append(proc)
-                _wait_bound([port], proc)
+                wait_for_bind(proc, [port], _STARTUP_TIMEOUT)
             sim = _run_sim(settings, plan, ports, "echo")
             status = _proc_status(servers[0].pid)
         finally:
@@ -524,7 +502,7 @@ def _telemetry(log: Path) -> tuple[LatencySummary, LatencySummary, float, dict[s
 
 
 def _daemon_phase(settings: BenchSettings, plan: _Plan) -> PhaseResult:
-    ports = {arm: _free_udp_port() for arm in settings.arms}
+    ports = {arm: free_udp_port() for arm in settings.arms}
     log = plan.workdir / "session.mcap"
     gc_log = plan.workdir / "gc.json"
     config = _daemon_config(settings, plan, ports, log)
@@ -533,7 +511,7 @@ def _daemon_phase(settings: BenchSettings, plan: _Plan) -> PhaseResult:
     with _cpu_load(settings.load):
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            _wait_bound(list(ports.values()), proc)
+            wait_for_bind(proc, list(ports.values()), _STARTUP_TIMEOUT)
             sim = _run_sim(settings, plan, ports, "daemon")
             status = _proc_status(proc.pid)
             helpers = sum(_proc_status(pid)["VmRSS"] for pid in _descendants(proc.pid))
@@ -678,6 +656,16 @@ def format_report(report: BenchReport) -> str:
 # -- the daemon wrapper (python -m egm_dmp.tools.loopbench --gc-log FILE run ...) -----------------
 
 
+def _exit_status(code: object) -> int:
+    """The process exit status of ``SystemExit(code)``."""
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return code
+    print(code, file=sys.stderr)
+    return 1
+
+
 def _daemon_main(argv: Sequence[str]) -> int:
     """Run ``egm-dmp`` with every GC pause recorded to a JSON file at exit.
 
@@ -700,10 +688,13 @@ def _daemon_main(argv: Sequence[str]) -> int:
             pauses.append([started[0], time.perf_counter_ns() - started[1], info["generation"]])
 
     gc.callbacks.append(on_gc)
-    from egm_dmp.cli import main
-
+    # The program itself, as `python -m egm_dmp.cli ARGS` would run it, in this process.
+    sys.argv = ["egm-dmp", *rest]
     try:
-        return main(rest)
+        runpy.run_module("egm_dmp.cli", run_name="__main__", alter_sys=True)
+        return 0
+    except SystemExit as stop:
+        return _exit_status(stop.code)
     finally:
         gc.callbacks.remove(on_gc)
         path.write_text(json.dumps(pauses), encoding="utf-8")
