@@ -28,6 +28,7 @@ from google.protobuf.unknown_fields import UnknownFieldSet
 from numpy.typing import NDArray
 
 from egm_dmp.egm import egm_pb2
+from egm_dmp.tools.processes import StartupError, free_udp_port, wait_for_bind
 
 FloatArray = NDArray[np.float64]
 Address = tuple[str, int]
@@ -490,9 +491,7 @@ def flood_main(argv: list[str]) -> None:
 
 def free_port() -> int:
     """A currently free UDP port on 127.0.0.1."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+    return free_udp_port()
 
 
 def start_daemon(
@@ -506,19 +505,14 @@ def start_daemon(
     if log is not None:
         argv += ["--log", log]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 30.0
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"daemon exited: {proc.communicate()[1]}")
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            try:
-                probe.bind(("127.0.0.1", port))
-            except OSError:
-                return proc
-        time.sleep(0.05)
-    proc.kill()
-    proc.wait()
-    raise RuntimeError("daemon did not bind its port")
+    try:
+        wait_for_bind(proc, [port], timeout=30.0)
+    except StartupError:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        raise
+    return proc
 
 
 def stop_daemon(proc: subprocess.Popen[str]) -> tuple[int, dict[str, Any], str]:
