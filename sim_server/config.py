@@ -1,9 +1,10 @@
 """Configuration values of the simulated YuMi EGM controller (frozen, validated once).
 
 Every constant of the simulator lives here with its unit and default. Defaults follow the
-ABB EGM manual where it states one (``shared/reference/egm.md`` §4.9-§4.11) and are
-marked as our own choice otherwise. Validation happens in ``__post_init__`` and raises
-:class:`egm_dmp.errors.ConfigError`, so a running simulator never sees a bad value.
+ABB EGM manual where it states one (ABB, *Application manual – Externally Guided Motion*,
+3HAC073318-001) and are marked as our own choice otherwise. Validation happens in
+``__post_init__`` and raises :class:`egm_dmp.errors.ConfigError`, so a running simulator
+never sees a bad value.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ __all__ = [
     "SimConfig",
 ]
 
-#: The measured EGM period of a real IRB controller [s] (MAN7 p.17); a virtual one uses 4 ms.
+#: The EGM period of a real IRB controller as the ABB EGM manual states it [s]; a virtual
+#: controller uses 4 ms.
 REAL_CONTROLLER_PERIOD = 0.004032
 
 #: Default sensor ports of a YuMi (abb_robot_driver examples): ROB_L 6511, ROB_R 6512.
@@ -83,7 +85,7 @@ class SessionConfig:
 
 @dataclass(frozen=True)
 class ServoConfig:
-    """ABB-style handling of the sensor's joint reference (egm.md §4.11).
+    """ABB-style handling of the sensor's joint reference (:mod:`sim_server.servo`).
 
     Per tick: the reference (and its speed feed-forward) passes a first-order low-pass
     filter at ``lp_filter_hz``; the controller's internal joint position ``q_c`` moves

@@ -1,9 +1,9 @@
 """ABB-style handling of the EGM joint reference, ahead of the joint servo.
 
-The ABB manual states only ``speed = k · (pos_ref − pos) + speed_ref`` with a low-pass
-filter, a ramp-in and a speed-change limit (``shared/reference/egm.md`` §4.11); where each
-acts is not documented. This module fixes one reading, with every constant in
-:class:`sim_server.config.ServoConfig`:
+The ABB manual (*Application manual – Externally Guided Motion*, 3HAC073318-001) states
+only ``speed = k · (pos_ref − pos) + speed_ref`` with a low-pass filter, a ramp-in and a
+speed-change limit; where each acts is not documented. This module fixes one reading,
+with every constant in :class:`sim_server.config.ServoConfig`:
 
 1. first-order low-pass at ``lp_filter_hz`` on the reference and its speed feed-forward,
    ``x_f ← x_f + α (x − x_f)``, ``α = 1 − exp(−2π f_c T)`` (0.395 at 20 Hz, 4 ms);

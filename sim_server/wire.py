@@ -2,7 +2,7 @@
 
 This module deliberately does **not** use ``egm_dmp.egm.codec``: it does its own unit and
 axis-order conversions, so that a conversion bug in the codec shows up in loopback tests
-instead of cancelling out. Conventions on the wire (``shared/reference/egm.md`` §4-§5):
+instead of cancelling out. Conventions on the wire (``docs/egm-protocol.md``):
 
 * joints in degrees, ABB axis order: ``joints = [q0, q1, q3, q4, q5, q6]`` and
   ``externalJoints = [q2]`` for the chain order ``q = [ax1, ax2, ax7, ax3, ax4, ax5, ax6]``;

@@ -8,11 +8,11 @@ Numbers are YuMi-scale: the right arm's tool in front of the body around
 (0.35, −0.2, 0.25) m, gripper pointing down (tool z along world −z), 4 s
 demonstrations built with :func:`egm_dmp.offline.demos.synthetic_demo`.
 
-* **Setup 1** (subsystem a-c of Eq. ``cartesian_entire_control``): the DMP has
-  converged (x = 0, y_c = g, q_c = q_g); the operator pushes the arm away and
-  releases it. Offline, 100 seeded trials start at rest from the release, at a random
-  offset of up to 5 cm and 0.3 rad; on egm-sim the arm rests at the goal and
-  :data:`SETUP1_PUSHES` takes it away.
+* **Setup 1** (the robot's error dynamics alone): the DMP has converged (x = 0,
+  y_c = g, q_c = q_g); the operator pushes the arm away and releases it. Offline,
+  100 seeded trials start at rest from the release, at a random offset of up to 5 cm
+  and 0.3 rad; on egm-sim the arm rests at the goal and :data:`SETUP1_PUSHES` takes
+  it away.
 * **Setup 2** (whole system): a reaching movement from a home pose to the work
   object (0.5π about the vertical, clockwise seen from above), pushed twice on
   the way (:data:`SETUP2_PUSHES`).

@@ -149,7 +149,7 @@ class _FieldPlan:
 
 
 class TelemetryEncoder:
-    """Telemetry vector -> serialized ``egm_dmp.log.CycleTelemetry`` (about 14 µs)."""
+    """Telemetry vector -> serialized ``egm_dmp.log.CycleTelemetry``."""
 
     def __init__(self, layout: TelemetryLayout) -> None:
         descriptor = CycleTelemetry.DESCRIPTOR

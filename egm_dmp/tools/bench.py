@@ -1,11 +1,10 @@
 """Benchmark: learning time, coupled step time and reproduction accuracy.
 
-Everything runs on the synthetic demonstration of ``reference/dmp.md`` §4.4
-(1000 samples over 4 s, 50 basis functions), so the numbers are comparable
-with the measured figures for movement_primitives in §4.3. When
-movement_primitives is importable (it is *not* a dependency) the same demo
-goes through its ``CartesianDMP`` in the same run (§4.4 step 6) and the
-ratios ours/theirs are reported.
+Everything runs on the synthetic demonstrations of
+:func:`egm_dmp.offline.demos.synthetic_demo` (1000 samples over 4 s) with 50 basis
+functions. When movement_primitives is importable (it is
+*not* a dependency) the same demonstration goes through its ``CartesianDMP`` in the
+same run and the ratios ours/theirs are reported.
 
 Timings are medians over repeated runs with ``time.perf_counter_ns``; the step
 time is the per-call distribution of :func:`egm_dmp.dmp.coupling.step` inside the
@@ -271,7 +270,7 @@ def format_report(result: dict[str, Any]) -> str:
     lines = [
         f"machine: {m['platform']}, {m['cpu_count']} CPUs, "
         f"python {m['python']}, numpy {m['numpy']}",
-        "synthetic demo (dmp.md §4.4): 1000 samples over 4 s, 50 basis functions",
+        "synthetic demo: 1000 samples over 4 s, 50 basis functions",
         f"learn (1.5π demo): {ours['learn_s'] * 1e3:.2f} ms median  (target <= 5 ms)",
     ]
     for key, s in ours["step"].items():
