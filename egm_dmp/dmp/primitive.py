@@ -352,20 +352,21 @@ def _fit(
 ) -> FloatArray:
     """Weights (R, N) with f ≈ features @ w for each column of targets (n, R), already / s_i."""
     if method == "ridge":
-        wf = features * row_weights[:, None]
-        # A contiguous transpose: threaded OpenBLAS is ~100x slower on the strided one here.
-        ft = np.ascontiguousarray(features.T)
-        gram = ft @ wf
-        lam = regularization * float(np.trace(gram)) / gram.shape[0]
-        rhs = np.ascontiguousarray(wf.T) @ targets
-        sol: FloatArray = np.linalg.solve(gram + lam * np.eye(gram.shape[0]), rhs).T
+        weighted = features * row_weights[:, None]
+        # A contiguous transpose: threaded OpenBLAS is slower on the strided view
+        # (scripts/bench_choices.py).
+        features_t = np.ascontiguousarray(features.T)
+        gram = features_t @ weighted
+        ridge = regularization * float(np.trace(gram)) / gram.shape[0]
+        rhs = np.ascontiguousarray(weighted.T) @ targets
+        sol: FloatArray = np.linalg.solve(gram + ridge * np.eye(gram.shape[0]), rhs).T
         return sol
     if method == "lwr":
         # Paper / Julia: w_ij = Σ_k ξ_k Γ_jk f_ik / Σ_k ξ_k Γ_jk ξ_k, Γ normalised, ξ = x.
         gamma = np.ascontiguousarray((normalized * row_weights[:, None]).T)
-        num = gamma @ (phase[:, None] * targets)
-        den = gamma @ (phase * phase)
-        out: FloatArray = (num / np.maximum(den, 1e-300)[:, None]).T
+        numerator = gamma @ (phase[:, None] * targets)
+        denominator = gamma @ (phase * phase)
+        out: FloatArray = (numerator / np.maximum(denominator, 1e-300)[:, None]).T
         return out
     raise ValueError(f"unknown fit method {method!r}")
 
