@@ -16,7 +16,7 @@ Two passes over the same cycles:
 * ``stages``: the same, with timing shims around the ``ArmModel`` kinematics
   (``fk``, ``jacobian``, ``pose_and_jacobian``, ``pose_and_task_terms``),
   ``ContactEstimator.update``, ``coupling.step`` and ``ik_step``; ``glue`` is the
-  cycle minus those stages (step.py's own work, plus the shims' ~0.1 µs each).
+  cycle minus those stages (the cycle's own work, plus the shims' small overhead).
 
 Usage::
 
@@ -43,13 +43,13 @@ import numpy as np
 from egm_dmp.config import load_config
 from egm_dmp.control.cycle import NOMINAL_PERIOD, ControlCycle
 from egm_dmp.control.telemetry import Mode
+from egm_dmp.daemon.feedback import feedback_of
 from egm_dmp.dmp import coupling
 from egm_dmp.egm import egm_pb2
 from egm_dmp.egm.codec import RobotDecoder, SensorEncoder
 from egm_dmp.offline.setups import setup2
 from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
-from sim_server.wire import RobotMessage as WireRobotMessage
-from sim_server.wire import RobotStatus
+from sim_server.wire import EgmRobotWriter, RobotStatus
 
 step_module: Any = importlib.import_module("egm_dmp.control.cycle")  # patched by the shims
 
@@ -97,7 +97,7 @@ def _run(
     params = setup2().params
     home = np.array(HOME_CONFIGURATION["right"])
     rng = np.random.default_rng(seed)
-    wire = WireRobotMessage(epoch=1.7e9)
+    wire = EgmRobotWriter(epoch=1.7e9)
     status = RobotStatus(True, egm_pb2.EgmMCIState.MCI_RUNNING, True, False)
     decoder = RobotDecoder(7)
     encoder = SensorEncoder(7)
@@ -158,8 +158,8 @@ def _run(
             msg = decoder.decode(data)
             t1 = clock()
             if tick == 0:
-                control.start_session(msg)
-            result = control.cycle(msg, Mode.RUNNING)
+                control.start_session(feedback_of(msg))
+            result = control.cycle(feedback_of(msg), Mode.RUNNING)
             t2 = clock()
             encoder.encode(result.q_ref, result.qd_ref, seqno * 4)
             t3 = clock()
@@ -219,10 +219,10 @@ def main(argv: list[str] | None = None) -> int:
         ("wrench estimator", _stats(staged["wrench"])),
         ("coupling.step", _stats(staged["coupling"])),
         ("ik_step", _stats(staged["ik"])),
-        ("glue (step.py)", _stats(staged["glue"])),
+        ("glue (cycle.py)", _stats(staged["glue"])),
         ("encode", _stats(staged["encode"])),
         ("cycle, shimmed", _stats(staged["cycle"])),
-        ("cycle (step.py)", _stats(plain["cycle"])),
+        ("cycle (cycle.py)", _stats(plain["cycle"])),
         ("TOTAL decode+cycle+encode", _stats(plain["total"])),
     ]
     if args.json:
