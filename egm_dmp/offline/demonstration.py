@@ -134,8 +134,8 @@ def recorded_path(data: SessionData, arm: str) -> RecordedPath:
         model = ArmModel(arm)  # type: ignore[arg-type]
     positions = np.empty((len(q), 3))
     quaternions = np.empty((len(q), 4))
-    for k, qk in enumerate(q):
-        positions[k], quaternions[k] = model.fk(qk)
+    for i, joints in enumerate(q):
+        positions[i], quaternions[i] = model.fk(joints)
     return RecordedPath(arm, t, positions, quat.make_continuous(quaternions), q)
 
 
@@ -147,8 +147,8 @@ def _smooth(values: FloatArray, t: FloatArray, window: float) -> FloatArray:
     width = max(1, round(window / period)) if period > 0 else 1
     if width <= 1 or len(values) < width:
         return values
-    kernel = np.ones(width) / width
-    return np.convolve(values, kernel, mode="same")
+    equal_weights = np.full(width, 1.0 / width)
+    return np.convolve(values, equal_weights, mode="same")
 
 
 def motion_span(

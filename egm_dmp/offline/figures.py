@@ -181,17 +181,17 @@ def project_to_s2(q: ArrayLike) -> FloatArray:
     qs = np.asarray(q, dtype=np.float64).reshape(-1, 4)
     w = np.clip(qs[:, 0], -1.0, 1.0)
     xy = qs[:, 1:3]
-    r = np.linalg.norm(xy, axis=1)
-    valid = r > 1e-9
+    xy_norm = np.linalg.norm(xy, axis=1)
+    valid = xy_norm > 1e-9
     direction = np.zeros_like(xy)
-    direction[valid] = xy[valid] / r[valid, None]
+    direction[valid] = xy[valid] / xy_norm[valid, None]
     if not np.any(valid):
         direction[:, 0] = 1.0
     elif not np.all(valid):
-        idx = np.flatnonzero(valid)
+        valid_at = np.flatnonzero(valid)
         samples = np.arange(len(qs))
-        after = idx[np.clip(np.searchsorted(idx, samples), 0, len(idx) - 1)]
-        before = idx[np.clip(np.searchsorted(idx, samples) - 1, 0, len(idx) - 1)]
+        after = valid_at[np.clip(np.searchsorted(valid_at, samples), 0, len(valid_at) - 1)]
+        before = valid_at[np.clip(np.searchsorted(valid_at, samples) - 1, 0, len(valid_at) - 1)]
         nearest = np.where(np.abs(before - samples) < np.abs(after - samples), before, after)
         direction[~valid] = direction[nearest[~valid]]
     radius = np.sqrt(np.maximum(0.0, 1.0 - w * w))
