@@ -28,7 +28,7 @@ DMP and IK:
 
 Figures go to ``docs/benchmarks.md``. Usage::
 
-    /work/venv/bin/python scripts/bench_choices.py [--calls 200000]
+    python scripts/bench_choices.py [--calls 200000]
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ Two passes over the same cycles:
 
 Usage::
 
-    /work/venv/bin/python scripts/bench_cycle.py [--cycles 5000] [--warmup 500] [--json]
+    python scripts/bench_cycle.py [--cycles 5000] [--warmup 500] [--json]
 """
 
 from __future__ import annotations
