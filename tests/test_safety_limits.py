@@ -1,4 +1,4 @@
-"""Safety limits that always hold (issue 5 §4): property tests on ControlCycle and ik_step
+"""Safety limits that always hold: property tests on ControlCycle and ik_step
 with the real Pinocchio model, and one check of the reference stream over UDP.
 
 Every reference: finite; inside the joint range minus the margin (or, for a joint the
@@ -27,11 +27,11 @@ from numpy.typing import NDArray
 
 from egm_dmp.config import Config, load_config
 from egm_dmp.control.cycle import ControlCycle, CycleResult
-from egm_dmp.control.telemetry import Mode
+from egm_dmp.control.feedback import Feedback
+from egm_dmp.control.telemetry import LAYOUT, Mode
 from egm_dmp.daemon.loop import Daemon
 from egm_dmp.dmp import quaternion as quat
 from egm_dmp.dmp.primitive import DmpParameters
-from egm_dmp.egm.codec import MciState, MotorState, RapidState, RobotMessage
 from egm_dmp.offline import setups
 from egm_dmp.offline.setups import daemon_setup
 from egm_dmp.robot.ik import IkConfig, JointReference, ik_step
@@ -57,28 +57,9 @@ PROPERTY = settings(
 )
 
 
-def message(q: FloatArray, k: int, torques: FloatArray | None = None) -> RobotMessage:
-    """A decoded robot message at joints q, tick k (robot clock k·4 ms)."""
-    return RobotMessage(
-        seqno=k,
-        tm_ms=4 * k,
-        mtype=2,
-        q=np.array(q, dtype=np.float64),
-        q_planned=None,
-        pose=None,
-        pose_planned=None,
-        time_s=DT * k,
-        planned_time_s=None,
-        motor_state=MotorState.ON,
-        mci_state=MciState.RUNNING,
-        rapid_state=RapidState.RUNNING,
-        mci_convergence_met=None,
-        torques=torques,
-        measured_force=None,
-        fc_active=None,
-        utilization_rate=None,
-        raw_length=0,
-    )
+def message(q: FloatArray, k: int, torques: FloatArray | None = None) -> Feedback:
+    """Feedback at joints q, tick k (robot clock k·4 ms)."""
+    return Feedback(q=np.array(q, dtype=np.float64), time_s=DT * k, seqno=k, torques=torques)
 
 
 @dataclasses.dataclass
@@ -224,7 +205,7 @@ def test_rotation_near_the_quaternion_point_minus_one(gap: float) -> None:
     control = ControlCycle(MODEL, CONFIG, params)
     checker = run(control, q0, 150)
     assert checker.cycles == 150
-    d_cg = control.telemetry[control.layout.slice("d_cg")]
+    d_cg = control.telemetry[LAYOUT.slice("d_cg")]
     assert np.isfinite(d_cg).all()
     assert np.linalg.norm(d_cg) <= 2.0 * math.pi + 1e-9
 

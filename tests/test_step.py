@@ -15,9 +15,9 @@ import pytest
 
 from egm_dmp.config import load_config
 from egm_dmp.control.cycle import ControlCycle, CycleResult
+from egm_dmp.control.feedback import Feedback
 from egm_dmp.control.telemetry import LAYOUT, Mode
 from egm_dmp.dmp import quaternion as quat
-from egm_dmp.egm.codec import MciState, MotorState, RapidState, RobotMessage
 from egm_dmp.offline.setups import daemon_setup
 from egm_dmp.robot.kinematics import ArmModel
 
@@ -34,27 +34,8 @@ def setup2() -> Any:
     return daemon_setup(2)
 
 
-def _message(q: np.ndarray, k: int) -> RobotMessage:
-    return RobotMessage(
-        seqno=k,
-        tm_ms=4 * k,
-        mtype=2,
-        q=np.array(q),
-        q_planned=None,
-        pose=None,
-        pose_planned=None,
-        time_s=1000.0 + k * PERIOD,
-        planned_time_s=None,
-        motor_state=MotorState.ON,
-        mci_state=MciState.RUNNING,
-        rapid_state=RapidState.RUNNING,
-        mci_convergence_met=False,
-        torques=None,
-        measured_force=None,
-        fc_active=None,
-        utilization_rate=None,
-        raw_length=0,
-    )
+def _message(q: np.ndarray, k: int) -> Feedback:
+    return Feedback(q=np.array(q), time_s=1000.0 + k * PERIOD, seqno=k)
 
 
 def _drive(

@@ -1,27 +1,26 @@
-"""One control cycle of one arm: decoded feedback in, checked joint references out.
+"""One control cycle of one arm: plain feedback in, checked joint references out.
 
-This is the paper's block diagram for one EGM tick, shared by the daemon, the
-tests and any other driver (STYLE.md habit 2); it does no I/O:
+This is the paper's block diagram for one EGM tick. The daemon, the offline simulator
+(:func:`egm_dmp.offline.simulator.simulate` with a joint-space arm) and the tests all
+run it; it does no I/O. Per cycle:
 
-1. measured state: ``q`` from the feedback, ``q̇`` by a (optionally low-passed)
-   finite difference over the robot's own clock (``feedBack.time``, else the
-   header ``tm``; snapped to the EgmClock's microseconds), the TCP pose by our
-   model's FK;
-2. contact wrench from ``torqueRef`` (:class:`egm_dmp.robot.wrench.ContactEstimator`)
-   → load-disturbance acceleration. The finite-difference ``q̇`` is the speed
-   at the middle of the last tick, so the observer's momentum difference spans
-   midpoint to midpoint; a tick-mean torque reading is averaged with the
-   previous one to cover the same interval (``daemon.torque_alignment``);
-3. the temporally coupled DMP with PD and feedforward
-   (:func:`egm_dmp.dmp.coupling.step`) → ``ÿ_r``, ``ω̇_r`` (Eqs. our_ddoty,
-   our_dotomega), plus the disturbance. The PD's "actual" state is chosen by
-   ``daemon.pd_state`` (below);
+1. measured state (:class:`~egm_dmp.control.feedback.FeedbackEstimator`): ``q``,
+   ``q̇`` by a (optionally low-passed) finite difference over the robot's own clock,
+   and the period; the TCP pose by the model's FK;
+2. contact wrench from the torque reading (:class:`egm_dmp.robot.wrench.ContactEstimator`,
+   the reading aligned with ``q̇`` by
+   :meth:`~egm_dmp.control.feedback.FeedbackEstimator.aligned_torque`) → load-disturbance
+   acceleration, plus any disturbance the caller injects (the paper's scripted push);
+3. the temporally coupled DMP with PD and feedforward (:func:`egm_dmp.dmp.coupling.step`)
+   → ``ÿ_r``, ``ω̇_r`` (Eqs. our_ddoty, our_dotomega), plus the disturbance; the DMP and
+   its error filter are advanced over the period by ``daemon.dmp_substeps`` sub-steps of
+   the explicit midpoint rule (two evaluations of the right-hand side each). The PD's
+   "actual" state is chosen by ``daemon.pd_state`` (below);
 4. acceleration-level IK (:func:`egm_dmp.robot.ik.ik_step`) → ``(q_r, q̇_r)``;
-5. safety: the command is finite, within the position limits minus a margin,
-   its speed within ``joint_speed_scale`` × the URDF limits and its
-   acceleration within ``joint_accel_limit`` (ramped in over ``ramp_in_time``
-   after a session start). A violation is clamped, or the cycle holds; it is
-   counted, and never reaches the robot.
+5. command limits (:class:`~egm_dmp.control.limiter.CommandLimiter`): finite, speed,
+   acceleration with a ramp-in after a session start, position. A violation is
+   clamped, or the cycle holds; it is counted, and never reaches the robot;
+6. telemetry and ξ (:class:`~egm_dmp.control.views.TelemetryViews`).
 
 The PD's actual state (``daemon.pd_state``):
 
@@ -30,69 +29,52 @@ The PD's actual state (``daemon.pd_state``):
   robot with its internal controller is a double integrator, ÿ_a = ÿ_r) and its
   experiment (contact enters only as the estimated load disturbance). The
   measured pose is supervised: a tracking error above ``limits.max_pose_error``
-  holds the arm. Against egm-sim's dynamic plant (ABB reference handling k = 5,
-  20 Hz low-pass, 20 Hz joint servo) Setups 1–3 converge to ξ < 1e-3 and a
-  measured final error of a few µm; against ``--ideal`` the loop equals
-  :func:`egm_dmp.offline.simulator.simulate` with the joint-space arm to 1e-9.
+  holds the arm. Against an ideal robot (egm-sim ``--ideal``) the daemon's run is
+  the offline simulation with the joint-space arm, sample by sample.
 * ``"measured"``: FK of the measured joints and ``J q̇`` of their finite
-  difference. The loop then closes through the servo's lag: on egm-sim a 9.6 Hz
-  mode grows by ~35 % per second once the motion has converged (0.4 mm and
-  0.025 m/s after 30 s in Setup 2), although the linear phase margin of the PD
-  at its 10 rad/s crossover is ~60°. Offered for robots whose servo lag is
-  negligible or for experiments; not the default.
+  difference. The loop then closes through the servo's lag, which the paper's
+  model leaves out and which eats into the PD's phase margin. Offered for robots
+  whose servo lag is negligible, or for experiments; not the default.
 
-Modes (chosen by the caller, see :mod:`egm_dmp.egm.session`): HOLDING sends
+``docs/control-cycle.md`` has the measurements behind both descriptions.
+
+Modes (chosen by the caller, see :mod:`egm_dmp.control.modes`): HOLDING sends
 the measured joints at zero speed and re-anchors the joint-reference
 integrator on them; RUNNING and CONVERGED run the loop above; STOPPING holds
 the last reference at zero speed.
 
 Lifecycle of the DMP: on the first running cycle the DMP start is re-anchored
-at the measured pose (``params.with_start``). When a session resumes, the DMP
-state is kept if the measured pose is within ``daemon.restart_tolerance`` of
-the coupled pose (the temporal coupling absorbs the gap); otherwise the DMP
-restarts from the measured pose.
+at the measured pose (``params.with_start``), or the DMP starts converged at its
+goal (``daemon.start_converged``). When a session resumes, the DMP state is kept
+if the pose is within ``daemon.restart_tolerance`` of the coupled pose (the
+temporal coupling absorbs the gap); otherwise the DMP restarts from the pose.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from egm_dmp.config import Config
-from egm_dmp.control.telemetry import LAYOUT, XI_COMPONENTS, Mode, TelemetryLayout
+from egm_dmp.control.feedback import NOMINAL_PERIOD, Feedback, FeedbackEstimator
+from egm_dmp.control.limiter import CommandLimiter
+from egm_dmp.control.telemetry import LAYOUT, Mode
+from egm_dmp.control.views import TelemetryViews
 from egm_dmp.dmp import coupling
 from egm_dmp.dmp import quaternion as quat
 from egm_dmp.dmp.primitive import DmpParameters
-from egm_dmp.egm.codec import MciState, MotorState, RapidState, RobotMessage
-from egm_dmp.errors import EgmDmpError, ProtocolError, SafetyLimitExceeded
+from egm_dmp.errors import EgmDmpError, SafetyLimitExceeded
 from egm_dmp.robot.ik import IkConfig, JointReference, ik_step
 from egm_dmp.robot.kinematics import ArmModel
 from egm_dmp.robot.wrench import ContactEstimator
 
-__all__ = ["NOMINAL_PERIOD", "ControlCycle", "CycleResult", "robot_ready"]
+__all__ = ["NOMINAL_PERIOD", "ControlCycle", "CycleResult", "Feedback", "StepTrace"]
 
 FloatArray = NDArray[np.float64]
-
-#: EGM's cycle at \SampleRate 4 [s].
-NOMINAL_PERIOD = 0.004
-#: Measured joints beyond the URDF range by more than this are refused [rad].
-_RANGE_SLACK = 0.05
-
-
-def robot_ready(msg: RobotMessage) -> bool:
-    """True if the robot follows references: motors on, EGM running, RAPID not stopped.
-
-    Absent states decode as UNDEFINED and count as ready (a minimal robot, or
-    RAPID reporting UNDEFINED after a controller restart, LIBEGM PR #96).
-    """
-    return (
-        msg.motor_state is not MotorState.OFF
-        and msg.mci_state not in (MciState.STOPPED, MciState.ERROR)
-        and msg.rapid_state is not RapidState.STOPPED
-    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,23 +102,42 @@ class CycleResult:
     held: bool
 
 
+class StepTrace(NamedTuple):
+    """The coupled step of the latest running cycle (for simulators and tests).
+
+    Attributes:
+        state: DMP state at the start of the step.
+        measured: The pose and twist the PD closed on.
+        output: What :func:`egm_dmp.dmp.coupling.step` returned.
+    """
+
+    state: coupling.LoopState
+    measured: coupling.Measured
+    output: coupling.StepOutput
+
+
 class ControlCycle:
     """The per-arm controller state and its cycle function.
 
     Args:
         model: Kinematic model of the arm.
-        config: The validated daemon configuration.
+        config: The validated configuration.
         params: The DMP to execute, or None for hold-only (recording).
         arm_index: Telemetry ``arm`` slot (0 right, 1 left).
-        layout: Telemetry layout of :attr:`telemetry`.
         velocity_cutoff: Low-pass cut-off of the finite-difference joint speed
-            [Hz]; 0 uses the raw difference.
-        substeps: RK4 sub-steps of the coupled DMP per cycle.
+            [Hz]; default ``config.daemon.velocity_cutoff``.
+        substeps: Midpoint-rule sub-steps of the coupled DMP per cycle; default
+            ``config.daemon.dmp_substeps``.
 
     Attributes:
-        telemetry: The telemetry vector, refilled in place by every cycle.
+        telemetry: The telemetry vector (:data:`~egm_dmp.control.telemetry.LAYOUT`),
+            refilled in place by every cycle.
+        feedback: The joint-state estimator.
+        limiter: The command limits.
+        estimator: The contact estimator (None without a ``[wrench]`` section).
         safety_events: Commands clamped or replaced by a hold so far.
         fault_holds: Cycles held because the loop produced no valid command.
+        dmp_restarts: Times the DMP was (re)started from the measured pose.
         tau_extra: External term ``c`` of the shared τ_a (set by the daemon to the
             other arm's latest ``k_c e_pᵀe_p + k_c,o e_oᵀe_o``; 0 = not shared).
         last_error_sq: ``(e_pᵀe_p, e_oᵀe_o)`` after the latest cycle [m², rad²].
@@ -149,10 +150,10 @@ class ControlCycle:
         params: DmpParameters | None,
         *,
         arm_index: int = 0,
-        layout: TelemetryLayout = LAYOUT,
-        velocity_cutoff: float = 0.0,
-        substeps: int = 1,
+        velocity_cutoff: float | None = None,
+        substeps: int | None = None,
     ) -> None:
+        daemon = config.daemon
         self.model = model
         self.config = config
         self.params = params
@@ -161,30 +162,18 @@ class ControlCycle:
         self.gains: coupling.CouplingGains = config.coupling or coupling.CouplingGains()
         self.ik_config: IkConfig = config.ik or IkConfig()
         self.estimator = ContactEstimator(model, config.wrench) if config.wrench else None
-        self.substeps = substeps
-        self.velocity_cutoff = velocity_cutoff
-        self.layout = layout
-        self.telemetry = layout.new_buffer()
-        self.telemetry[layout.index("arm")] = arm_index
-        self._views = _TelemetryViews(self.telemetry, layout)
-        self._reference_pd = config.daemon.pd_state == "reference"
+        self.substeps = daemon.dmp_substeps if substeps is None else substeps
+        cutoff = daemon.velocity_cutoff if velocity_cutoff is None else velocity_cutoff
+        self.feedback = FeedbackEstimator(cutoff, daemon.torque_alignment)
+        self.limiter = CommandLimiter(model, config.limits)
+        self.telemetry = LAYOUT.new_buffer()
+        self.telemetry[LAYOUT.index("arm")] = arm_index
+        self._views = TelemetryViews(self.telemetry)
+        self._reference_pd = daemon.pd_state == "reference"
         self._max_pose_error = config.limits.max_pose_error
-        limits = config.limits
-        self._vmax = limits.joint_speed_scale * np.asarray(model.velocity_limit)
-        self._lower = np.asarray(model.lower) + limits.position_margin
-        self._upper = np.asarray(model.upper) - limits.position_margin
-        # Joints the arm can physically report (URDF range plus calibration slack).
-        self._possible_lo = np.asarray(model.lower) - _RANGE_SLACK
-        self._possible_hi = np.asarray(model.upper) + _RANGE_SLACK
-        self._tol = config.daemon.convergence_tolerance
+        self._tol = daemon.convergence_tolerance
         self.safety_events = 0
         self.fault_holds = 0
-        # Measured-state estimator.
-        self._q_prev: FloatArray | None = None
-        self._t_prev: float | None = None
-        self._qd = np.zeros(7)
-        self._tau_prev: FloatArray | None = None
-        self._tau_mid = np.zeros(7)
         # Joint-reference integrator, DMP and session.
         self._ref = JointReference.at_rest(np.zeros(7))
         self._sent = JointReference.at_rest(np.zeros(7))
@@ -196,14 +185,12 @@ class ControlCycle:
         self.dmp_restarts = 0
         self._zero7 = np.zeros(7)
         self._xdd = np.zeros(6)
-        self._vmax_list: list[float] = self._vmax.tolist()
-        self._lower_list: list[float] = self._lower.tolist()
-        self._upper_list: list[float] = self._upper.tolist()
-        self._possible_lo_list: list[float] = self._possible_lo.tolist()
-        self._possible_hi_list: list[float] = self._possible_hi.tolist()
         self.tau_extra = 0.0
         self._extra_prev = 0.0
         self.last_error_sq = (0.0, 0.0)
+        self._norms: list[float] = []
+        self._trace: tuple[coupling.LoopState, coupling.Measured, coupling.StepOutput] | None
+        self._trace = None
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -227,33 +214,32 @@ class ControlCycle:
         """The last reference produced."""
         return self._sent
 
-    def check_plausible(self, msg: RobotMessage) -> None:
-        """Refuse a message whose measured joints the arm cannot have.
+    @property
+    def last_step(self) -> StepTrace | None:
+        """The coupled step of the latest running cycle (None before the first)."""
+        return None if self._trace is None else StepTrace(*self._trace)
 
-        The codec only knows the wire format; a finite joint far outside the range
-        (corrupted or forged) would otherwise be held, i.e. sent back as a reference.
+    @property
+    def xi_norms(self) -> tuple[float, ...]:
+        """Norms of the ξ components of the latest running cycle, in
+        :data:`~egm_dmp.control.telemetry.XI_COMPONENTS` order (empty before the first)."""
+        return tuple(self._norms)
+
+    def check_plausible(self, q: ArrayLike) -> None:
+        """Refuse measured joints ``q`` the arm cannot have (see
+        :meth:`~egm_dmp.control.limiter.CommandLimiter.check_plausible`).
 
         Raises:
             ProtocolError: reason ``out_of_range``.
         """
-        q = np.asarray(msg.q, dtype=np.float64)
-        # Comparisons on floats: cheaper than numpy on seven values, and run per datagram.
-        lows, highs = self._possible_lo_list, self._possible_hi_list
-        for i, x in enumerate(q.tolist()):
-            if x < lows[i] or x > highs[i]:
-                raise ProtocolError(
-                    "out_of_range", f"feedBack joint {i} at {math.degrees(x):.6g} deg"
-                )
+        self.limiter.check_plausible(q)
 
-    def start_session(self, msg: RobotMessage) -> None:
-        """Re-anchor on a new session: estimator, velocity filter, joint integrator."""
-        q = np.array(msg.q, dtype=np.float64)
+    def start_session(self, feedback: Feedback) -> None:
+        """Re-anchor on a new session: estimators, joint integrator, session clock."""
+        self.feedback.reset(feedback)
+        q = np.array(feedback.q, dtype=np.float64)
         # The shared-τ rate restarts too: a pause's change is not a one-tick rate.
         self._extra_prev = self.tau_extra
-        self._q_prev = q
-        self._t_prev = _robot_time(msg)
-        self._qd = np.zeros(7)
-        self._tau_prev = None
         self._ref = JointReference.at_rest(q)
         self._sent = JointReference.at_rest(q)
         self._session_time = 0.0
@@ -275,72 +261,42 @@ class ControlCycle:
 
     # -- the cycle -------------------------------------------------------------------------
 
-    def _measure(self, msg: RobotMessage) -> tuple[FloatArray, FloatArray, float]:
-        """q, q̇ (filtered finite difference over the robot clock) and dt [s]."""
-        q = np.array(msg.q, dtype=np.float64)
-        t = _robot_time(msg)
-        dt = NOMINAL_PERIOD
-        if t is not None and self._t_prev is not None:
-            # EgmClock counts microseconds; as seconds since 1970 in a double its
-            # difference carries 2.4e-7 s of rounding, so snap it back to the µs grid.
-            measured_dt = round((t - self._t_prev) * 1e6) * 1e-6
-            if 0.0 < measured_dt < 0.1:
-                dt = measured_dt
-        if self._q_prev is not None:
-            raw = (q - self._q_prev) / dt
-            if self.velocity_cutoff > 0.0:
-                alpha = 1.0 - math.exp(-2.0 * math.pi * self.velocity_cutoff * dt)
-                self._qd += alpha * (raw - self._qd)
-            else:
-                self._qd = raw
-        self._q_prev = q
-        self._t_prev = t
-        # The DMP and IK integrate over one robot period; clamp odd spacing (loss, jitter).
-        dt_control = min(max(dt, 0.5 * NOMINAL_PERIOD), 2.0 * NOMINAL_PERIOD)
-        return q, self._qd, dt_control
-
-    def cycle(self, msg: RobotMessage, mode: Mode) -> CycleResult:
-        """Compute the reference answering ``msg`` in ``mode``; fills :attr:`telemetry`.
+    def cycle(
+        self, feedback: Feedback, mode: Mode, *, disturbance: FloatArray | None = None
+    ) -> CycleResult:
+        """Compute the reference answering ``feedback`` in ``mode``; fills :attr:`telemetry`.
 
         Args:
-            msg: The newest valid robot message (never a rejected one).
+            feedback: The newest valid feedback (never a rejected one).
             mode: The mode decided for this cycle.
+            disturbance: A load-disturbance acceleration ``[m/s²; rad/s²]`` (6,) to add
+                to the reference this cycle, besides the contact estimator's (the
+                paper's scripted push); recorded in the ``disturbance`` telemetry.
         """
-        q, qd, dt = self._measure(msg)
+        q, qd, dt = self.feedback.measure(feedback)
         self._session_time += dt
         v = self._views
-        v.t_robot[0] = _robot_time(msg) or 0.0
-        v.seqno[0] = msg.seqno
+        t = feedback.time_s
+        v.t_robot[0] = 0.0 if t is None else t
+        v.seqno[0] = feedback.seqno
         v.mode[0] = int(mode)
         v.q_meas[:] = q
         if mode is Mode.STOPPING:
-            self._record_measured_pose(q)
+            v.record_measured_pose(*self.model.fk(q))
             self._sent = JointReference(self._sent.q, self._zero7)
             return self._finish(False, False, 0.0, 0.0, False, False)
-        running = mode in (Mode.RUNNING, Mode.CONVERGED) and self.params is not None
-        if not running:
+        if mode not in (Mode.RUNNING, Mode.CONVERGED) or self.params is None:
             return self._hold(q)
         try:
-            return self._run(msg, q, qd, dt)
+            return self._run(feedback.torques, q, qd, dt, disturbance)
         except EgmDmpError:
-            # SafetyLimitExceeded (non-finite IK), ModelError: never send, hold instead.
+            # SafetyLimitExceeded (non-finite IK, tracking), ModelError: never send, hold.
             self.fault_holds += 1
             self.safety_events += 1
             return self._hold(q, fault=True)
 
-    def _record_measured_pose(self, q: FloatArray) -> None:
-        """Log the measured TCP pose while no DMP runs (lead-through recording, Foxglove)."""
-        v = self._views
-        y_m, q_m = self.model.fk(q)
-        v.y_a[:] = y_m
-        # Keep the logged quaternion sign-continuous from cycle to cycle.
-        if float(q_m @ v.q_a) >= 0.0:
-            v.q_a[:] = q_m
-        else:
-            np.negative(q_m, out=v.q_a)
-
     def _hold(self, q: FloatArray, fault: bool = False) -> CycleResult:
-        self._record_measured_pose(q)
+        self._views.record_measured_pose(*self.model.fk(q))
         self._ref = JointReference.at_rest(q)
         self._sent = self._ref
         self._views.saturated[0] = float(fault)
@@ -361,13 +317,20 @@ class ControlCycle:
         v.qd_ref[:] = sent.qd
         return CycleResult(sent.q, sent.qd, converged, diverged, pose_error, tau_a, limited, held)
 
-    def _run(self, msg: RobotMessage, q: FloatArray, qd: FloatArray, dt: float) -> CycleResult:
+    def _run(
+        self,
+        torques: FloatArray | None,
+        q: FloatArray,
+        qd: FloatArray,
+        dt: float,
+        disturbance: FloatArray | None,
+    ) -> CycleResult:
         model = self.model
-        estimate = self.estimator is not None and msg.torques is not None
+        estimator = self.estimator if torques is not None else None
         # One kinematics pass per joint state: the measured pose (and J for the contact
         # estimator), and at the reference pose, J and J̇q̇ for the PD and the IK.
         jac_m: FloatArray | None = None
-        if estimate:
+        if estimator is not None:
             y_m, q_m, jac_m = model.pose_and_jacobian(q)
         else:
             y_m, q_m = model.fk(q)
@@ -400,17 +363,16 @@ class ControlCycle:
         measured = coupling.Measured(y_a=y_a, q_a=q_a, v_a=twist[:3], w_a=twist[3:])
 
         v = self._views
-        xdd = self._xdd
-        if estimate:
-            assert self.estimator is not None and msg.torques is not None
-            est = self.estimator.update(
-                q, qd, self._aligned_torque(msg.torques), dt, jacobian=jac_m
-            )
+        if estimator is not None:
+            assert torques is not None
+            est = estimator.update(q, qd, self.feedback.aligned_torque(torques), dt, jacobian=jac_m)
             v.wrench[:] = est.wrench_filtered
             v.contact[0] = float(est.in_contact)
             v.disturbance[:] = est.accel_disturbance
         else:
             v.disturbance[:] = 0.0
+        if disturbance is not None:
+            np.add(v.disturbance, disturbance, out=v.disturbance)
 
         # Shared τ_a (daemon.shared_tau): the other arm's k_c eᵀe enters this arm's
         # coupling through coupling.step's hook, with its rate for the feedforward.
@@ -429,6 +391,7 @@ class ControlCycle:
         )
         new_state = out.state
         self._state = new_state
+        self._trace = (state, measured, out)
         ep = new_state.e_p.tolist()
         eo = new_state.e_o.tolist()
         self.last_error_sq = (
@@ -436,186 +399,26 @@ class ControlCycle:
             eo[0] * eo[0] + eo[1] * eo[1] + eo[2] * eo[2],
         )
         # [ÿ_r; ω̇_r] + disturbance, into a buffer ik_step only reads.
+        xdd = self._xdd
         xdd[:3] = out.ydd_r
         xdd[3:] = out.wd_r
         xdd += v.disturbance
         ik = ik_step(model, self.ik_config, self._ref, xdd, dt, self._q_pref, task=task)
-        ref, limited = self._limit(ik.ref, dt)
+        ref, limited = self.limiter.limit(ik.ref, self._sent, self._session_time, dt)
+        if limited:
+            self.safety_events += 1
         self._ref = ref
         self._sent = ref
 
-        # Telemetry and ξ at the incoming state (consistent with the output), written
-        # straight into the telemetry views.
-        np.subtract(y_a, state.y_c, out=v.pos_error)
-        np.subtract(measured.v_a, out.yd_c, out=v.vel_error)
-        v.d_ac[:] = out.d_ac
-        np.subtract(measured.w_a, out.w_c, out=v.ang_vel_error)
-        v.e_p[:] = state.e_p
-        v.e_o[:] = state.e_o
-        v.x[0] = state.x
-        np.subtract(state.y_c, params.goal_position, out=v.yc_minus_g)
-        v.z[:] = state.z
-        v.d_cg[:] = out.d_cg
-        v.omega_z[:] = state.omega_z
-        v.tau_a[0] = out.tau_a
-        v.ydd_r[:] = out.ydd_r
-        v.wd_r[:] = out.wd_r
-        v.y_a[:] = y_m
-        if float(q_m @ state.q_c) >= 0.0:
-            v.q_a[:] = q_m
-        else:
-            np.negative(q_m, out=v.q_a)
-        v.y_c[:] = state.y_c
-        v.q_c[:] = state.q_c
+        # Telemetry and ξ at the incoming state (consistent with the output).
+        v.record_step(state, measured, out, params.goal_position, y_m, q_m)
         v.saturated[0] = float(limited or ik.saturated)
         v.near_singular[0] = float(out.near_singular or ik.damping > 0.0)
-        norms = self._xi_norms()
+        norms = v.xi_norms()
+        self._norms = norms
         worst = max(norms)
         tol = self._tol
         return self._finish(worst < tol, worst > 10.0 * tol, norms[0], out.tau_a, limited, False)
-
-    def _xi_norms(self) -> list[float]:
-        """Euclidean norm of every ξ component as just written to the telemetry [SI]."""
-        values: list[float] = self._views.xi_block.tolist()
-        if self._views.xi_default:
-            # The default layout, unrolled: 3-vectors, e (6), x, then 3-vectors.
-            (a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2) = values[:12]
-            (e0, e1, e2, e3, e4, e5, x) = values[12:19]
-            (f0, f1, f2, g0, g1, g2, h0, h1, h2, i0, i1, i2) = values[19:]
-            sqrt = math.sqrt
-            return [
-                sqrt(a0 * a0 + a1 * a1 + a2 * a2),
-                sqrt(b0 * b0 + b1 * b1 + b2 * b2),
-                sqrt(c0 * c0 + c1 * c1 + c2 * c2),
-                sqrt(d0 * d0 + d1 * d1 + d2 * d2),
-                sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3 + e4 * e4 + e5 * e5),
-                abs(x),
-                sqrt(f0 * f0 + f1 * f1 + f2 * f2),
-                sqrt(g0 * g0 + g1 * g1 + g2 * g2),
-                sqrt(h0 * h0 + h1 * h1 + h2 * h2),
-                sqrt(i0 * i0 + i1 * i1 + i2 * i2),
-            ]
-        out = []
-        for i, n in self._views.xi_offsets:
-            if n == 3:
-                a, b, c = values[i], values[i + 1], values[i + 2]
-                out.append(math.sqrt(a * a + b * b + c * c))
-            elif n == 1:
-                out.append(abs(values[i]))
-            else:
-                out.append(math.sqrt(sum([x * x for x in values[i : i + n]])))
-        return out
-
-    def _aligned_torque(self, torques: FloatArray) -> FloatArray:
-        """The torque reading paired with the finite-difference q̇ in the observer.
-
-        The observer differences the momentum ``M q̇`` of consecutive cycles. With
-        ``q̇`` the finite difference over the last tick (the speed at the tick's
-        midpoint), that difference spans midpoint to midpoint, i.e. half of the
-        previous tick and half of the current one. A torque reading that is the mean
-        over its tick (``torque_alignment = "tick_mean"``: egm-sim's dynamic plant,
-        a filtered drive reading) is therefore averaged with the previous one; a
-        reading consistent with the end of the tick (``"sample"``: egm-sim
-        ``--ideal``) is used as it is.
-        """
-        tau = np.asarray(torques, dtype=np.float64)
-        if self.config.daemon.torque_alignment == "sample":
-            return tau
-        prev = self._tau_prev
-        self._tau_prev = tau
-        if prev is None:
-            return tau
-        mid = self._tau_mid
-        np.add(tau, prev, out=mid)
-        mid *= 0.5
-        return mid
-
-    def _limit(self, ref: JointReference, dt: float) -> tuple[JointReference, bool]:
-        """Clamp the IK output to the daemon's limits (speed, acceleration, position).
-
-        The checks run on Python floats (cheaper than numpy on seven values); the rare
-        clamp itself uses the vector form.
-        """
-        qd = ref.qd
-        q = ref.q
-        q_list: list[float] = q.tolist()
-        qd_list: list[float] = qd.tolist()
-        total = sum(q_list) + sum(qd_list)
-        if total - total != 0.0 and not (np.isfinite(q).all() and np.isfinite(qd).all()):
-            raise SafetyLimitExceeded("joint_reference", math.nan, math.inf)
-        limits = self.config.limits
-        limited = False
-        prev = self._sent
-        ramp = 1.0
-        if limits.ramp_in_time > 0.0:
-            ramp = min(1.0, max(self._session_time / limits.ramp_in_time, 0.05))
-        dv_max = limits.joint_accel_limit * ramp * dt
-        worst_dv = max([abs(a - b) for a, b in zip(qd_list, prev.qd.tolist(), strict=True)])
-        if worst_dv > dv_max:
-            dv = qd - prev.qd
-            qd = prev.qd + dv * (dv_max / worst_dv)
-            qd_list = qd.tolist()
-            limited = True
-        ratio = max([abs(a) / b for a, b in zip(qd_list, self._vmax_list, strict=True)])
-        if ratio > 1.0:
-            qd = qd / ratio
-            limited = True
-        if limited:
-            q = prev.q + qd * dt
-            q_list = q.tolist()
-        lower, upper = self._lower_list, self._upper_list
-        if (
-            min([x - lo for x, lo in zip(q_list, lower, strict=True)]) < 0.0
-            or min([hi - x for x, hi in zip(q_list, upper, strict=True)]) < 0.0
-        ):
-            outside = (q < self._lower) | (q > self._upper)
-            q = np.clip(q, np.minimum(self._lower, prev.q), np.maximum(self._upper, prev.q))
-            qd = np.where(outside, 0.0, qd)
-            limited = True
-        if limited:
-            self.safety_events += 1
-            return JointReference(q, qd), True
-        return ref, False
-
-
-#: (offset, size) of the ξ components in the default layout's ξ span.
-_XI_DEFAULT_OFFSETS = (
-    (0, 3),
-    (3, 3),
-    (6, 3),
-    (9, 3),
-    (12, 6),
-    (18, 1),
-    (19, 3),
-    (22, 3),
-    (25, 3),
-    (28, 3),
-)
-
-
-class _TelemetryViews:
-    """Writable views of the telemetry vector, one per field, made once (no per-cycle
-    dictionary look-ups or slice objects)."""
-
-    def __init__(self, buf: FloatArray, layout: TelemetryLayout) -> None:
-        for name in layout.names:
-            setattr(self, name, buf[layout.slice(name)])
-        e = buf[layout.slice("e")]
-        self.e_p: FloatArray = e[:3]
-        self.e_o: FloatArray = e[3:]
-        # ξ's slices, read back with one tolist(): the span from the first to the last
-        # component (contiguous in the default layout) and each component's offset in it.
-        slices = [layout.slice(n) for n in XI_COMPONENTS]
-        first = min(sl.start for sl in slices)
-        self.xi_block: FloatArray = buf[first : max(sl.stop for sl in slices)]
-        self.xi_offsets: tuple[tuple[int, int], ...] = tuple(
-            (sl.start - first, sl.stop - sl.start) for sl in slices
-        )
-        self.xi_default = self.xi_offsets == _XI_DEFAULT_OFFSETS
-
-    def __getattr__(self, name: str) -> FloatArray:
-        # Only reached for a field the layout lacks.
-        raise AttributeError(f"telemetry layout has no field {name!r}")
 
 
 def _dist3(a: FloatArray, b: FloatArray) -> float:
@@ -623,12 +426,3 @@ def _dist3(a: FloatArray, b: FloatArray) -> float:
     x, y, z = a.tolist()
     u, v, w = b.tolist()
     return math.sqrt((x - u) ** 2 + (y - v) ** 2 + (z - w) ** 2)
-
-
-def _robot_time(msg: RobotMessage) -> float | None:
-    """The robot's clock of a message [s]: feedBack.time, else the header tm."""
-    if msg.time_s is not None:
-        return msg.time_s
-    if msg.tm_ms is not None:
-        return msg.tm_ms * 1e-3
-    return None

@@ -64,9 +64,10 @@ from typing import Any, Protocol
 import numpy as np
 
 from egm_dmp.config import ArmChannelConfig, Config
-from egm_dmp.control.cycle import ControlCycle, CycleResult, robot_ready
+from egm_dmp.control.cycle import ControlCycle, CycleResult
 from egm_dmp.control.modes import ModeInputs, next_mode
 from egm_dmp.control.telemetry import ARM_NAMES, LAYOUT, Mode
+from egm_dmp.daemon.feedback import feedback_of, robot_ready
 from egm_dmp.daemon.realtime import GcGuard, apply_policy
 from egm_dmp.daemon.session_log import open_session_log
 from egm_dmp.dmp.primitive import DmpParameters
@@ -483,7 +484,7 @@ class Daemon:
         for dgram in batch:
             try:
                 msg = decoder.decode(dgram.data)
-                arm.control.check_plausible(msg)
+                arm.control.check_plausible(msg.q)
             except ProtocolError as exc:
                 self._reject(arm, exc, dgram)
                 continue
@@ -503,7 +504,7 @@ class Daemon:
             return
         if start_msg is not None:
             arm.sessions += 1
-            arm.control.start_session(start_msg)
+            arm.control.start_session(feedback_of(start_msg))
             self._event(
                 arm.index,
                 _INFO,
@@ -527,7 +528,7 @@ class Daemon:
                 stop_requested=self._stop_requested,
             )
             self._set_mode(arm, next_mode(arm.mode, inputs))
-            result = control.cycle(msg, arm.mode)
+            result = control.cycle(feedback_of(msg), arm.mode)
             arm.last_result = result
             arm.cycles += 1
             if self._share_tau():
