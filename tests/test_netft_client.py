@@ -112,9 +112,12 @@ def test_stream_restarts_after_the_sensor_comes_back(
 ) -> None:
     loop = make_loop(mute_from=0.2, mute_until=0.5)
     loop.client.start()
-    before = loop.collect(5)
-    assert len(before) == 5
-    last_before = max(s.rdt_sequence for s in before)
+    last_before = 0
+    while loop.now() < 0.2:  # the clock advances, so this ends
+        sample = loop.step()
+        if sample is not None:
+            last_before = max(last_before, sample.rdt_sequence)
+    assert last_before > 0
     # The sensor came back with its stream ended: only a new start request brings data.
     after = loop.collect(5, accept=lambda s: s.time >= 0.5)
     assert len(after) == 5
