@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ import pytest
 from egm_dmp.dmp import coupling
 from egm_dmp.dmp import primitive as dmp
 from egm_dmp.dmp import quaternion as quat
+from egm_dmp.offline import setups
 from egm_dmp.offline import simulator as offline
 from egm_dmp.offline.demos import resample_pose, synthetic_demo
 
@@ -164,3 +166,88 @@ def test_robot_substeps_change_only_the_rotation_at_third_order() -> None:
     # The recorded references are the ones the ideal robot integrated.
     np.testing.assert_allclose(np.diff(one.v_a, axis=0), 0.004 * one.ydd_r[:-1], atol=1e-14)
     np.testing.assert_allclose(np.diff(four.w_a, axis=0), 0.004 * four.wd_r[:-1], atol=1e-14)
+
+
+# -- the joint-space arm: the daemon's control cycle ---------------------------------------
+
+
+@pytest.fixture(scope="module")
+def arm_setup() -> tuple[Any, Any, np.ndarray]:
+    from egm_dmp.robot.kinematics import ArmModel
+
+    model = ArmModel("right")
+    setup = setups.daemon_setup(2)  # the arm at the DMP's start pose
+    params = setup.params.with_start(*model.fk(setup.q_start))
+    return model, params, setup.q_start
+
+
+def test_joint_arm_runs_the_control_cycle_with_its_limits(arm_setup) -> None:  # type: ignore[no-untyped-def]
+    """simulate(arm=...) is ControlCycle driven as the daemon drives it (a hold, then the
+    run), clamps included: with a tight speed limit the run is the hand-driven cycle's,
+    sample by sample, and not the unlimited one."""
+    from egm_dmp.config import load_config
+    from egm_dmp.control.cycle import ControlCycle, Feedback
+    from egm_dmp.control.telemetry import Mode
+
+    model, params, q0 = arm_setup
+    config = load_config(data={"limits": {"joint_speed_scale": 0.1}})
+    series = offline.simulate(
+        params, 3.0, substeps=1, arm=offline.JointArm(model, q0, config=config)
+    )
+    free = offline.simulate(params, 3.0, substeps=1, arm=offline.JointArm(model, q0))
+    control = ControlCycle(model, config, params, substeps=1)
+    q = q0.copy()
+    control.start_session(Feedback(q, 0.0, 0))
+    positions, limited = [], 0
+    for tick in range(1, 50 + len(series.t) + 1):
+        mode = Mode.HOLDING if control.session_time < 0.2 else Mode.RUNNING
+        res = control.cycle(Feedback(q, tick * 0.004, tick), mode)
+        if mode is Mode.RUNNING:
+            trace = control.last_step
+            assert trace is not None
+            positions.append(trace.measured.y_a.copy())
+            limited += res.limited
+        q = res.q_ref
+    assert limited > 0  # the speed clamp acted
+    np.testing.assert_array_equal(series.y_a, np.array(positions[: len(series.t)]))
+    assert float(np.max(np.linalg.norm(series.y_a - free.y_a, axis=1))) > 1e-3
+
+
+def test_joint_arm_feels_a_push_and_converges(arm_setup) -> None:  # type: ignore[no-untyped-def]
+    model, params, q0 = arm_setup
+    push = offline.LoadDisturbance(1.0, 0.2, np.array([0.0, 2.0, 0.0]), np.array([0.0, 0.0, 3.0]))
+    series = offline.simulate(
+        params, 12.0, substeps=1, disturbances=(push,), arm=offline.JointArm(model, q0)
+    )
+    pushed_t = series.t[series.pushed > 0.5]
+    assert pushed_t[0] == pytest.approx(1.0) and pushed_t[-1] < 1.2
+    assert np.max(series.tau_a) > 1.5 * params.tau
+    assert offline.converged(series)
+
+
+def test_joint_arm_and_cartesian_integrator_differ_by_the_joint_integration(arm_setup) -> None:  # type: ignore[no-untyped-def]
+    """The same DMP from the same pose: the two robot models part by less than a
+    millimetre (the IK's joint-space integration) and meet again at the goal."""
+    model, params, q0 = arm_setup
+    joint = offline.simulate(params, 8.0, substeps=1, arm=offline.JointArm(model, q0))
+    cart = offline.simulate(params, 8.0, substeps=1)
+    gap = np.linalg.norm(joint.y_a - cart.y_a, axis=1)
+    assert 1e-4 < float(np.max(gap)) < 1e-3
+    assert gap[-1] < 1e-6
+
+
+def test_joint_arm_rejects_what_the_cycle_cannot_do(arm_setup) -> None:  # type: ignore[no-untyped-def]
+    model, params, q0 = arm_setup
+    arm = offline.JointArm(model, q0)
+    bad: list[dict[str, Any]] = [
+        {"state": coupling.initial_state(params)},
+        {"perturb": lambda _t, s: s},
+        {"integrator": "rk4"},
+        {"dt": 0.001},
+        {"dt": 0.01},
+        {"dt": 0.0040005},
+    ]
+    for kwargs in bad:
+        with pytest.raises(ValueError):
+            offline.simulate(params, 0.1, arm=arm, **kwargs)
+    assert len(offline.simulate(params, 0.1, arm=arm, dt=0.005).t) == 21

@@ -19,13 +19,19 @@ disturbance acceleration to the reference. This module runs exactly that loop:
   tick (to kick q_c, say), which no real robot could do but a test of the
   DMP's own stability needs.
 
-With ``arm=JointArm(...)`` the ideal robot is instead the one egm-sim ``--ideal``
-and the daemon (``daemon.pd_state = "reference"``) see: the references go through
-the same acceleration-level IK (:func:`egm_dmp.robot.ik.ik_step`, semi-implicit Euler in
-joint space, from the same start joints), and the robot pose and twist are
-``FK(q_r)`` and ``J(q_r) q̇_r``. Only this model reproduces a loopback run sample
-by sample; the Cartesian double integrator differs from it by the joint-space
-integration (≈ 0.6 mm mid-way in Setup 2).
+With ``arm=JointArm(...)`` the robot is instead the ideal arm egm-sim ``--ideal``
+shows the daemon, and the controller is the daemon's own
+:class:`~egm_dmp.control.cycle.ControlCycle`: the arm reports exactly the joints it
+was last sent, on a robot clock of ``dt`` per tick; the cycle estimates the joint
+state from that feedback, runs the coupled DMP, the IK and the command limits
+(speed, acceleration with its ramp-in, position), and the scripted disturbances
+enter as the cycle's injected load disturbance. As in the daemon, the session
+starts by holding the arm for ``daemon.hold_before_start`` (not recorded), and the
+DMP is then re-anchored at the arm's pose (or starts converged, per
+``daemon.start_converged``). Only this model reproduces a loopback run sample by
+sample; the Cartesian double integrator differs from it by the joint-space
+integration (sub-millimetre mid-way in Setup 2). It has no joints, so it shares
+:func:`~egm_dmp.dmp.coupling.step` with the cycle but not the cycle itself.
 
 Every tick records the state *before* the step (so sample 0 is the initial
 condition) into a :class:`TimeSeries`, including the references and
@@ -36,10 +42,11 @@ tests all run this one simulator.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -48,6 +55,11 @@ from egm_dmp.dmp import coupling
 from egm_dmp.dmp import quaternion as quat
 from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.errors import EgmDmpError
+
+if TYPE_CHECKING:
+    from egm_dmp.config import Config
+    from egm_dmp.robot.ik import IkConfig
+    from egm_dmp.robot.kinematics import ArmModel
 
 FloatArray = NDArray[np.float64]
 
@@ -167,23 +179,21 @@ class RobotState:
 
 @dataclass(frozen=True)
 class JointArm:
-    """The ideal robot seen in joint space: IK-integrated joint references.
+    """The ideal robot seen in joint space, driven by the daemon's control cycle.
 
     Attributes:
-        model: The arm's kinematic model.
+        model: The arm's kinematic model (:class:`egm_dmp.robot.kinematics.ArmModel`).
         q0: Start joints (7,) [rad], chain order (also the null-space posture).
-        ik: IK settings (the daemon's ``[ik]`` section).
+        ik: IK settings (the daemon's ``[ik]`` section); default ``config.ik``.
+        config: The configuration the cycle runs with (``[daemon]``, ``[limits]``,
+            ``[ik]``; ``[coupling]`` unless ``simulate(gains=...)``); default: the
+            documented defaults.
     """
 
-    model: Any
+    model: ArmModel
     q0: FloatArray
-    ik: Any = None
-
-
-def _arm_state(arm: JointArm, q: FloatArray, qd: FloatArray) -> RobotState:
-    y, qa = arm.model.fk(q)
-    twist = arm.model.jacobian(q) @ qd
-    return RobotState(y=y, v=twist[:3].copy(), q=qa, w=twist[3:].copy())
+    ik: IkConfig | None = None
+    config: Config | None = None
 
 
 def robot_at(position: ArrayLike, orientation: ArrayLike) -> RobotState:
@@ -404,6 +414,116 @@ def advance_robot(
     return RobotState(y=y, v=v, q=q, w=w)
 
 
+class _Recording:
+    """The arrays of a :class:`TimeSeries`, filled one tick at a time."""
+
+    _VEC3 = (
+        "y_c",
+        "yd_c",
+        "w_c",
+        "y_a",
+        "v_a",
+        "w_a",
+        "d_cg",
+        "d_ac",
+        "ydd_r",
+        "wd_r",
+        "ydd_c",
+        "wd_c",
+        "e_p",
+        "e_o",
+    )
+
+    def __init__(self, n: int) -> None:
+        self.t = np.empty(n)
+        self.vec3 = {k: np.empty((n, 3)) for k in self._VEC3}
+        self.vec4 = {k: np.empty((n, 4)) for k in ("q_c", "q_a")}
+        self.tau_a = np.empty(n)
+        self.x = np.empty(n)
+        self.pushed = np.zeros(n)
+        self.norms = np.empty((n, len(XI_COMPONENTS)))
+
+    def add(
+        self,
+        k: int,
+        t: float,
+        state: coupling.LoopState,
+        robot: RobotState | coupling.Measured,
+        out: coupling.StepOutput,
+        norms: Sequence[float],
+        pushed: bool,
+    ) -> None:
+        """Sample ``k`` at time ``t`` [s]: the state before the step, the robot, the
+        step's output and the ξ norms.
+
+        Raises:
+            SimulationDivergedError: if ``τ_a``, ξ or the references are not finite.
+        """
+        if not (math.isfinite(out.tau_a) and all(math.isfinite(v) for v in norms)):
+            raise SimulationDivergedError(t, "state vector or tau_a")
+        if not (np.all(np.isfinite(out.ydd_r)) and np.all(np.isfinite(out.wd_r))):
+            raise SimulationDivergedError(t, "reference acceleration")
+        if isinstance(robot, RobotState):
+            y_a, q_a, v_a, w_a = robot.y, robot.q, robot.v, robot.w
+        else:
+            y_a, q_a, v_a, w_a = robot.y_a, robot.q_a, robot.v_a, robot.w_a
+        vec3, vec4 = self.vec3, self.vec4
+        self.t[k] = t
+        vec3["y_c"][k] = state.y_c
+        vec4["q_c"][k] = state.q_c
+        vec3["yd_c"][k] = out.yd_c
+        vec3["w_c"][k] = out.w_c
+        vec3["y_a"][k] = y_a
+        vec4["q_a"][k] = q_a
+        vec3["v_a"][k] = v_a
+        vec3["w_a"][k] = w_a
+        vec3["d_cg"][k] = out.d_cg
+        vec3["d_ac"][k] = out.d_ac
+        vec3["ydd_r"][k] = out.ydd_r
+        vec3["wd_r"][k] = out.wd_r
+        vec3["ydd_c"][k] = out.ydd_c
+        vec3["wd_c"][k] = out.wd_c
+        vec3["e_p"][k] = state.e_p
+        vec3["e_o"][k] = state.e_o
+        self.tau_a[k] = out.tau_a
+        self.x[k] = state.x
+        self.norms[k] = norms
+        self.pushed[k] = float(pushed)
+
+    def series(
+        self, params: DmpParameters, final_state: coupling.LoopState, final_robot: RobotState
+    ) -> TimeSeries:
+        vec3, vec4 = self.vec3, self.vec4
+        return TimeSeries(
+            t=self.t,
+            y_c=vec3["y_c"],
+            q_c=vec4["q_c"],
+            yd_c=vec3["yd_c"],
+            w_c=vec3["w_c"],
+            y_a=vec3["y_a"],
+            q_a=vec4["q_a"],
+            v_a=vec3["v_a"],
+            w_a=vec3["w_a"],
+            tau_a=self.tau_a,
+            tau=float(params.tau),
+            x=self.x,
+            d_cg=vec3["d_cg"],
+            d_ac=vec3["d_ac"],
+            ydd_r=vec3["ydd_r"],
+            wd_r=vec3["wd_r"],
+            ydd_c=vec3["ydd_c"],
+            wd_c=vec3["wd_c"],
+            e_p=vec3["e_p"],
+            e_o=vec3["e_o"],
+            pushed=self.pushed,
+            norms={name: self.norms[:, j].copy() for j, name in enumerate(XI_COMPONENTS)},
+            goal_position=np.asarray(params.goal_position, dtype=np.float64).copy(),
+            goal_orientation=np.asarray(params.goal_orientation, dtype=np.float64).copy(),
+            final_state=final_state,
+            final_robot=final_robot,
+        )
+
+
 def simulate(
     params: DmpParameters,
     duration: float,
@@ -420,7 +540,7 @@ def simulate(
     robot_substeps: int = 4,
     arm: JointArm | None = None,
 ) -> TimeSeries:
-    """Run the temporally coupled loop against the ideal double-integrator robot.
+    """Run the temporally coupled loop against the ideal robot.
 
     Times seen by ``disturbances``, ``disturbance`` and ``perturb`` are simulation
     times, ``t = k dt`` from the start of the run (not ``state.t``).
@@ -432,7 +552,8 @@ def simulate(
             :class:`~egm_dmp.dmp.coupling.Measured`); default: at rest at the DMP's
             start pose.
         state: Initial loop state; default :func:`egm_dmp.dmp.coupling.initial_state`.
-        gains: Coupling and PD gains; default :class:`~egm_dmp.dmp.coupling.CouplingGains`.
+        gains: Coupling and PD gains; default :class:`~egm_dmp.dmp.coupling.CouplingGains`
+            (with ``arm``: ``arm.config``'s ``[coupling]``).
         disturbances: Scripted pushes (simulation time windows).
         disturbance: A further load disturbance as a function of time, added to
             the pushes.
@@ -442,22 +563,41 @@ def simulate(
         substeps: DMP integration sub-steps per tick (passed to ``coupling.step``).
         integrator: DMP integrator (passed to ``coupling.step``).
         robot_substeps: Robot integration sub-steps per tick.
-        arm: Integrate the robot in joint space through the IK instead of as a
-            Cartesian double integrator (module docstring); ``robot`` is then
-            ignored and the robot starts at rest at ``arm.q0``. The
-            disturbances are then evaluated once per tick, at its start.
+        arm: Run the daemon's control cycle against the ideal arm in joint space
+            instead of the Cartesian double integrator (module docstring). ``robot``
+            is then ignored (the arm starts at rest at ``arm.q0``), the DMP starts
+            as in the daemon (``state`` and ``perturb`` must be None), the
+            integrator is the cycle's midpoint rule, ``dt`` a whole number of
+            microseconds within the cycle's period range (2 to 8 ms), and the
+            disturbances are evaluated once per tick, at its start.
 
     Returns:
         The recorded :class:`TimeSeries`, ``round(duration/dt) + 1`` samples.
 
     Raises:
-        SimulationDivergedError: if any recorded value becomes non-finite.
-        ValueError: for a non-positive duration or dt, or substeps < 1.
+        SimulationDivergedError: if any recorded value becomes non-finite (with
+            ``arm``: also if the cycle holds the arm on a fault).
+        ValueError: for a non-positive duration or dt, substeps < 1, or settings the
+            joint-space arm does not support.
     """
     if not (duration > 0.0 and dt > 0.0) or substeps < 1 or robot_substeps < 1:
         raise ValueError(
             f"bad simulation settings: duration={duration}, dt={dt}, "
             f"substeps={substeps}, robot_substeps={robot_substeps}"
+        )
+    if arm is not None:
+        return _simulate_arm(
+            params,
+            duration,
+            arm,
+            gains,
+            disturbances,
+            disturbance,
+            dt,
+            substeps,
+            integrator,
+            state=state,
+            perturb=perturb,
         )
     gains = coupling.CouplingGains() if gains is None else gains
     loop = coupling.initial_state(params) if state is None else state
@@ -467,117 +607,106 @@ def simulate(
         rob = RobotState.from_measured(robot)
     else:
         rob = robot
-    joint_ref = None
-    if arm is not None:
-        from egm_dmp.robot.ik import IkConfig, JointReference, ik_step
-
-        ik_config = arm.ik if arm.ik is not None else IkConfig()
-        joint_ref = JointReference.at_rest(np.asarray(arm.q0, dtype=np.float64))
-        rob = _arm_state(arm, joint_ref.q, joint_ref.qd)
     n_ticks = round(duration / dt)
-    n = n_ticks + 1
-
-    t_rec = np.empty(n)
-    vec3 = {
-        k: np.empty((n, 3))
-        for k in (
-            "y_c",
-            "yd_c",
-            "w_c",
-            "y_a",
-            "v_a",
-            "w_a",
-            "d_cg",
-            "d_ac",
-            "ydd_r",
-            "wd_r",
-            "ydd_c",
-            "wd_c",
-            "e_p",
-            "e_o",
-        )
-    }
-    vec4 = {k: np.empty((n, 4)) for k in ("q_c", "q_a")}
-    tau_a = np.empty(n)
-    x_rec = np.empty(n)
-    pushed = np.zeros(n)
-    norms = np.empty((n, len(XI_COMPONENTS)))
-
+    rec = _Recording(n_ticks + 1)
     t0 = loop.t
-    for k in range(n):
-        t_sim = t0 + k * dt
-        t_rel = t_sim - t0
+    for k in range(n_ticks + 1):
+        t_rel = (t0 + k * dt) - t0
         if perturb is not None:
             loop = perturb(t_rel, loop)
         measured = rob.measured()
         out = coupling.step(
             params, gains, loop, measured, dt, substeps=substeps, integrator=integrator
         )
-        sv = coupling.state_vector(params, loop, measured, gains)
-        row = _xi_norms(sv)
-        if not (math.isfinite(out.tau_a) and all(math.isfinite(v) for v in row)):
-            raise SimulationDivergedError(t_rel, "state vector or tau_a")
-        if not (np.all(np.isfinite(out.ydd_r)) and np.all(np.isfinite(out.wd_r))):
-            raise SimulationDivergedError(t_rel, "reference acceleration")
-        t_rec[k] = t_rel
-        vec3["y_c"][k] = loop.y_c
-        vec4["q_c"][k] = loop.q_c
-        vec3["yd_c"][k] = out.yd_c
-        vec3["w_c"][k] = out.w_c
-        vec3["y_a"][k] = rob.y
-        vec4["q_a"][k] = rob.q
-        vec3["v_a"][k] = rob.v
-        vec3["w_a"][k] = rob.w
-        vec3["d_cg"][k] = out.d_cg
-        vec3["d_ac"][k] = out.d_ac
-        vec3["ydd_r"][k] = out.ydd_r
-        vec3["wd_r"][k] = out.wd_r
-        vec3["ydd_c"][k] = out.ydd_c
-        vec3["wd_c"][k] = out.wd_c
-        vec3["e_p"][k] = loop.e_p
-        vec3["e_o"][k] = loop.e_o
-        tau_a[k] = out.tau_a
-        x_rec[k] = loop.x
-        norms[k] = row
-        pushed[k] = float(_pushed(t_rel, disturbances, disturbance))
+        norms = _xi_norms(coupling.state_vector(params, loop, measured, gains))
+        rec.add(k, t_rel, loop, rob, out, norms, _pushed(t_rel, disturbances, disturbance))
         if k == n_ticks:
             break
-        if arm is not None and joint_ref is not None:
-            a_lin, a_ang = _disturbed(out.ydd_r, out.wd_r, t_rel, disturbances, disturbance)
-            xdd = np.concatenate((a_lin, a_ang))
-            joint_ref = ik_step(arm.model, ik_config, joint_ref, xdd, dt, arm.q0).ref
-            rob = _arm_state(arm, joint_ref.q, joint_ref.qd)
-        else:
-            rob = advance_robot(
-                rob, out.ydd_r, out.wd_r, t_rel, dt, robot_substeps, disturbances, disturbance
-            )
+        rob = advance_robot(
+            rob, out.ydd_r, out.wd_r, t_rel, dt, robot_substeps, disturbances, disturbance
+        )
         loop = out.state
+    return rec.series(params, loop, rob)
 
-    return TimeSeries(
-        t=t_rec,
-        y_c=vec3["y_c"],
-        q_c=vec4["q_c"],
-        yd_c=vec3["yd_c"],
-        w_c=vec3["w_c"],
-        y_a=vec3["y_a"],
-        q_a=vec4["q_a"],
-        v_a=vec3["v_a"],
-        w_a=vec3["w_a"],
-        tau_a=tau_a,
-        tau=float(params.tau),
-        x=x_rec,
-        d_cg=vec3["d_cg"],
-        d_ac=vec3["d_ac"],
-        ydd_r=vec3["ydd_r"],
-        wd_r=vec3["wd_r"],
-        ydd_c=vec3["ydd_c"],
-        wd_c=vec3["wd_c"],
-        e_p=vec3["e_p"],
-        e_o=vec3["e_o"],
-        pushed=pushed,
-        norms={name: norms[:, j].copy() for j, name in enumerate(XI_COMPONENTS)},
-        goal_position=np.asarray(params.goal_position, dtype=np.float64).copy(),
-        goal_orientation=np.asarray(params.goal_orientation, dtype=np.float64).copy(),
-        final_state=loop,
-        final_robot=rob,
+
+def _simulate_arm(
+    params: DmpParameters,
+    duration: float,
+    arm: JointArm,
+    gains: coupling.CouplingGains | None,
+    disturbances: Sequence[LoadDisturbance],
+    disturbance: Disturbance | None,
+    dt: float,
+    substeps: int,
+    integrator: coupling.Integrator,
+    *,
+    state: coupling.LoopState | None,
+    perturb: Perturbation | None,
+) -> TimeSeries:
+    """:func:`simulate` with the joint-space arm and the daemon's control cycle."""
+    from egm_dmp.config import load_config
+    from egm_dmp.control.cycle import NOMINAL_PERIOD, ControlCycle, CycleResult, Feedback
+    from egm_dmp.control.modes import ModeInputs, next_mode
+    from egm_dmp.control.telemetry import Mode
+
+    micros = dt * 1e6
+    if not (
+        0.5 * NOMINAL_PERIOD <= dt <= 2.0 * NOMINAL_PERIOD and abs(micros - round(micros)) < 1e-6
+    ):
+        raise ValueError(
+            f"dt={dt}: the control cycle needs a whole number of microseconds in "
+            f"[{0.5 * NOMINAL_PERIOD}, {2.0 * NOMINAL_PERIOD}] s"
+        )
+    if state is not None or perturb is not None or integrator != "midpoint":
+        raise ValueError(
+            "with arm=..., the control cycle starts the DMP itself and integrates it with "
+            "the midpoint rule: state, perturb and integrator cannot be set"
+        )
+    config = load_config(data={}) if arm.config is None else arm.config
+    config = dataclasses.replace(
+        config,
+        coupling=config.coupling if gains is None else gains,
+        ik=config.ik if arm.ik is None else arm.ik,
     )
+    control = ControlCycle(arm.model, config, params, substeps=substeps)
+    hold_time = config.daemon.hold_before_start
+    q = np.array(arm.q0, dtype=np.float64)
+    n_ticks = round(duration / dt)
+    rec = _Recording(n_ticks + 1)
+    zero3 = np.zeros(3)
+    mode = Mode.WAITING
+    last: CycleResult | None = None
+    tick = 0  # robot clock ticks, the initial hold included
+    k = 0  # recorded samples
+    while True:
+        feedback = Feedback(q, tick * dt, tick)
+        started = tick == 0
+        if started:
+            control.start_session(feedback)
+        inputs = ModeInputs(
+            message=True,
+            session_started=started,
+            hold_elapsed=control.session_time >= hold_time,
+            converged=last is not None and last.converged,
+            diverged=last is not None and last.diverged,
+        )
+        mode = next_mode(mode, inputs)
+        tick += 1
+        if mode is Mode.HOLDING:
+            last = control.cycle(feedback, mode)
+            continue
+        t_rel = k * dt
+        pushed = _pushed(t_rel, disturbances, disturbance)
+        injected = None
+        if pushed:
+            lin, ang = _disturbed(zero3, zero3, t_rel, disturbances, disturbance)
+            injected = np.concatenate((lin, ang))
+        last = control.cycle(feedback, mode, disturbance=injected)
+        trace = control.last_step
+        if last.held or trace is None:
+            raise SimulationDivergedError(t_rel, "joint reference (the control cycle held)")
+        rec.add(k, t_rel, trace.state, trace.measured, trace.output, control.xi_norms, pushed)
+        if k == n_ticks:
+            return rec.series(params, trace.state, RobotState.from_measured(trace.measured))
+        q = last.q_ref
+        k += 1
