@@ -164,7 +164,8 @@ class DaemonConfig:
             restarts the DMP from the measured pose instead of continuing.
         velocity_cutoff: Low-pass cut-off of the finite-difference joint speed
             estimate [Hz]; 0 uses the raw difference (exact for an ideal robot).
-        dmp_substeps: RK4 sub-steps of the coupled DMP per EGM cycle.
+        dmp_substeps: Sub-steps of the explicit midpoint rule that advance the
+            coupled DMP over one EGM cycle.
         start_converged: Begin with the DMP converged at its goal (x = 0) instead
             of re-anchoring its start at the robot: the arm is regulated to the
             goal (the paper's Setup 1).
