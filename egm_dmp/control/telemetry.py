@@ -7,7 +7,7 @@ flat ``float64`` vector with named slices. The loop preallocates it once with
 into shared memory, and the writer process turns it into the named protobuf
 message ``egm_dmp.log.CycleTelemetry`` (field names equal the slice names).
 
-The state vector of the paper (Karlsson et al., Sec. "state vector", dmp.md §1.6)
+The state vector of the paper (Karlsson et al., section "state vector")
 
     ξ = (y_a − y_c, ẏ_a − ẏ_c, d_ac, ω_a − ω_c, e, x, y_c − g, z, d_cg, ω_z)
 
