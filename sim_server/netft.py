@@ -61,6 +61,13 @@ def _vector(name: str, value: ArrayLike, size: int) -> FloatArray:
     return arr
 
 
+def _cross(u: FloatArray, v: FloatArray) -> FloatArray:
+    """``u × v`` of two 3-vectors, without the large fixed cost of ``np.cross`` on small arrays."""
+    u0, u1, u2 = u.tolist()
+    v0, v1, v2 = v.tolist()
+    return np.array((u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0))
+
+
 class SensorModel:
     """The reading of a sensor between tool0 and a tool (see the module docstring).
 
@@ -121,7 +128,7 @@ class SensorModel:
         force = w[:3] + self._weight
         # Moments about the sensor origin: the contact moment moved from tool0, and the weight
         # acting at the centre of mass.
-        moment = w[3:] + np.cross(-sensor_origin, w[:3]) + np.cross(com, self._weight)
+        moment = w[3:] + _cross(-sensor_origin, w[:3]) + _cross(com, self._weight)
         return np.concatenate((R_bs.T @ force, R_bs.T @ moment))
 
     def reading(self, contact_wrench: ArrayLike, R_base_tool0: ArrayLike) -> FloatArray:

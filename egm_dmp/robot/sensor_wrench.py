@@ -100,7 +100,7 @@ class SensorWrench:
         """
         R_bS = np.asarray(R_base_tool0, dtype=np.float64) @ self._R_0S
         g_S = R_bS.T @ self._weight
-        return np.concatenate((g_S, np.cross(self._com, g_S)))
+        return np.concatenate((g_S, _cross(self._com, g_S)))
 
     # -- bias -------------------------------------------------------------------------------
 
@@ -191,8 +191,19 @@ class SensorWrench:
         w = np.asarray(raw, dtype=np.float64) - self._bias
         R_b0 = np.asarray(R_base_tool0, dtype=np.float64)
         R_bS = R_b0 @ self._R_0S
-        g_S = R_bS.T @ self._weight
-        f = R_bS @ (w[:3] - g_S)
-        m_s = R_bS @ (w[3:] - np.cross(self._com, g_S))
-        r = R_b0 @ self._p_0S
-        return np.concatenate((f, m_s + np.cross(r, f)))
+        # The module docstring's steps, with R_bS R_bSᵀ = I used to rotate the weight back:
+        # R_bS (w_f − g_S) = R_bS w_f − m g and R_bS (c × g_S) = (R_bS c) × m g.
+        out = np.empty(6)
+        f = R_bS @ w[:3] - self._weight
+        out[:3] = f
+        out[3:] = (
+            R_bS @ w[3:] - _cross(R_bS @ self._com, self._weight) + _cross(R_b0 @ self._p_0S, f)
+        )
+        return out
+
+
+def _cross(u: FloatArray, v: FloatArray) -> FloatArray:
+    """``u × v`` of two 3-vectors, without the large fixed cost of ``np.cross`` on small arrays."""
+    u0, u1, u2 = u.tolist()
+    v0, v1, v2 = v.tolist()
+    return np.array((u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0))
