@@ -411,10 +411,9 @@ class ControlCycle:
         self._sent = ref
 
         # Telemetry and ξ at the incoming state (consistent with the output).
-        v.record_step(state, measured, out, params.goal_position, y_m, q_m)
+        norms = v.record_step(state, measured, out, params.goal_position, y_m, q_m)
         v.saturated[0] = float(limited or ik.saturated)
         v.near_singular[0] = float(out.near_singular or ik.damping > 0.0)
-        norms = v.xi_norms()
         self._norms = norms
         worst = max(norms)
         tol = self._tol

@@ -1,4 +1,4 @@
-"""Named, writable views of one arm's telemetry vector, and the norms of ξ read from it.
+"""Named, writable views of one arm's telemetry vector, and how one step is written to it.
 
 The cycle fills the vector of :data:`egm_dmp.control.telemetry.LAYOUT` in place
 every cycle; the views are made once, so that no dictionary look-up or slice object
@@ -20,7 +20,7 @@ __all__ = ["TelemetryViews"]
 
 FloatArray = NDArray[np.float64]
 
-#: (offset, size) of the ξ components in LAYOUT's ξ span, as the unrolled norms read them.
+#: (offset, size) of the ξ components in LAYOUT's ξ span, as record_step writes them.
 _XI_OFFSETS = (
     (0, 3),
     (3, 3),
@@ -37,7 +37,8 @@ _XI_OFFSETS = (
 
 class TelemetryViews:
     """One view per field of :data:`~egm_dmp.control.telemetry.LAYOUT` (attribute = field
-    name), plus ``e_p``/``e_o`` (the halves of ``e``) and ``xi_block`` (the ξ span).
+    name), plus ``e_p``/``e_o`` (the halves of ``e``), ``xi_block`` (the ξ span),
+    ``ref_accel`` (``ydd_r`` and ``wd_r``) and ``poses`` (``y_a`` to ``q_c``).
 
     Args:
         buf: The telemetry vector, ``LAYOUT.new_buffer()``.
@@ -54,7 +55,7 @@ class TelemetryViews:
         e = buf[LAYOUT.slice("e")]
         self.e_p: FloatArray = e[:3]
         self.e_o: FloatArray = e[3:]
-        # ξ's slices are contiguous in LAYOUT (never reordered), read back with one tolist().
+        # ξ's slices are contiguous in LAYOUT (never reordered): written with one assignment.
         slices = [LAYOUT.slice(n) for n in XI_COMPONENTS]
         first = slices[0].start
         offsets = tuple((sl.start - first, sl.stop - sl.start) for sl in slices)
@@ -99,7 +100,9 @@ class TelemetryViews:
             q_m: Measured TCP orientation (w, x, y, z), logged sign-aligned with ``q_c``.
 
         Returns:
-            The norm of every ξ component, as :meth:`xi_norms`.
+            The Euclidean norm of every ξ component as written, in
+            :data:`~egm_dmp.control.telemetry.XI_COMPONENTS` order [SI] (``|x|`` for
+            the phase).
         """
         # On Python floats, written with one assignment per contiguous block: cheaper
         # than a numpy operation per field on vectors of three.
@@ -140,28 +143,6 @@ class TelemetryViews:
             _norm3(z),
             _norm3(d_cg),
             _norm3(omega_z),
-        ]
-
-    def xi_norms(self) -> list[float]:
-        """Euclidean norm of every ξ component as last written, in
-        :data:`~egm_dmp.control.telemetry.XI_COMPONENTS` order [SI] (``|x|`` for the phase)."""
-        values: list[float] = self.xi_block.tolist()
-        # Unrolled over _XI_OFFSETS: four 3-vectors, e (6), x, four 3-vectors.
-        (a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2) = values[:12]
-        (e0, e1, e2, e3, e4, e5, x) = values[12:19]
-        (f0, f1, f2, g0, g1, g2, h0, h1, h2, i0, i1, i2) = values[19:]
-        sqrt = math.sqrt
-        return [
-            sqrt(a0 * a0 + a1 * a1 + a2 * a2),
-            sqrt(b0 * b0 + b1 * b1 + b2 * b2),
-            sqrt(c0 * c0 + c1 * c1 + c2 * c2),
-            sqrt(d0 * d0 + d1 * d1 + d2 * d2),
-            sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3 + e4 * e4 + e5 * e5),
-            abs(x),
-            sqrt(f0 * f0 + f1 * f1 + f2 * f2),
-            sqrt(g0 * g0 + g1 * g1 + g2 * g2),
-            sqrt(h0 * h0 + h1 * h1 + h2 * h2),
-            sqrt(i0 * i0 + i1 * i1 + i2 * i2),
         ]
 
 
