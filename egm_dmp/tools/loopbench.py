@@ -15,7 +15,7 @@ In both phases the simulator is ``sim_server.latency``: egm-sim in real time at
 250 Hz on its absolute clock, scenario ``setup2`` (two pushes), CommTimeout raised so
 that the echo's replies (EgmRobot bytes, which egm-sim rejects) do not end the
 session. It measures, per EgmRobot, the time to the kernel receive timestamp of its
-reply (see :mod:`sim_server.latency`). With ``load=True`` one CPU-bound process per
+reply (see :mod:`sim_server.latency_probe`). With ``load=True`` one CPU-bound process per
 core (``python -c 'while True: pass'``) starts before each phase and is killed after.
 
 From the daemon the benchmark takes: the compute time per cycle (decode to encode) and
