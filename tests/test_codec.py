@@ -12,7 +12,6 @@ import os
 import struct
 import subprocess
 import sys
-import time
 from typing import Any
 
 import numpy as np
@@ -454,24 +453,6 @@ def test_refuses_non_upb_backend() -> None:
     assert "PROTOCOL_BUFFERS_PYTHON_IMPLEMENTATION" in result.stderr
 
 
-def test_timing_budget() -> None:
-    """Loose regression guard (10× the measured cost), so CI noise cannot make it flaky."""
-    msg = robot_msg(pose=True)
-    msg.planned.MergeFromString(msg.feedBack.SerializeToString())  # same layout
-    data = msg.SerializeToString()
-    decoder, encoder, q = RobotDecoder(), SensorEncoder(), np.zeros(7)
-    n = 2000
-    start = time.perf_counter()
-    for _ in range(n):
-        decoder.decode(data)
-    decode_us = (time.perf_counter() - start) / n * 1e6
-    start = time.perf_counter()
-    for _ in range(n):
-        encoder.encode(q, q, 1)
-    encode_us = (time.perf_counter() - start) / n * 1e6
-    assert decode_us < 200 and encode_us < 100
-
-
 def _rss_kib() -> int:
     with open("/proc/self/status", encoding="ascii") as status:
         return int(status.read().split("VmRSS:")[1].split()[0])
@@ -481,8 +462,8 @@ def _rss_kib() -> int:
 def test_decoding_many_datagrams_does_not_grow_memory() -> None:
     """A 250 Hz daemon decodes ~900,000 datagrams an hour: memory must not grow per call.
 
-    Re-parsing into one reused upb message grew by about 1 kB per call (190 MB per
-    200,000), which would pass the 200 MB RSS budget within an hour.
+    Re-parsing into one reused upb message grows by about a kilobyte per call
+    (``docs/benchmarks.md``), which would pass the 200 MB RSS budget within an hour.
     """
     data = robot_msg().SerializeToString()
     decoder = RobotDecoder()

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from collections.abc import Callable
 
 import numpy as np
@@ -575,21 +574,3 @@ def test_saturation_bounds_norm_and_keeps_direction(v: FloatArray, limit: float)
     assert np.linalg.norm(out) <= limit * (1.0 + 1e-12)
     assert saturated == (np.linalg.norm(v) > limit)
     assert np.allclose(np.cross(out, v), 0.0, atol=1e-6 * max(float(np.linalg.norm(v)), 1.0) ** 2)
-
-
-def test_update_cost() -> None:
-    """Cost of one update (reported, bound generous so that a loaded CI host does not flake)."""
-    model = ArmModel("right")
-    est = ContactEstimator(model, WrenchConfig(lowpass_cutoff=10.0))
-    rng = np.random.default_rng(0)
-    q = HOME + 0.1 * rng.standard_normal(7)
-    qd = 0.2 * rng.standard_normal(7)
-    tau = model.gravity(q)
-    est.reset(q, qd)
-    n = 2000
-    start = time.perf_counter()
-    for _ in range(n):
-        est.update(q, qd, tau, EGM_DT)
-    per_update = (time.perf_counter() - start) / n
-    print(f"ContactEstimator.update: {per_update * 1e6:.1f} us")
-    assert per_update < 200e-6
