@@ -25,16 +25,16 @@ Address = tuple[str, int]
 def chain_joints(msg: egm_pb2.EgmRobot, *, planned: bool = False) -> FloatArray:
     """Joint angles of an EgmRobot in chain order [rad]."""
     part = msg.planned if planned else msg.feedBack
-    j = list(part.joints.joints)
-    e = part.externalJoints.joints[0]
-    q = np.array([j[0], j[1], e, j[2], j[3], j[4], j[5]], dtype=np.float64)
+    ax1, ax2, ax3, ax4, ax5, ax6 = part.joints.joints
+    ax7 = part.externalJoints.joints[0]
+    q = np.array([ax1, ax2, ax7, ax3, ax4, ax5, ax6], dtype=np.float64)
     return q * (math.pi / 180.0)
 
 
 def chain_torques(msg: egm_pb2.EgmRobot) -> FloatArray:
     """torqueRef in chain order [N·m] (wire: axes 1-6, then axis 7)."""
-    t = list(msg.torqueRef.joints)
-    return np.array([t[0], t[1], t[6], t[2], t[3], t[4], t[5]])
+    ax1, ax2, ax3, ax4, ax5, ax6, ax7 = msg.torqueRef.joints
+    return np.array([ax1, ax2, ax7, ax3, ax4, ax5, ax6])
 
 
 def sensor_bytes(seqno: int, q: FloatArray, v: FloatArray | None = None) -> bytes:

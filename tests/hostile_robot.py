@@ -357,8 +357,8 @@ def oracle_accepts(data: bytes, max_datagram: int = MAX_DATAGRAM) -> bool:
         if pl.HasField("cartesian") and not _pose_ok(pl.cartesian):
             return False
     if msg.HasField("torqueRef"):
-        t = list(msg.torqueRef.joints)
-        if len(t) == 7 and not _finite(t):
+        torques = list(msg.torqueRef.joints)
+        if len(torques) == 7 and not _finite(torques):
             return False
     if msg.HasField("measuredForce"):
         values = list(msg.measuredForce.force)
