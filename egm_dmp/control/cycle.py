@@ -189,6 +189,7 @@ class ControlCycle:
         self._extra_prev = 0.0
         self.last_error_sq = (0.0, 0.0)
         self._norms: list[float] = []
+        # (state, measured, output) of the latest step: a plain tuple is the cheapest to keep.
         self._trace: tuple[coupling.LoopState, coupling.Measured, coupling.StepOutput] | None
         self._trace = None
 
