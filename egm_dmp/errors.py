@@ -14,6 +14,7 @@ __all__ = [
     "DemonstrationError",
     "DmpFileError",
     "EgmDmpError",
+    "IdentificationError",
     "ModelError",
     "ProtocolError",
     "SafetyLimitExceeded",
@@ -87,6 +88,20 @@ class SafetyLimitExceeded(EgmDmpError):
         self.value = value
         self.limit = limit
         super().__init__(f"{quantity} = {value:.6g} exceeds limit {limit:.6g}")
+
+
+class IdentificationError(EgmDmpError):
+    """A friction identification could not be carried out or gave no usable model.
+
+    Attributes:
+        reason: A short machine-friendly tag, e.g. ``"no_torque"`` or ``"robot_silent"``.
+        detail: Human readable detail.
+    """
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        self.reason = reason
+        self.detail = detail
+        super().__init__(f"{reason}: {detail}" if detail else reason)
 
 
 class ModelError(EgmDmpError):
