@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("egm_dmp.commands.bench", "benchmark learning and the coupled step"),
     "run": ("egm_dmp.commands.run", "run the EGM daemon against a robot or egm-sim"),
     "record": ("egm_dmp.commands.record", "record a lead-through demonstration over EGM"),
+    "identify": ("egm_dmp.commands.identify", "identify the joint friction of an arm over EGM"),
     "demo": ("egm_dmp.commands.demo", "run a paper setup on the bundled simulator"),
     "plot": ("egm_dmp.commands.plot", "paper-style figures from a session log"),
     "inspect": ("egm_dmp.commands.inspect", "summary of a session log"),
