@@ -158,6 +158,23 @@ def test_a_robot_without_torque_ref_is_refused_and_not_moved(
     assert np.allclose(robot.replies[0], robot.q_start, atol=1e-12)
 
 
+def test_a_plan_longer_than_allowed_is_refused_before_moving(
+    port: int, robot_factory: list[Robot]
+) -> None:
+    channel = UdpChannel("right", "127.0.0.1", port, robot_host="127.0.0.1")
+    robot = Robot(port, torques=True)
+    robot_factory.append(robot)
+    robot.start()
+    settings = IdentifySettings(max_duration=20.0)  # the default plan takes 33 s
+    with pytest.raises(IdentificationError) as info:
+        record_excitation(_config(port), "right", settings, channel=channel)
+    assert info.value.reason == "too_long"
+    robot.stop.set()
+    robot.join(5.0)
+    assert len(robot.replies) == 1
+    assert np.allclose(robot.replies[0], robot.q_start, atol=1e-12)
+
+
 def test_no_robot_is_a_typed_error(port: int) -> None:
     with pytest.raises(IdentificationError) as info:
         record_excitation(_config(port), "right", IdentifySettings(connect_timeout=0.2))

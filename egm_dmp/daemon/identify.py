@@ -21,9 +21,11 @@ the daemon (:mod:`egm_dmp.daemon.loop`) but without the DMP and the control cycl
 
 The run is bounded: ``max_duration`` of wall-clock time in all (the excitation itself takes
 about the plan's duration); a silence longer than ``silence_timeout``, a new EGM session,
-or motors off / EGM stopped during the motion end it with an
-:class:`~egm_dmp.errors.IdentificationError`. The loop then stops answering, so the robot's
-EGM session times out (``\\CommTimeout``) where the arm is.
+a jump of the robot clock, or motors off / EGM stopped during the motion end it with an
+:class:`~egm_dmp.errors.IdentificationError`, and so does a plan that would not fit in
+``max_duration`` (before anything moves). The message that ended the run is answered with a
+hold of the measured joints; then the loop stops answering, so the robot's EGM session
+times out (``\\CommTimeout``) where the arm is.
 """
 
 from __future__ import annotations
@@ -63,6 +65,9 @@ FloatArray = NDArray[np.float64]
 
 #: Nominal EGM period, used when the robot sends no clock [s].
 _PERIOD = 0.004
+
+#: A robot clock step longer than this is no tick (a jump, a long pause) [s].
+_MAX_CLOCK_STEP = 0.1
 
 #: Why torqueRef is missing, in the words a user can act on.
 NO_TORQUE_HINT = (
@@ -209,16 +214,23 @@ class _Run:
     def _start(self, msg: RobotMessage) -> None:
         if msg.torques is None:
             raise IdentificationError("no_torque", NO_TORQUE_HINT)
-        limits = self.config.limits
         model = self.model
-        self.plan = plan_excitation(
+        plan = plan_excitation(
             msg.q,
             model.lower,
             model.upper,
             model.velocity_limit,
-            limits,
+            self.config.limits,
             self.settings.excitation,
         )
+        if plan.duration + self.settings.return_timeout > self.settings.max_duration:
+            raise IdentificationError(
+                "too_long",
+                f"the excitation takes {plan.duration:.1f} s (plus up to "
+                f"{self.settings.return_timeout:g} s to return), more than the "
+                f"{self.settings.max_duration:g} s allowed; use fewer or faster speeds",
+            )
+        self.plan = plan
         _LOG.info(
             "%s arm: excitation of %.1f s, %d constant-speed windows, sweep ±%.3g rad",
             self.arm,
@@ -263,6 +275,11 @@ class _Run:
         if self.t_prev is not None and t <= self.t_prev:
             self.not_current += 1
             return False
+        if self.t_prev is not None and t - self.t_prev > _MAX_CLOCK_STEP:
+            # Following the plan's clock would step the reference.
+            raise IdentificationError(
+                "clock_jump", f"the robot clock jumped by {t - self.t_prev:.3g} s"
+            )
         self.t_prev = t
         self.q_last = np.array(msg.q)
         self.q_ref, self.qd_ref = self.plan.sample(t)
@@ -347,8 +364,10 @@ def record_excitation(
 
     Raises:
         IdentificationError: ``no_robot`` (nothing within ``connect_timeout``),
-            ``no_torque``, ``robot_silent``, ``session_restart``, ``robot_stopped``,
-            ``timeout``, or from the plan (``start_outside_limits``, ``no_excitation``).
+            ``no_torque``, ``too_long`` (the plan would not fit in ``max_duration``; the
+            arm is not moved), ``robot_silent``, ``session_restart``, ``robot_stopped``,
+            ``clock_jump``, ``timeout``, or from the plan (``start_outside_limits``,
+            ``no_excitation``).
         ConfigError: The arm is not configured.
         OSError: The port cannot be bound.
     """
@@ -393,9 +412,8 @@ def record_excitation(
                 try:
                     run.on_message(msg, received)
                 except IdentificationError:
-                    # Answer this one with a hold of what we had, then give up.
-                    if run.plan is None:
-                        run.q_ref, run.qd_ref = np.array(msg.q), np.zeros(7)
+                    # Answer this one with a hold of the measured joints, then give up.
+                    run.q_ref, run.qd_ref = np.array(msg.q), np.zeros(7)
                     chan.send(run.reply(), datagram.source)
                     raise
                 chan.send(run.reply(), datagram.source)
