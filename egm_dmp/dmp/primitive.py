@@ -46,7 +46,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
@@ -254,19 +254,7 @@ class DmpParameters:
 
     def with_tau(self, tau: float) -> DmpParameters:
         """A copy with another time constant: the same path, ``tau/self.tau`` times slower."""
-        if (
-            isinstance(tau, bool)
-            or not isinstance(tau, int | float)
-            or not (math.isfinite(tau) and tau > 0.0)
-        ):
-            raise ValueError(f"tau must be a positive finite number, got {tau!r}")
-        # Fast path (the daemon may re-time every tick): share every validated field
-        # and cached table, and drop only the constants that depend on tau.
-        out = object.__new__(DmpParameters)
-        out.__dict__.update(self.__dict__)
-        out.__dict__.pop("step_constants", None)
-        out.__dict__["tau"] = float(tau)
-        return out
+        return self._derive(tau=tau)
 
     def _derive(self, **changes: Any) -> DmpParameters:
         """``dataclasses.replace`` that keeps the phase table (it depends only on the
@@ -291,11 +279,6 @@ class StepConstants:
     orientation_scale: tuple[float, ...]
     table: PhaseTable
     log_linear: bool
-    #: Per-gains memo of the step's packed constants (egm_dmp.dmp.coupling), keyed by
-    #: id(gains) and holding the gains object so that the id cannot be reused.
-    pack_memo: dict[int, tuple[Any, tuple[Any, ...]]] = field(
-        default_factory=dict, compare=False, repr=False
-    )
 
 
 def _validate_demo(
