@@ -260,9 +260,11 @@ def _max_growth_rate(remaining: float) -> float:
 
 
 def test_paper_spring_linearisation_is_unstable_beyond_pi() -> None:
-    # dmp.md §2.7: stable at 0.5π, unstable at π and above.
+    """Stable below θ* and unstable above, θ* from cot(θ*/2) = θ*/8 for α_z = 4β_z
+    (docs/coupled-loop.md): θ* = 0.8051π."""
     assert _max_growth_rate(0.5 * math.pi) < 0.0
-    assert _max_growth_rate(0.8 * math.pi) < 0.0
+    assert _max_growth_rate(0.80 * math.pi) < 0.0
+    assert _max_growth_rate(0.81 * math.pi) > 0.0
     assert _max_growth_rate(1.0 * math.pi) > 1.0
     assert _max_growth_rate(1.5 * math.pi) > 10.0
 
