@@ -17,7 +17,7 @@ import time
 from collections.abc import Sequence
 
 from egm_dmp.errors import ConfigError
-from egm_dmp.scheduling import apply_scheduling
+from egm_dmp.system.scheduling import apply_scheduling
 
 from .cli import parse_address
 from .config import ArmConfig, SessionConfig, SimConfig

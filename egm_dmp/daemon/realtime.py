@@ -14,7 +14,7 @@ as latency spikes. The policy here:
   counting frees almost everything at once (bench-loop: no GC pause in the
   loop with or without the guard);
 * CPU affinity and SCHED_FIFO are requested when configured
-  (:func:`egm_dmp.scheduling.apply_scheduling`). With policy
+  (:func:`egm_dmp.system.scheduling.apply_scheduling`). With policy
   ``"ignore"`` a refusal is reported and the daemon continues (laptops, CI);
   with ``"enforce"`` it raises :class:`~egm_dmp.errors.ConfigError`.
 """
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 from egm_dmp.config import RealtimeConfig
 from egm_dmp.errors import ConfigError
-from egm_dmp.scheduling import apply_scheduling
+from egm_dmp.system.scheduling import apply_scheduling
 
 __all__ = ["GcGuard", "RealtimeReport", "apply_policy"]
 

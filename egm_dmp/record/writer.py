@@ -67,7 +67,7 @@ from egm_dmp.record.ring import (
     Ring,
     WriterConfig,
 )
-from egm_dmp.scheduling import apply_scheduling
+from egm_dmp.system.scheduling import apply_scheduling
 
 __all__ = [
     "EVENTS_TOPIC",

@@ -23,7 +23,7 @@ import sys
 from collections.abc import Sequence
 from types import FrameType
 
-from egm_dmp.scheduling import apply_scheduling
+from egm_dmp.system.scheduling import apply_scheduling
 
 __all__ = ["main", "serve"]
 
