@@ -58,7 +58,7 @@ FloatArray = NDArray[np.float64]
 
 #: Tick of the simulator [s].
 PERIOD = 0.004
-#: The faults of issue 5 §3, both directions.
+#: The network faults the daemon must survive, in both directions.
 NETWORK_FAULTS = "drop=0.05,duplicate=0.01,reorder=0.01,delay_prob=0.01,delay=0.02"
 #: egm-sim's plant: False = dynamic (servo, inertia); True = ``--ideal``.
 IDEAL = False
