@@ -110,7 +110,8 @@ class ArmChannelConfig:
     """One EGM channel (one arm, one UDP port).
 
     Attributes:
-        port: Local UDP port the daemon binds (the robot's UdpUc remote port).
+        port: Local UDP port the daemon binds (the robot's UdpUc remote port); 0 lets
+            the system pick a free one (tests, library use: ``Daemon.local_address``).
         bind: Local address to bind; use the robot-facing interface.
         robot: Robot address allowed to talk to this channel, ``IP`` or
             ``IP:PORT``. Datagrams from anywhere else are dropped and counted.
@@ -125,8 +126,8 @@ class ArmChannelConfig:
     max_datagram: int = 4096
 
     def __post_init__(self) -> None:
-        if not 1 <= self.port <= 65535:
-            raise ConfigError("port", self.port, "must be in 1..65535")
+        if not 0 <= self.port <= 65535:
+            raise ConfigError("port", self.port, "must be in 0..65535 (0 = any free port)")
         if not _is_ipv4(self.bind):
             raise ConfigError("bind", self.bind, "expected a local IPv4 address, e.g. 0.0.0.0")
         parse_address(self.robot, "robot")
@@ -411,6 +412,8 @@ def check_ports(arms: Mapping[str, ArmChannelConfig]) -> None:
     """
     owner: dict[tuple[str, int], str] = {}
     for name, arm in arms.items():
+        if arm.port == 0:
+            continue  # the system gives each socket a port of its own
         # 0.0.0.0 overlaps every local address.
         keys = [(arm.bind, arm.port), ("0.0.0.0", arm.port)]
         clash = next((owner[k] for k in keys if k in owner), None)

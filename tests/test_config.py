@@ -128,7 +128,7 @@ def test_non_finite_or_negative_numbers_name_the_field(
         ("wrench", "observer_gain", [1.0, 2.0]),
         ("wrench", "axis_mask", [True, False]),
         ("wrench", "contact_enter_cycles", 0),
-        ("arms.right", "port", 0),
+        ("arms.right", "port", -1),
         ("arms.right", "port", 65536),
         ("arms.right", "max_datagram", 10),
         ("arms.right", "bind", "localhost"),
