@@ -10,10 +10,19 @@ Dynamic mode (default), per sub-step of ``T / substeps`` (1 kHz at 4 ms):
 * servo: ``τ_m = clip(Kp e + Kd ė + Ki ∫e dt + g(q), ±effort)`` with ``e = q_d − q``
   (PID plus gravity; the integral is frozen while the torque saturates);
 * friction: ``τ_f = F_v q̇ + F_c tanh(q̇ / v_s)``;
-* contact: ``τ_c = J(q)ᵀ F`` (F on the robot, world axes at tool0);
+* contact: ``τ_c = J(q)ᵀ F`` (F on the robot, world axes at tool0): the tick's scripted
+  wrench plus the force of the obstacles (:mod:`sim_server.obstacle`) at the sub-step's
+  tool0 position and speed;
 * ``q̈ = aba(q, q̇, τ_m − τ_f + τ_c)``, then semi-implicit Euler, with the velocity-
   dependent terms (Kd, F_v and the local slope of the Coulomb term) taken implicitly,
   ``q̇⁺ = q̇ + h (M + h D)⁻¹ M q̈``, so the stiff tanh stays stable on light wrist links.
+  In contact with an obstacle its linearized stiffness and damping, mapped to the joints
+  (``K = J_vᵀ K_c J_v``, ``D_c = J_vᵀ D_c J_v``), are taken implicitly too:
+  ``q̇⁺ = q̇ + h (M + h (D + D_c) + h² K)⁻¹ (M q̈ − h K q̇)``.
+
+A tool (``tool_mass`` at ``tool_com``, a point mass) is added to the inertia of the last link,
+so gravity, the mass matrix, the servo's gravity term and the reported torque include it, as
+on a controller given the tool's load data.
 
 The reported torque is the tick mean of ``τ_m`` (with the servo's damping at the
 sub-step's new speed, as the implicit step applies it): it includes what the motor spends on
@@ -25,12 +34,14 @@ position becomes the commanded position exactly and the joint speed the commande
 integrated: the double-integrator model of the paper, seen in joint space. Contact does
 not move the arm; the torque the motors would need is reported instead,
 ``τ_m = rnea(q, q̇, q̈) + τ_f(q̇) − JᵀF`` with ``q̈`` the finite difference of ``q̇`` over
-the tick.
+the tick. An obstacle then pushes with the force of the penetration the reference drives the
+arm into, but cannot stop it.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pinocchio as pin
@@ -41,10 +52,15 @@ from egm_dmp.dmp import quaternion
 from egm_dmp.errors import ModelError
 
 from .config import PlantConfig
+from .obstacle import ContactForce
 
-__all__ = ["CHAIN_AXES", "ArmPlant", "chain_joint_names", "load_arm_model"]
+__all__ = ["CHAIN_AXES", "ArmPlant", "ContactModel", "chain_joint_names", "load_arm_model"]
 
 FloatArray = NDArray[np.float64]
+
+#: The state-dependent contact: tool0 position [m] and linear speed [m/s] (base axes) to
+#: the force on tool0 and its linearization, or None when nothing touches.
+ContactModel = Callable[[FloatArray, FloatArray], ContactForce | None]
 
 #: ABB axis number of each chain joint (ABB axis 7 is the third joint of the chain).
 CHAIN_AXES: tuple[int, ...] = (1, 2, 7, 3, 4, 5, 6)
@@ -96,18 +112,41 @@ class ArmPlant:
 
     All vectors are chain order, SI units. Not thread safe (one ``pin.Data``).
 
+    After each :meth:`step`, :attr:`contact_samples` holds the contact wrench (scripted plus
+    obstacles, on the robot at tool0, base axes) and the tool0 orientation at the start of
+    every sub-step and, last, at the end of the tick (only the latter in ideal mode), for the
+    simulated force/torque sensors.
+
     Args:
         arm: ``"right"`` or ``"left"``.
         config: Servo gains, friction and sub-steps.
         q0: Start configuration [rad], shape (7,).
         ideal: Follow references exactly (ideal mode).
+        tool_mass: Mass of a tool at tool0 [kg] (module docstring).
+        tool_com: Its centre of mass in the tool0 frame [m], shape (3,).
     """
 
-    def __init__(self, arm: str, config: PlantConfig, q0: FloatArray, *, ideal: bool) -> None:
+    def __init__(
+        self,
+        arm: str,
+        config: PlantConfig,
+        q0: FloatArray,
+        *,
+        ideal: bool,
+        tool_mass: float = 0.0,
+        tool_com: FloatArray | tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> None:
         self.arm = arm
         self.ideal = ideal
         self._config = config
         self._model, self._idx, self._tool = load_arm_model(arm)
+        if tool_mass > 0.0:
+            frame = self._model.frames[self._tool]
+            com = frame.placement.act(np.asarray(tool_com, dtype=np.float64))
+            joint = frame.parentJoint
+            self._model.inertias[joint] = self._model.inertias[joint] + pin.Inertia(
+                float(tool_mass), com, np.zeros((3, 3))
+            )
         self._data = self._model.createData()
         self.lower = np.asarray(self._model.lowerPositionLimit, dtype=np.float64)[self._idx]
         self.upper = np.asarray(self._model.upperPositionLimit, dtype=np.float64)[self._idx]
@@ -135,6 +174,7 @@ class ArmPlant:
         self.tau_m = self.gravity(self.q)
         self._q_d_prev: FloatArray | None = None
         self._qpin = np.zeros(self._model.nq)
+        self.contact_samples: list[tuple[FloatArray, FloatArray]] = []
 
     # --- model terms (chain order) -------------------------------------------------
 
@@ -175,9 +215,42 @@ class ArmPlant:
         """τ_f(q̇) [N·m], shape (7,)."""
         return np.asarray(self._fv * v + self._fc * np.tanh(v / self._vs), dtype=np.float64)
 
+    @property
+    def gravity_vector(self) -> FloatArray:
+        """Gravity acceleration of the model in base axes [m/s²], shape (3,)."""
+        return np.array(self._model.gravity.linear, dtype=np.float64)
+
+    def contact_sample(
+        self, wrench: FloatArray, contact: ContactModel | None
+    ) -> tuple[FloatArray, FloatArray]:
+        """The contact wrench and tool0 orientation at the current state (no motion).
+
+        Args:
+            wrench: Scripted wrench on the robot at tool0, base axes, shape (6,).
+            contact: The obstacles, or None.
+
+        Returns:
+            ``(wrench (6,), R_base_tool0 (3, 3))``.
+        """
+        jac = self.jacobian(self.q)  # also places the tool0 frame
+        placement = self._data.oMf[self._tool]
+        total = np.array(wrench, dtype=np.float64)
+        if contact is not None:
+            touch = contact(np.array(placement.translation), jac[:3] @ self.v)
+            if touch is not None:
+                total[:3] += touch.force
+        return total, np.array(placement.rotation, dtype=np.float64)
+
     # --- integration ---------------------------------------------------------------
 
-    def step(self, q_d: FloatArray, v_d: FloatArray, wrench: FloatArray, dt: float) -> None:
+    def step(
+        self,
+        q_d: FloatArray,
+        v_d: FloatArray,
+        wrench: FloatArray,
+        dt: float,
+        contact: ContactModel | None = None,
+    ) -> None:
         """Advance the arm by one tick.
 
         Args:
@@ -185,9 +258,11 @@ class ArmPlant:
             v_d: Servo speed reference [rad/s], shape (7,).
             wrench: Wrench on the robot at tool0, world axes [N, N·m], shape (6,).
             dt: Tick length [s].
+            contact: The obstacles, evaluated at every sub-step, or None.
         """
+        self.contact_samples = []
         if self.ideal:
-            self._step_ideal(q_d, v_d, wrench, dt)
+            self._step_ideal(q_d, v_d, wrench, dt, contact)
             return
         # Like a real servo, interpolate the reference linearly across the 1 kHz
         # sub-steps instead of stepping it once per tick, and report the tick mean
@@ -199,12 +274,20 @@ class ArmPlant:
         start = q_d if self._q_d_prev is None else self._q_d_prev
         tau_sum = np.zeros(7)
         for i in range(1, n + 1):
-            self._substep(start + (i / n) * (q_d - start), v_d, wrench, h)
+            self._substep(start + (i / n) * (q_d - start), v_d, wrench, h, contact)
             tau_sum += self.tau_m
         self.tau_m = tau_sum / n
+        self.contact_samples.append(self.contact_sample(wrench, contact))
         self._q_d_prev = np.array(q_d, dtype=np.float64)
 
-    def _substep(self, q_d: FloatArray, v_d: FloatArray, wrench: FloatArray, h: float) -> None:
+    def _substep(
+        self,
+        q_d: FloatArray,
+        v_d: FloatArray,
+        wrench: FloatArray,
+        h: float,
+        contact: ContactModel | None,
+    ) -> None:
         q, v = self.q, self.v
         qp = self._to_pin(q)
         model, data = self._model, self._data
@@ -214,9 +297,16 @@ class ArmPlant:
         tau_m = np.clip(raw, -self.effort_limit, self.effort_limit)
         saturated = np.abs(raw) > self.effort_limit
         self._integral = np.where(saturated, self._integral, self._integral + h * error)
-        jac = np.asarray(pin.computeFrameJacobian(model, data, qp, self._tool, _LWA))
+        jac = np.asarray(pin.computeFrameJacobian(model, data, qp, self._tool, _LWA))[:, self._idx]
+        placement = data.oMf[self._tool]
+        touch = None
+        if contact is not None:
+            touch = contact(np.array(placement.translation), jac[:3] @ v)
+        if touch is not None:
+            wrench = np.concatenate((wrench[:3] + touch.force, wrench[3:]))
+        self.contact_samples.append((wrench, np.array(placement.rotation)))
         tau = np.empty(model.nv)
-        tau[self._idx] = tau_m - self.friction(v) + jac[:, self._idx].T @ wrench
+        tau[self._idx] = tau_m - self.friction(v) + jac.T @ wrench
         vp = self._to_pin(v)
         acc = self._from_pin(pin.aba(model, data, qp, vp, tau))
         # Implicit treatment of the velocity-dependent torques (module docstring).
@@ -224,7 +314,14 @@ class ArmPlant:
         kd = np.where(saturated, 0.0, self.kd)
         damping = kd + self._fv + self._fc * sech2 / self._vs
         mass = self._mass_matrix(q)
-        v_new = v + h * np.linalg.solve(mass + h * np.diag(damping), mass @ acc)
+        lhs = mass + h * np.diag(damping)
+        rhs = mass @ acc
+        if touch is not None:
+            jv = jac[:3]
+            stiffness = jv.T @ touch.stiffness @ jv
+            lhs += h * (jv.T @ touch.damping @ jv) + (h * h) * stiffness
+            rhs -= h * (stiffness @ v)
+        v_new = v + h * np.linalg.solve(lhs, rhs)
         q_new = q + h * v_new
         # Hard end stops: the arm cannot pass its axis range.
         hit = (q_new < self.lower) | (q_new > self.upper)
@@ -237,7 +334,14 @@ class ArmPlant:
         # 20 Hz, which a model-based observer would otherwise read as contact).
         self.q, self.v, self.tau_m = q_new, v_new, tau_m - kd * (v_new - v)
 
-    def _step_ideal(self, q_d: FloatArray, v_d: FloatArray, wrench: FloatArray, dt: float) -> None:
+    def _step_ideal(
+        self,
+        q_d: FloatArray,
+        v_d: FloatArray,
+        wrench: FloatArray,
+        dt: float,
+        contact: ContactModel | None,
+    ) -> None:
         q = np.clip(np.asarray(q_d, dtype=np.float64), self.lower, self.upper)
         v = np.asarray(v_d, dtype=np.float64).copy()
         a = (v - self.v) / dt
@@ -245,8 +349,10 @@ class ArmPlant:
         rnea = self._from_pin(
             pin.rnea(self._model, self._data, qp, self._to_pin(v), self._to_pin(a))
         )
-        tau_m = rnea + self.friction(v) - self.jacobian(q).T @ wrench
-        self.q, self.v, self.a, self.tau_m = q, v, a, tau_m
+        self.q, self.v, self.a = q, v, a
+        sample = self.contact_sample(wrench, contact)
+        self.contact_samples.append(sample)
+        self.tau_m = rnea + self.friction(v) - self.jacobian(q).T @ sample[0]
 
     def brake(self) -> None:
         """Motors off: the brakes hold the arm still and take any external wrench; the
