@@ -226,6 +226,12 @@ class SimNetFt:
         """True while a stream is running."""
         return self._client is not None
 
+    def next_due(self, now: float) -> float | None:
+        """When the next record falls due [s], or None while nothing is streamed at ``now``."""
+        if self._client is None or self._muted(now):
+            return None
+        return self._next_due
+
     @property
     def rdt_sequence(self) -> int:
         """``rdt_sequence`` of the last record sent in the current (or last) stream."""

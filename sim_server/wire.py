@@ -9,12 +9,19 @@ instead of cancelling out. Conventions on the wire (``docs/egm-protocol.md``):
 * tool0 position in mm, quaternion ``u0`` = w, Euler [deg] with R = Rz(z)·Ry(y)·Rx(x);
 * ``torqueRef.joints`` carries **7** values [N·m]: axes 1-6, then axis 7 as the 7th value
   (the project's documented extension; ABB limits repeated fields to 6 and does not say
-  where YuMi's axis 7 goes).
+  where YuMi's axis 7 goes);
+* ``measuredForce`` (optional) carries the six values of a force/torque sensor
+  ``(fx, fy, fz, tx, ty, tz)`` [N, N·m] in the RobotWare 7 layout (``fcActive = 1`` false,
+  ``force = 2``) or, for a RobotWare 6 controller, the V1.1 layout (``force = 1``), which
+  the generated RobotWare 7 class cannot write: those bytes are appended by hand to the
+  serialized message (a protobuf field may come in any order). RobotWare 6 sends no
+  ``torqueRef``.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +38,7 @@ __all__ = [
     "euler_zyx_deg",
     "parse_sensor",
     "torque_to_wire",
+    "v11_measured_force",
     "wire_from_chain",
 ]
 
@@ -40,6 +48,18 @@ _DEG = 180.0 / math.pi
 _RAD = math.pi / 180.0
 #: Chain index of each wire value: joints[0..5] then externalJoints[0].
 _WIRE_ORDER = (0, 1, 3, 4, 5, 6, 2)
+#: EgmRobot.measuredForce: field 9, length-delimited.
+_MEASURED_FORCE_TAG = bytes([(9 << 3) | 2])
+#: V1.1 EgmMeasuredForce.force: field 1, wire type fixed64 (one tag per value, unpacked).
+_V11_FORCE_TAG = (1 << 3) | 1
+_V11_FORCE = struct.Struct("<" + "Bd" * 6)
+
+
+def v11_measured_force(force: FloatArray) -> bytes:
+    """The bytes of a RobotWare 6 (V1.1) ``measuredForce`` field of an EgmRobot, six values."""
+    values = [float(v) for v in force]
+    body = _V11_FORCE.pack(*(x for v in values for x in (_V11_FORCE_TAG, v)))
+    return _MEASURED_FORCE_TAG + bytes([len(body)]) + body
 
 
 def wire_from_chain(q: FloatArray) -> tuple[list[float], float]:
@@ -92,10 +112,16 @@ class EgmRobotWriter:
 
     Args:
         epoch: EgmClock time of simulated time 0 [s since 1970].
+        robotware: 7 (with ``torqueRef``) or 6 (without, V1.1 ``measuredForce``).
+        measured_force: Send ``measuredForce``.
     """
 
-    def __init__(self, epoch: float) -> None:
+    def __init__(self, epoch: float, *, robotware: int = 7, measured_force: bool = False) -> None:
+        if robotware not in (6, 7):
+            raise ValueError(f"robotware must be 6 or 7, got {robotware!r}")
         self._epoch = epoch
+        self._robotware = robotware
+        self._measured_force = measured_force
         msg = egm_pb2.EgmRobot()
         msg.header.mtype = egm_pb2.EgmHeader.MSGTYPE_DATA
         for part in (msg.feedBack, msg.planned):
@@ -115,7 +141,11 @@ class EgmRobotWriter:
         msg.rapidExecState.state = egm_pb2.EgmRapidCtrlExecState.RAPID_RUNNING
         msg.mciConvergenceMet = False
         msg.utilizationRate = 0.0
-        msg.torqueRef.joints.extend([0.0] * 7)
+        if robotware == 7:
+            msg.torqueRef.joints.extend([0.0] * 7)
+            if measured_force:
+                msg.measuredForce.fcActive = False
+                msg.measuredForce.force.extend([0.0] * 6)
         self.message = msg
 
     def build(
@@ -130,6 +160,7 @@ class EgmRobotWriter:
         torque: FloatArray,
         status: RobotStatus,
         utilization: float,
+        force: FloatArray | None = None,
     ) -> bytes:
         """Fill and serialize the EgmRobot of one tick.
 
@@ -143,6 +174,8 @@ class EgmRobotWriter:
             torque: Motor torques, chain order [N·m] (sign: :mod:`sim_server.contact`).
             status: Motor, MCI, RAPID states and the convergence flag.
             utilization: ``utilizationRate`` [%].
+            force: The sensor reading for ``measuredForce`` (6,) [N, N·m]; zeros if the
+                writer sends ``measuredForce`` and none is given.
 
         Returns:
             The serialized datagram.
@@ -186,10 +219,19 @@ class EgmRobotWriter:
         )
         msg.mciConvergenceMet = status.convergence_met
         msg.utilizationRate = utilization
+        if self._robotware == 6:
+            data = msg.SerializeToString()
+            if self._measured_force:
+                data += v11_measured_force(np.zeros(6) if force is None else force)
+            return data
         values = torque_to_wire(torque)
         target = msg.torqueRef.joints
         for i in range(7):
             target[i] = values[i]
+        if self._measured_force:
+            forces = msg.measuredForce.force
+            for i, v in enumerate(np.zeros(6) if force is None else force):
+                forces[i] = float(v)
         return msg.SerializeToString()
 
 
