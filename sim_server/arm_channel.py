@@ -11,7 +11,13 @@ Per tick (:meth:`ArmChannel.tick`), in the order a controller would do it:
    motors are off, RAPID is stopped or no session runs, references are ignored and the
    arm holds (the last reference is held anyway when replies merely stop);
 5. update the convergence flag (``\\CondTime`` inside ``±window`` on every joint);
-6. build the EgmRobot (wire.py) and send it through the outbound fault injector.
+6. build the EgmRobot (wire.py), with the force sensor's reading in ``measuredForce`` if
+   asked, and send it through the transport delay and the outbound fault injector.
+
+Contact: the scripted wrench is evaluated once per tick, the obstacles
+(:mod:`sim_server.obstacle`) at every plant sub-step. The channel keeps the contact wrench
+and tool0 orientation of the recent sub-steps with their times, so a force/torque sensor
+(:meth:`ArmChannel.sensor_source`) reads the contact of its own sample time.
 
 The channel uses ONE socket for sending and receiving, because a sensor replies to the
 source address of the datagram it got. Datagrams from any other address are counted
@@ -24,7 +30,7 @@ import math
 import socket
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -32,11 +38,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from egm_dmp.dmp.quaternion import as_quaternion, to_matrix
 from egm_dmp.egm import egm_pb2
 
 from .config import ArmConfig, SimConfig
 from .contact import wrench_at
 from .faults import FaultInjector
+from .netft import SensorModel
+from .obstacle import ContactForce, Obstacle, contact_force
 from .plant import ArmPlant
 from .scenarios import Scenario, StateEvent
 from .servo import ReferenceHandler
@@ -55,6 +64,10 @@ _MCI_NAMES = {_MCI.MCI_RUNNING: "RUNNING", _MCI.MCI_STOPPED: "STOPPED", _MCI.MCI
 _U32 = 1 << 32
 #: A seqno this far behind the newest one is taken as a restarted sensor, not a late packet.
 _RESTART_BACKSTEP = 1000
+#: Contact samples kept for the sensors (0.5 s at 1 kHz sub-steps).
+_CONTACT_HISTORY = 512
+#: Times closer than this are the same instant [s] (sub-step times carry rounding).
+_TIME_EPS = 1e-9
 
 
 @dataclass(frozen=True)
@@ -176,7 +189,20 @@ class ArmChannel:
             arm_config.home if arm_config.home is not None else HOME_CONFIGURATION[self.arm],
             dtype=np.float64,
         )
-        self.plant = ArmPlant(self.arm, config.plant, q0, ideal=config.ideal)
+        sensor = config.sensor
+        mount = to_matrix(as_quaternion(np.array(sensor.pose[3:])))
+        self._sensor = sensor
+        self.plant = ArmPlant(
+            self.arm,
+            config.plant,
+            q0,
+            ideal=config.ideal,
+            tool_mass=sensor.tool_mass,
+            tool_com=np.array(sensor.pose[:3]) + mount @ np.array(sensor.tool_com),
+        )
+        self._obstacles: tuple[Obstacle, ...] = tuple(
+            o for o in config.obstacles + scenario.obstacles if o.arm in (None, self.arm)
+        )
         self._handler = ReferenceHandler(
             config.servo,
             config.period,
@@ -186,8 +212,15 @@ class ArmChannel:
             self.plant.upper,
             config.session.ramp_in_time,
         )
-        self._message = EgmRobotWriter(epoch)
+        self._message = EgmRobotWriter(
+            epoch, robotware=config.robotware, measured_force=config.egm_force
+        )
         out_seed, in_seed, noise_seed = seed.spawn(3)
+        # Spawned after the three above, so those streams do not depend on the sensors.
+        self._seed = seed
+        self._force_model = self.sensor_model() if config.egm_force else None
+        self._delay = config.transport_delay
+        self._delayed: deque[tuple[float, bytes]] = deque()
         faults = config.faults
         self._out = FaultInjector(
             faults if faults.applies_to("out") else None, np.random.default_rng(out_seed)
@@ -226,6 +259,9 @@ class ArmChannel:
         self._fired_sim: set[int] = set()
         self._fired_session: set[int] = set()
         self.truth: TruthSample | None = None
+        # (time, contact wrench on tool0 in base axes, R_base_tool0) of recent sub-steps.
+        self._contact: deque[tuple[float, FloatArray, FloatArray]] = deque(maxlen=_CONTACT_HISTORY)
+        self._record_contact(0.0, *self.plant.contact_sample(np.zeros(6), self._contact_model(0.0)))
         #: Datagrams put on the wire by the latest tick (lock-step waits for as many replies).
         self.sent_last_tick = 0
 
@@ -273,6 +309,61 @@ class ArmChannel:
         """Wrench on the robot at time ``t`` [s]: scenario plus API override, shape (6,)."""
         t_session = None if self._t_session is None else t - self._t_session
         return wrench_at(self._scenario.wrenches, self.arm, t, t_session) + self._override
+
+    def sensor_model(self) -> SensorModel:
+        """A new model of this arm's force/torque sensor, with its own seeded noise stream."""
+        (child,) = self._seed.spawn(1)
+        sensor = self._sensor
+        return SensorModel(
+            sensor.pose,
+            tool_mass=sensor.tool_mass,
+            tool_com=sensor.tool_com,
+            gravity=self.plant.gravity_vector,
+            bias=sensor.bias,
+            noise_force=sensor.noise_force,
+            noise_torque=sensor.noise_torque,
+            seed=int(child.generate_state(1)[0]),
+        )
+
+    def contact_at(self, t: float) -> tuple[FloatArray, FloatArray]:
+        """The contact wrench on tool0 (base axes) and the tool0 orientation at time ``t`` [s].
+
+        The latest sub-step at or before ``t``; the newest one for a later ``t`` (between
+        ticks), the oldest kept one for an earlier ``t``.
+        """
+        for when, wrench, rotation in reversed(self._contact):
+            if when <= t + _TIME_EPS:
+                return wrench, rotation
+        _, wrench, rotation = self._contact[0]
+        return wrench, rotation
+
+    def sensor_source(self, model: SensorModel | None = None) -> Callable[[float], FloatArray]:
+        """The reading of this arm's sensor at a time [s], for :class:`sim_server.netft.SimNetFt`.
+
+        Args:
+            model: The sensor model (default: a new :meth:`sensor_model`).
+        """
+        sensor = self.sensor_model() if model is None else model
+
+        def read(t: float) -> FloatArray:
+            return sensor.reading(*self.contact_at(t))
+
+        return read
+
+    @property
+    def next_delayed(self) -> float | None:
+        """When the next delayed EgmRobot is due [s], or None."""
+        return self._delayed[0][0] if self._delayed else None
+
+    def release_delayed(self, t: float) -> int:
+        """Send the delayed EgmRobot datagrams due by ``t`` [s] (between ticks, real time).
+
+        Returns:
+            Datagrams put on the wire.
+        """
+        if not self._delayed or self._delayed[0][0] > t + _TIME_EPS:
+            return 0
+        return self._send_due(t)
 
     def stats(self) -> ChannelStats:
         """A snapshot of the counters."""
@@ -373,13 +464,27 @@ class ArmChannel:
             self._handler.restart(self._handler.q_c, t)
         self._was_following = following
         wrench = self.applied_wrench(t)
+        contact = self._contact_model(t)
         for i in range(steps):
-            self._move(t - (steps - 1 - i) * self._period, following, wrench)
+            self._move(t - (steps - 1 - i) * self._period, following, wrench, contact)
+        if steps == 0:
+            self._record_contact(t, *self.plant.contact_sample(wrench, contact))
         self._ref_new = False
         self._update_convergence(t)
-        return self._emit(t, wrench)
+        return self._emit(t, self._contact[-1][1])
 
     # --- internals -----------------------------------------------------------------
+
+    def _contact_model(
+        self, t: float
+    ) -> Callable[[FloatArray, FloatArray], ContactForce | None] | None:
+        present = [o for o in self._obstacles if o.present(t, self.arm)]
+        if not present:
+            return None
+        return lambda p, v: contact_force(present, p, v)
+
+    def _record_contact(self, t: float, wrench: FloatArray, rotation: FloatArray) -> None:
+        self._contact.append((t, wrench, rotation))
 
     def _post(self, request: Callable[[float], None]) -> None:
         with self._lock:
@@ -516,11 +621,18 @@ class ArmChannel:
         self._last_ref_seqno = s
         return True
 
-    def _move(self, t: float, following: bool, wrench: FloatArray) -> None:
+    def _move(
+        self,
+        t: float,
+        following: bool,
+        wrench: FloatArray,
+        contact: Callable[[FloatArray, FloatArray], ContactForce | None] | None,
+    ) -> None:
         plant = self.plant
         if not self._motors_on:
             plant.brake()
             self._handler.hold()
+            self._record_contact(t, *plant.contact_sample(wrench, contact))
             return
         if plant.ideal:
             if following and self._ref_new:
@@ -534,14 +646,24 @@ class ArmChannel:
             else:
                 q_d, v_d = plant.q, np.zeros(7)
             self._handler.restart(q_d, t)
-            plant.step(q_d, v_d, wrench, self._period)
+            plant.step(q_d, v_d, wrench, self._period, contact)
+            self._record_samples(t)
             return
         if following:
             v_ref = self._ref_v if self._ref_v is not None else np.zeros(7)
             q_d, v_d = self._handler.step(self._ref_q, v_ref, t)
         else:
             q_d, v_d = self._handler.hold()
-        plant.step(q_d, v_d, wrench, self._period)
+        plant.step(q_d, v_d, wrench, self._period, contact)
+        self._record_samples(t)
+
+    def _record_samples(self, t: float) -> None:
+        # The plant's samples: the start of each sub-step, then the end of the tick.
+        *starts, end = self.plant.contact_samples
+        h = self._period / max(1, len(starts))
+        for i, (wrench, rotation) in enumerate(starts):
+            self._record_contact(t - self._period + i * h, wrench, rotation)
+        self._record_contact(t, *end)
 
     def _update_convergence(self, t: float) -> None:
         if not self._follows():
@@ -575,6 +697,10 @@ class ArmChannel:
             pose_true = plant.tool_pose(plant.q)
             speed = plant.v if plant.ideal else self._handler.v
             utilization = 100.0 * float(np.max(np.abs(speed) / plant.velocity_limit))
+            force = None
+            if self._force_model is not None:
+                _, contact, rotation = self._contact[-1]
+                force = self._force_model.reading(contact, rotation)
             seqno = self._seqno & 0xFFFFFFFF
             data = self._message.build(
                 seqno=seqno,
@@ -591,14 +717,27 @@ class ArmChannel:
                     convergence_met=self._converged,
                 ),
                 utilization=utilization,
+                force=force,
             )
             self._seqno += 1
             self._counts.built += 1
-            self._out.submit(data, t)
-            if self._ending is not None:
-                self._streaming = False
-                self._ending = None
-                self._out.flush_held()
+            self._delayed.append((t + self._delay, data))
+        self._send_due(t)
+        if self._ending is not None:
+            self._streaming = False
+            self._ending = None
+            self._out.flush_held()
+        self.sent_last_tick = self._counts.sent - sent_before
+        self._record(t, seqno, wrench, self.sent_last_tick > 0)
+        return self.sent_last_tick > 0
+
+    def _send_due(self, t: float) -> int:
+        """Pass the datagrams whose transport delay is over to the fault injector, then send
+        what it releases; returns the number sent."""
+        delayed = self._delayed
+        while delayed and delayed[0][0] <= t + _TIME_EPS:
+            self._out.submit(delayed.popleft()[1], t)
+        sent_before = self._counts.sent
         probe = self._probe
         for datagram in self._out.release(t):
             t_send_ns = time.time_ns() if probe is not None else 0
@@ -610,9 +749,7 @@ class ArmChannel:
                 continue
             if probe is not None:
                 probe.sent(t_send_ns)
-        self.sent_last_tick = self._counts.sent - sent_before
-        self._record(t, seqno, wrench, self.sent_last_tick > 0)
-        return self.sent_last_tick > 0
+        return self._counts.sent - sent_before
 
     def _record(self, t: float, seqno: int | None, wrench: FloatArray, sent: bool) -> None:
         plant = self.plant

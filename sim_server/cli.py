@@ -10,6 +10,14 @@ Contract (later tools rely on it)::
             [--torque-noise STD] [--joint-noise STD] [--list-scenarios]
             [--home Q1,...,Q7] [--max-speed-deviation DEG_S] [--epoch S]
             [--push START,DURATION,FX,FY,FZ,MX,MY,MZ[,RAMP]]...
+            [--sensor-pose X,Y,Z,QW,QX,QY,QZ] [--tool-mass KG] [--tool-com X,Y,Z]
+            [--sensor-bias FX,FY,FZ,TX,TY,TZ] [--sensor-noise N,NM]
+            [--netft HOST:PORT] [--netft-arm left|right] [--netft-rate HZ]
+            [--counts-per-force C] [--counts-per-torque C]
+            [--netft-stop-at S] [--netft-resume-at S]
+            [--egm-force] [--robotware 6|7]
+            [--obstacle plane:PX,PY,PZ,NX,NY,NZ[:K,D] | box:CX,CY,CZ,HX,HY,HZ[:K,D]]...
+            [--obstacle-until S] [--transport-delay S] [--friction-scale F]
 
 Without any sensor option the right arm streams to 127.0.0.1:6512 (YuMi convention:
 ROB_R 6512, ROB_L 6511). ``--sensor`` addresses the arm named by ``--arm`` (default
@@ -19,6 +27,14 @@ right); ``--sensor-left`` / ``--sensor-right`` add that arm, so both give two ch
 [deg/s] (ABB default 1). Each ``--push`` adds a scripted TCP wrench (on the robot,
 world axes, [s, N, N·m]; session time; raised-cosine ramps, default 0.25 s) to the
 scenario's own.
+Contact sensing (docs/simulator.md): every arm has a force/torque sensor between tool0 and
+the tool (``--sensor-pose``, ``--tool-mass``, ``--tool-com``, ``--sensor-bias``,
+``--sensor-noise``); ``--netft`` serves one arm's over RDT, ``--egm-force`` puts each arm's
+into ``EgmRobot.measuredForce``; ``--robotware 6`` drops ``torqueRef`` and uses the V1.1
+``measuredForce`` layout. ``--obstacle`` adds a stiff wall for tool0 (until
+``--obstacle-until``), ``--transport-delay`` delays every EgmRobot, ``--friction-scale``
+scales the joint friction. Times of ``--netft-stop-at``, ``--netft-resume-at`` and
+``--obstacle-until`` are simulated seconds since the start.
 ``--seconds`` is wall time in real-time mode and simulated time with ``--lockstep``;
 without it the simulator runs until SIGINT/SIGTERM. One start-up line goes to stdout,
 session events to stderr, the summary to stdout at the end. Exit status 0, or 2 for a
@@ -41,19 +57,29 @@ from .config import (
     DEFAULT_SENSOR_PORTS,
     REAL_CONTROLLER_PERIOD,
     ArmConfig,
+    NetFtConfig,
     PlantConfig,
+    SensorConfig,
     ServoConfig,
     SessionConfig,
     SimConfig,
 )
 from .contact import WrenchEvent
 from .faults import parse_fault_spec
+from .obstacle import parse_obstacle
 from .robot import SimRobot
 from .scenarios import SCENARIOS, Scenario
 
 _DEFAULT_PUSH_RAMP = 0.25
 
-__all__ = ["build_config", "build_scenario", "main", "parse_address", "parse_floats"]
+__all__ = [
+    "build_config",
+    "build_scenario",
+    "main",
+    "parse_address",
+    "parse_args",
+    "parse_floats",
+]
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -66,6 +92,18 @@ def parse_address(text: str) -> tuple[str, int]:
     if port is None:
         raise ConfigError("sensor", text, "expected HOST:PORT")
     return host, port
+
+
+def _bind_address(text: str, name: str) -> tuple[str, int]:
+    """``"HOST:PORT"`` to bind, where port 0 picks a free one."""
+    host, sep, port = text.rpartition(":")
+    if sep and port == "0":
+        config_address(host, name)
+        return host, 0
+    address, number = config_address(text, name)
+    if number is None:
+        raise ConfigError(name, text, "expected HOST:PORT")
+    return address, number
 
 
 def parse_floats(text: str, name: str, counts: tuple[int, ...]) -> tuple[float, ...]:
@@ -106,6 +144,7 @@ def build_scenario(args: argparse.Namespace) -> Scenario:
         f"{base.description} Plus {len(pushes)} scripted push(es) from the command line.",
         wrenches=base.wrenches + tuple(pushes),
         events=base.events,
+        obstacles=base.obstacles,
     )
 
 
@@ -159,7 +198,166 @@ def _parser() -> argparse.ArgumentParser:
         metavar="START,DURATION,FX,FY,FZ,MX,MY,MZ[,RAMP]",
         help="add a TCP wrench [s, N, N·m] in session time (repeatable)",
     )
+    fts = p.add_argument_group(
+        "force/torque sensor",
+        "A sensor between tool0 and the tool on every arm. It reads the contact wrench on "
+        "tool0 (pushes and obstacles) plus the tool's weight, in the sensor frame about its "
+        "origin (+F along its x axis = a force +F on the robot along that axis), plus bias "
+        "and noise. The tool's mass also loads the arm (torqueRef includes its weight).",
+    )
+    fts.add_argument(
+        "--sensor-pose",
+        metavar="X,Y,Z,QW,QX,QY,QZ",
+        help="the sensor frame in tool0 [m, unit quaternion w first] (default identity)",
+    )
+    fts.add_argument("--tool-mass", type=float, default=0.0, metavar="KG", help="tool mass (0)")
+    fts.add_argument(
+        "--tool-com", metavar="X,Y,Z", help="tool centre of mass in the sensor frame [m] (0)"
+    )
+    fts.add_argument(
+        "--sensor-bias",
+        metavar="FX,FY,FZ,TX,TY,TZ",
+        help="constant offset of every reading [N, N·m] (0)",
+    )
+    fts.add_argument(
+        "--sensor-noise",
+        metavar="N,NM",
+        help="noise std of each force [N] and torque [N·m] component, seeded by --seed (0,0)",
+    )
+    fts.add_argument(
+        "--netft",
+        metavar="HOST:PORT",
+        help="serve the sensor over RDT (ATI Net F/T, OnRobot HEX) on this UDP address; "
+        "port 0 picks a free one (the start-up line names it)",
+    )
+    fts.add_argument(
+        "--netft-arm",
+        choices=("right", "left"),
+        help="whose sensor --netft serves (default: right if simulated, else left)",
+    )
+    fts.add_argument(
+        "--netft-rate", type=float, default=1000.0, metavar="HZ", help="RDT records/s (1000)"
+    )
+    fts.add_argument(
+        "--counts-per-force", type=float, default=1e6, metavar="C", help="RDT counts per N (1e6)"
+    )
+    fts.add_argument(
+        "--counts-per-torque",
+        type=float,
+        default=1e6,
+        metavar="C",
+        help="RDT counts per N·m (1e6)",
+    )
+    fts.add_argument(
+        "--netft-stop-at",
+        type=float,
+        metavar="S",
+        help="fault: the RDT sensor goes silent and deaf at this simulated time [s]",
+    )
+    fts.add_argument(
+        "--netft-resume-at",
+        type=float,
+        metavar="S",
+        help="it answers again at this time, its stream ended (needs --netft-stop-at)",
+    )
+    fts.add_argument(
+        "--egm-force",
+        action="store_true",
+        help="fill EgmRobot.measuredForce with the sensor's reading (ABB Force Control)",
+    )
+    fts.add_argument(
+        "--robotware",
+        type=int,
+        choices=(6, 7),
+        default=7,
+        help="7: torqueRef, RobotWare 7 measuredForce; 6: no torqueRef, V1.1 measuredForce",
+    )
+    world = p.add_argument_group("world and plant")
+    world.add_argument(
+        "--obstacle",
+        action="append",
+        default=[],
+        metavar="plane:PX,PY,PZ,NX,NY,NZ[:K,D]|box:CX,CY,CZ,HX,HY,HZ[:K,D]",
+        help="a stiff obstacle for the tool0 origin of every arm, base axes [m]: a plane "
+        "through P whose normal N points to the free side, or an axis-aligned box with "
+        "centre C and half-sizes H; K [N/m] (1e5), D [N·s/m] (300) (repeatable)",
+    )
+    world.add_argument(
+        "--obstacle-until",
+        type=float,
+        metavar="S",
+        help="remove every --obstacle at this simulated time [s] (default: never)",
+    )
+    world.add_argument(
+        "--transport-delay",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="send every EgmRobot this long after its tick [s] (feedback direction; 0). "
+        "A real controller's control lag is 10-20 ms",
+    )
+    world.add_argument(
+        "--friction-scale",
+        type=float,
+        default=1.0,
+        metavar="F",
+        help="scale the joint friction (viscous and Coulomb) by F >= 0 (1)",
+    )
     return p
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """Parse egm-sim's command line (``None``: ``sys.argv[1:]``); exits 2 on a usage error."""
+    return _parser().parse_args(argv)
+
+
+def _sensor_config(args: argparse.Namespace) -> SensorConfig:
+    pose = (
+        parse_floats(args.sensor_pose, "sensor_pose", (7,))
+        if args.sensor_pose
+        else SensorConfig.pose
+    )
+    noise = parse_floats(args.sensor_noise, "sensor_noise", (2,)) if args.sensor_noise else (0, 0)
+    return SensorConfig(
+        pose=pose,
+        tool_mass=args.tool_mass,
+        tool_com=parse_floats(args.tool_com, "tool_com", (3,)) if args.tool_com else (0.0,) * 3,
+        bias=parse_floats(args.sensor_bias, "sensor_bias", (6,)) if args.sensor_bias else (0,) * 6,
+        noise_force=noise[0],
+        noise_torque=noise[1],
+    )
+
+
+def _netft_config(args: argparse.Namespace) -> NetFtConfig | None:
+    if not args.netft:
+        for flag in ("netft_arm", "netft_stop_at", "netft_resume_at"):
+            if getattr(args, flag) is not None:
+                raise ConfigError(flag, getattr(args, flag), "needs --netft")
+        return None
+    host, port = _bind_address(args.netft, "netft")
+    return NetFtConfig(
+        host=host,
+        port=port,
+        arm=args.netft_arm,
+        rate=args.netft_rate,
+        counts_per_force=args.counts_per_force,
+        counts_per_torque=args.counts_per_torque,
+        stop_at=args.netft_stop_at,
+        resume_at=args.netft_resume_at,
+    )
+
+
+def _plant_config(args: argparse.Namespace) -> PlantConfig:
+    scale = args.friction_scale
+    if not (math.isfinite(scale) and scale >= 0.0):
+        raise ConfigError("friction_scale", scale, "must be finite and >= 0")
+    base = PlantConfig()
+    return PlantConfig(
+        torque_noise_std=args.torque_noise,
+        joint_noise_std=args.joint_noise,
+        viscous=tuple(scale * v for v in base.viscous),
+        coulomb=tuple(scale * c for c in base.coulomb),
+    )
 
 
 def build_config(args: argparse.Namespace) -> SimConfig:
@@ -191,6 +389,9 @@ def build_config(args: argparse.Namespace) -> SimConfig:
     home = None if not args.home else parse_floats(args.home, "home", (7,))
     if not (math.isfinite(args.max_speed_deviation) and args.max_speed_deviation > 0.0):
         raise ConfigError("max_speed_deviation", args.max_speed_deviation, "must be > 0 [deg/s]")
+    if args.obstacle_until is not None and not args.obstacle:
+        raise ConfigError("obstacle_until", args.obstacle_until, "needs --obstacle")
+    obstacles = tuple(parse_obstacle(text, args.obstacle_until) for text in args.obstacle)
     return SimConfig(
         arms=tuple(ArmConfig(arm, sensors[arm], home=home) for arm in order),
         period=period,
@@ -204,7 +405,13 @@ def build_config(args: argparse.Namespace) -> SimConfig:
         session=SessionConfig(comm_timeout=args.comm_timeout, cond_time=args.cond_time),
         servo=ServoConfig(max_speed_deviation_deg_s=args.max_speed_deviation),
         epoch=args.epoch,
-        plant=PlantConfig(torque_noise_std=args.torque_noise, joint_noise_std=args.joint_noise),
+        plant=_plant_config(args),
+        sensor=_sensor_config(args),
+        netft=_netft_config(args),
+        egm_force=args.egm_force,
+        robotware=args.robotware,
+        obstacles=obstacles,
+        transport_delay=args.transport_delay,
     )
 
 
@@ -218,11 +425,22 @@ def _startup_line(sim: SimRobot) -> str:
     mode = "lock-step" if cfg.lockstep else "real-time"
     plant = "ideal" if cfg.ideal else "dynamic"
     faults = "on" if cfg.faults.active else "off"
-    return (
+    line = (
         f"egm-sim: {arms}; {1.0 / cfg.period:.3f} Hz {mode}; {plant} plant; "
         f"scenario {sim.scenario.name}; seed {cfg.seed}; faults {faults}; "
         f"comm timeout {cfg.session.comm_timeout:g} s"
     )
+    if sim.netft is not None:
+        host, port = sim.netft.address
+        line += f"; netft {cfg.netft_arm} {host}:{port}"
+    extras = [f"robotware {cfg.robotware}"]
+    if cfg.egm_force:
+        extras.append("measuredForce")
+    if cfg.obstacles:
+        extras.append(f"{len(cfg.obstacles)} obstacle(s)")
+    if cfg.transport_delay > 0.0:
+        extras.append(f"transport delay {cfg.transport_delay * 1e3:g} ms")
+    return line + "; " + ", ".join(extras)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -234,7 +452,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns:
         The exit status.
     """
-    args = _parser().parse_args(argv)
+    args = parse_args(argv)
     if args.list_scenarios:
         for scenario in SCENARIOS.values():
             print(f"{scenario.name:14s} {scenario.description}")

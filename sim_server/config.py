@@ -15,11 +15,14 @@ from dataclasses import dataclass, field
 from egm_dmp.errors import ConfigError
 
 from .faults import FaultConfig
+from .obstacle import Obstacle
 
 __all__ = [
     "REAL_CONTROLLER_PERIOD",
     "ArmConfig",
+    "NetFtConfig",
     "PlantConfig",
+    "SensorConfig",
     "ServoConfig",
     "SessionConfig",
     "SimConfig",
@@ -174,6 +177,86 @@ class PlantConfig:
 
 
 @dataclass(frozen=True)
+class SensorConfig:
+    """The force/torque sensor between tool0 and the tool, and the tool (every arm has one).
+
+    The sensor reads what :class:`sim_server.netft.SensorModel` computes: the contact wrench
+    on tool0 plus the tool's weight, in the sensor frame about its origin, plus ``bias`` and
+    noise. ``--netft`` serves it over RDT, ``--egm-force`` puts it into
+    ``EgmRobot.measuredForce``. The tool's mass also loads the arm (:mod:`sim_server.plant`).
+
+    Attributes:
+        pose: ``(x, y, z, qw, qx, qy, qz)``: the sensor frame in tool0 [m, unit quaternion].
+        tool_mass: Mass on the tool side of the sensor [kg], >= 0 (0 = no tool).
+        tool_com: Its centre of mass in the sensor frame [m].
+        bias: Constant offset of every reading ``(fx, fy, fz, tx, ty, tz)`` [N, N·m].
+        noise_force: Standard deviation of the noise on each force component [N].
+        noise_torque: Standard deviation of the noise on each torque component [N·m].
+    """
+
+    pose: tuple[float, ...] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+    tool_mass: float = 0.0
+    tool_com: tuple[float, ...] = (0.0, 0.0, 0.0)
+    bias: tuple[float, ...] = (0.0,) * 6
+    noise_force: float = 0.0
+    noise_torque: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name, size in (("pose", 7), ("tool_com", 3), ("bias", 6)):
+            values = getattr(self, name)
+            if len(values) != size or not all(math.isfinite(v) for v in values):
+                raise ConfigError(f"sensor.{name}", values, f"must be {size} finite numbers")
+        norm = math.sqrt(sum(v * v for v in self.pose[3:]))
+        if abs(norm - 1.0) > 1e-6:
+            raise ConfigError("sensor.pose", self.pose, "quaternion must have unit norm")
+        _non_negative("sensor.tool_mass", self.tool_mass)
+        _non_negative("sensor.noise_force", self.noise_force)
+        _non_negative("sensor.noise_torque", self.noise_torque)
+
+
+@dataclass(frozen=True)
+class NetFtConfig:
+    """The simulated RDT sensor (ATI Net F/T, OnRobot HEX) of one arm (:mod:`sim_server.netft`).
+
+    Attributes:
+        host: Address to bind.
+        port: UDP port (0 picks a free one).
+        arm: Whose sensor it is; None = the first simulated arm (right if simulated).
+        rate: Records per second while streaming [Hz].
+        counts_per_force: Counts per newton.
+        counts_per_torque: Counts per newton-metre.
+        stop_at: From this simulated time [s] the sensor neither streams nor reads requests
+            (None = never).
+        resume_at: At this time it answers again, its stream ended (None = never).
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 49152
+    arm: str | None = None
+    rate: float = 1000.0
+    counts_per_force: float = 1e6
+    counts_per_torque: float = 1e6
+    stop_at: float | None = None
+    resume_at: float | None = None
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.port < 65536:
+            raise ConfigError("netft.port", self.port, "must be 0..65535")
+        if self.arm not in (None, "right", "left"):
+            raise ConfigError("netft.arm", self.arm, "must be 'right' or 'left'")
+        _positive("netft.rate", self.rate)
+        _positive("netft.counts_per_force", self.counts_per_force)
+        _positive("netft.counts_per_torque", self.counts_per_torque)
+        if self.stop_at is not None:
+            _non_negative("netft.stop_at", self.stop_at)
+        if self.resume_at is not None:
+            if self.stop_at is None:
+                raise ConfigError("netft.resume_at", self.resume_at, "needs a stop time")
+            if not (math.isfinite(self.resume_at) and self.resume_at >= self.stop_at):
+                raise ConfigError("netft.resume_at", self.resume_at, "must be >= stop_at")
+
+
+@dataclass(frozen=True)
 class ArmConfig:
     """One EGM channel: an arm and the sensor (our daemon) it streams to.
 
@@ -225,7 +308,15 @@ class SimConfig:
         late_tolerance: Real time only: a tick that starts more than this after its
             schedule counts as late [s]; ``None`` = a quarter period.
         epoch: Base of EgmClock times [s since 1970]; ``None`` = wall clock at start.
-        session, servo, plant: See the classes.
+        session, servo, plant, sensor: See the classes.
+        netft: The RDT sensor server of one arm, or ``None``.
+        egm_force: Fill ``EgmRobot.measuredForce`` with the sensor's reading.
+        robotware: 7 (``torqueRef``, RobotWare 7 ``measuredForce`` layout) or 6 (no
+            ``torqueRef``, V1.1 ``measuredForce`` layout; docs/egm-protocol.md).
+        obstacles: Obstacles in the world (:mod:`sim_server.obstacle`), besides the
+            scenario's.
+        transport_delay: Every EgmRobot leaves this long after its tick [s] (the feedback
+            direction; the references are not delayed).
     """
 
     arms: tuple[ArmConfig, ...]
@@ -242,6 +333,12 @@ class SimConfig:
     session: SessionConfig = field(default_factory=SessionConfig)
     servo: ServoConfig = field(default_factory=ServoConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    netft: NetFtConfig | None = None
+    egm_force: bool = False
+    robotware: int = 7
+    obstacles: tuple[Obstacle, ...] = ()
+    transport_delay: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.arms:
@@ -255,6 +352,21 @@ class SimConfig:
             _non_negative("late_tolerance", self.late_tolerance)
         if self.seed < 0:
             raise ConfigError("seed", self.seed, "must be >= 0")
+        if self.robotware not in (6, 7):
+            raise ConfigError("robotware", self.robotware, "must be 6 or 7")
+        _non_negative("transport_delay", self.transport_delay)
+        if self.netft is not None and self.netft.arm not in (None, *names):
+            raise ConfigError("netft.arm", self.netft.arm, "that arm is not simulated")
+
+    @property
+    def netft_arm(self) -> str | None:
+        """The arm whose sensor ``netft`` serves (None without ``netft``)."""
+        if self.netft is None:
+            return None
+        if self.netft.arm is not None:
+            return self.netft.arm
+        names = [a.arm for a in self.arms]
+        return "right" if "right" in names else names[0]
 
     @property
     def late_threshold(self) -> float:

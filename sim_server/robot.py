@@ -17,6 +17,14 @@ Real-time contract of :class:`SimRobot`:
 * The very first call sends tick 0 (``t = 0``, seqno 0, no plant motion); a run of
   ``n`` lock-step ticks then ends at ``t = n·T``.
 * Nothing on the wire raises; everything is counted (:meth:`SimRobot.stats`).
+
+The simulated RDT force/torque sensor (``config.netft``, :mod:`sim_server.netft`) runs in the
+same loop, without a thread: every tick services it at the tick's time, so lock-step sends
+the records due up to the current simulated time (each computed at its own sample time).
+In real time the loop also services it between ticks: instead of sleeping until the next
+slot it waits on the sensor's socket until the next record or delayed EgmRobot
+(``config.transport_delay``) falls due, so a 1 kHz stream and the delayed datagrams leave at
+their own times between 4 ms ticks.
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ import numpy as np
 from .arm_channel import ArmChannel, ChannelStats
 from .clock import ClockStats, TickClock
 from .config import SimConfig
+from .netft import SimNetFt
 from .scenarios import Scenario, get_scenario
 from .truth import TruthLog
 
@@ -71,6 +80,7 @@ class SimRobot:
         root = np.random.SeedSequence(config.seed)
         seeds = root.spawn(2)
         self._channels: dict[str, ArmChannel] = {}
+        self._netft: SimNetFt | None = None
         try:
             for arm_cfg in config.arms:
                 self._channels[arm_cfg.arm] = ArmChannel(
@@ -81,6 +91,19 @@ class SimRobot:
                     self.epoch,
                     self._truth_log,
                     on_event,
+                )
+            netft = config.netft
+            arm = config.netft_arm
+            if netft is not None and arm is not None:
+                self._netft = SimNetFt(
+                    self._channels[arm].sensor_source(),
+                    host=netft.host,
+                    port=netft.port,
+                    rate=netft.rate,
+                    counts_per_force=netft.counts_per_force,
+                    counts_per_torque=netft.counts_per_torque,
+                    mute_from=netft.stop_at,
+                    mute_until=netft.resume_at,
                 )
         except BaseException:
             self.close()
@@ -103,6 +126,11 @@ class SimRobot:
     def channel(self, arm: str) -> ArmChannel:
         """The channel of one arm (``"right"`` / ``"left"``)."""
         return self._channels[arm]
+
+    @property
+    def netft(self) -> SimNetFt | None:
+        """The simulated RDT sensor (``config.netft``), or None."""
+        return self._netft
 
     @property
     def time(self) -> float:
@@ -153,6 +181,39 @@ class SimRobot:
             if ch.tick(t, steps):
                 sent.append(ch)
         self._awaiting = sent
+        if self._netft is not None:
+            self._netft.service(t)
+
+    def _idle(self, seconds: float) -> None:
+        """Real time: wait ``seconds`` for the next slot, serving the sensor and the delayed
+        datagrams at their own times meanwhile (module docstring)."""
+        end = time.perf_counter() + max(0.0, seconds)
+        t_next = self.time + self.config.period  # the simulated time of the slot at ``end``
+        netft = self._netft
+        fds = [] if netft is None else [netft.fileno()]
+        while True:
+            now = time.perf_counter()
+            t = min(t_next, t_next - (end - now))
+            wake = end
+            if netft is not None:
+                netft.service(t)
+                due = netft.next_due(t)
+                if due is not None:
+                    wake = min(wake, end - (t_next - due))
+            for ch in self._channels.values():
+                ch.release_delayed(t)
+                due = ch.next_delayed
+                if due is not None:
+                    wake = min(wake, end - (t_next - due))
+            if now >= end:
+                return
+            timeout = min(wake, end) - now
+            if timeout <= 0.0:
+                continue
+            if fds:
+                select.select(fds, [], [], timeout)
+            else:
+                time.sleep(timeout)
 
     def run_lockstep(self, n_ticks: int) -> None:
         """Run ``n_ticks`` exchanges in lock-step (simulated time, module docstring).
@@ -196,7 +257,11 @@ class SimRobot:
         Returns:
             The clock counters of this run.
         """
-        clock = TickClock(self.config.period, self.config.late_threshold)
+        serviced = self._netft is not None or self.config.transport_delay > 0.0
+        if serviced:
+            clock = TickClock(self.config.period, self.config.late_threshold, sleep=self._idle)
+        else:
+            clock = TickClock(self.config.period, self.config.late_threshold)
         clock.start()
         self._first_tick()
         t_end = None if seconds is None else self.time + seconds
@@ -246,6 +311,8 @@ class SimRobot:
         self.stop()
         for ch in self._channels.values():
             ch.close()
+        if self._netft is not None:
+            self._netft.close()
         if self._truth_log is not None:
             self._truth_log.close()
 
@@ -287,5 +354,14 @@ class SimRobot:
             lines.append(
                 f"  {arm}: sessions started {s.sessions_started}, session ends: {ends}; "
                 f"faults injected {sum(faults.values())}{injected}"
+            )
+        if self._netft is not None:
+            c = self._netft.counters
+            lines.append(
+                f"  netft {self.config.netft_arm}: records {c['records']}, starts {c['starts']}, "
+                f"stops {c['stops']}, biases {c['biases']}, bad requests {c['bad_requests']}, "
+                f"skipped {c['skipped']}, saturated {c['saturated']}, "
+                f"send errors {c['send_errors']}, ignored while stopped "
+                f"{c['ignored_while_muted']}"
             )
         return "\n".join(lines)

@@ -1,7 +1,9 @@
 """Named scenarios: scripted wrenches and controller-state events over time, as data.
 
 A :class:`Scenario` is a list of :class:`~sim_server.contact.WrenchEvent` (pushes on the
-TCP) and :class:`StateEvent` (motors off/on, RAPID stop/start, session start/end). Times
+TCP), :class:`StateEvent` (motors off/on, RAPID stop/start, session start/end) and
+:class:`~sim_server.obstacle.Obstacle` (walls in the world until their removal time, which
+is always simulation time). Times
 are relative to the arm's current session start (``time_base="session"``, the default)
 or to the simulation start (``"sim"``). To add a scenario, add an entry to
 :data:`SCENARIOS` (or pass a :class:`Scenario` to ``SimRobot``). The scenarios ``setup1``…``setup3``
@@ -21,6 +23,7 @@ from egm_dmp.errors import ConfigError
 from egm_dmp.offline import setups
 
 from .contact import TimeBase, WrenchEvent
+from .obstacle import Obstacle
 
 __all__ = ["SCENARIOS", "Scenario", "StateAction", "StateEvent", "get_scenario"]
 
@@ -57,12 +60,13 @@ class StateEvent:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A named script of wrenches and state events."""
+    """A named script of wrenches, state events and obstacles (:mod:`sim_server.obstacle`)."""
 
     name: str
     description: str
     wrenches: tuple[WrenchEvent, ...] = ()
     events: tuple[StateEvent, ...] = ()
+    obstacles: tuple[Obstacle, ...] = ()
 
 
 def _push(start: float, duration: float | None, *wrench: float, ramp: float = 0.25) -> WrenchEvent:
