@@ -153,6 +153,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="egm-sim",
         description="Simulated ABB YuMi EGM controller: streams EgmRobot over UDP and "
         "follows EgmSensor joint references.",
+        epilog="Contact sensing, obstacles, transport delay and friction: docs/simulator.md.",
     )
     p.add_argument("--sensor", help="HOST:PORT of the sensor for --arm")
     p.add_argument("--arm", choices=("right", "left"), default="right")
