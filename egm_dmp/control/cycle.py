@@ -29,8 +29,11 @@ The PD's actual state (``daemon.pd_state``):
   robot with its internal controller is a double integrator, ÿ_a = ÿ_r) and its
   experiment (contact enters only as the estimated load disturbance). The
   measured pose is supervised: a tracking error above ``limits.max_pose_error``
-  holds the arm. Against an ideal robot (egm-sim ``--ideal``) the daemon's run is
-  the offline simulation with the joint-space arm, sample by sample.
+  holds the arm. With ``coupling.measured_deviation`` (default) that error is the
+  measured pose against the reference delayed by the controller's estimated lag,
+  and it also slows the DMP down (:mod:`egm_dmp.control.deviation`). Against an
+  ideal robot (egm-sim ``--ideal``) the daemon's run is the offline simulation with
+  the joint-space arm, sample by sample.
 * ``"measured"``: FK of the measured joints and ``J q̇`` of their finite
   difference. The loop then closes through the servo's lag, which the paper's
   model leaves out and which eats into the PD's phase margin. Offered for robots
@@ -60,6 +63,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from egm_dmp.config import Config
+from egm_dmp.control.deviation import MeasuredDeviation
 from egm_dmp.control.feedback import NOMINAL_PERIOD, Feedback, FeedbackEstimator
 from egm_dmp.control.limiter import CommandLimiter
 from egm_dmp.control.telemetry import LAYOUT, Mode
@@ -170,6 +174,10 @@ class ControlCycle:
         self.telemetry[LAYOUT.index("arm")] = arm_index
         self._views = TelemetryViews(self.telemetry)
         self._reference_pd = daemon.pd_state == "reference"
+        # The measured deviation from the delayed reference (docs/control-cycle.md).
+        self.deviation: MeasuredDeviation | None = None
+        if self._reference_pd and self.gains.measured_deviation:
+            self.deviation = MeasuredDeviation(self.gains)
         self._max_pose_error = config.limits.max_pose_error
         self._tol = daemon.convergence_tolerance
         self.safety_events = 0
@@ -247,6 +255,8 @@ class ControlCycle:
         self._resume_check = self._state is not None
         if self.estimator is not None:
             self.estimator.reset(q, self._zero7)
+        if self.deviation is not None:
+            self.deviation.reset()
 
     def _restart_dmp(self, y_a: FloatArray, q_a: FloatArray, q: FloatArray) -> None:
         assert self.params is not None
@@ -300,6 +310,8 @@ class ControlCycle:
         self._views.record_measured_pose(*self.model.fk(q))
         self._ref = JointReference.at_rest(q)
         self._sent = self._ref
+        if self.deviation is not None:
+            self.deviation.restart()
         self._views.saturated[0] = float(fault)
         return self._finish(False, False, 0.0, 0.0, fault, fault)
 
@@ -343,7 +355,10 @@ class ControlCycle:
             y_a, q_a, jac_r, drift = model.pose_and_task_terms(ref.q, ref.qd)
             twist = jac_r @ ref.qd
             task = (jac_r, drift)
-            tracking = max(_dist3(y_m, y_a), quat.so3_angle(q_m, q_a))
+            if self.deviation is None:
+                tracking = max(_dist3(y_m, y_a), quat.so3_angle(q_m, q_a))
+            else:  # what the controller's lag does not explain
+                tracking = self.deviation.update(ref.q, y_a, q_a, q, y_m, q_m, dt)
             if tracking > self._max_pose_error:
                 raise SafetyLimitExceeded("tracking_error", tracking, self._max_pose_error)
         else:
@@ -380,6 +395,9 @@ class ControlCycle:
         extra = self.tau_extra
         extra_rate = (extra - self._extra_prev) / dt
         self._extra_prev = extra
+        if self.deviation is not None:  # the measured deviation adds to the shared term
+            extra += self.deviation.term
+            extra_rate += self.deviation.term_rate
         out = coupling.step(
             params,
             self.gains,

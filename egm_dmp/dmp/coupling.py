@@ -64,6 +64,16 @@ class CouplingGains:
         alpha_e: Error filter rate α_e [1/s].
         k_c: Position coupling gain [1/m²].
         k_c_o: Orientation coupling gain [1/rad²] (paper: the same as k_c).
+        measured_deviation: With ``daemon.pd_state = "reference"``, also slow the
+            DMP down by the measured deviation: the measured tool pose against the
+            reference pose delayed by the controller's lag, estimated online
+            (``egm_dmp.control.deviation``), so that a blocked or held arm makes the
+            movement wait. Also the pose the ``limits.max_pose_error`` check uses.
+        k_dev: Gain of the measured position deviation in τ_a [1/m²].
+        k_dev_o: Gain of the measured orientation deviation in τ_a [1/rad²].
+        deviation_deadband: Dead band ``[m, rad]`` of the measured deviation:
+            the servo's tracking error that is not a blocked arm.
+        max_lag: Largest controller lag the estimate considers [s], 0.01-0.2.
     """
 
     k_v: float = 10.0
@@ -73,9 +83,34 @@ class CouplingGains:
     alpha_e: float = 5.0
     k_c: float = 1e4
     k_c_o: float = 1e4
+    measured_deviation: bool = True
+    k_dev: float = 1e5
+    k_dev_o: float = 1e5
+    deviation_deadband: tuple[float, float] = (0.002, 0.01)
+    max_lag: float = 0.05
 
     def __post_init__(self) -> None:
+        if not isinstance(self.measured_deviation, bool):
+            raise ConfigError(
+                "coupling.measured_deviation", self.measured_deviation, "must be true or false"
+            )
+        band = self.deviation_deadband
+        if (
+            not isinstance(band, tuple | list)
+            or len(band) != 2
+            or not all(
+                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                for v in band
+            )
+            or min(band) < 0.0
+        ):
+            raise ConfigError(
+                "coupling.deviation_deadband", band, "must be two finite numbers >= 0 [m, rad]"
+            )
+        object.__setattr__(self, "deviation_deadband", (float(band[0]), float(band[1])))
         for f in fields(self):
+            if f.name in ("measured_deviation", "deviation_deadband"):
+                continue
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ConfigError(f"coupling.{f.name}", value, "must be a number")
@@ -83,6 +118,8 @@ class CouplingGains:
                 raise ConfigError(f"coupling.{f.name}", value, "must be finite and >= 0")
             if f.name == "alpha_e" and value == 0.0:
                 raise ConfigError(f"coupling.{f.name}", value, "must be > 0")
+            if f.name == "max_lag" and not 0.01 <= value <= 0.2:
+                raise ConfigError(f"coupling.{f.name}", value, "must be in 0.01..0.2 s")
             object.__setattr__(self, f.name, float(value))
 
 
