@@ -203,6 +203,9 @@ class ArmChannel:
         self._obstacles: tuple[Obstacle, ...] = tuple(
             o for o in config.obstacles + scenario.obstacles if o.arm in (None, self.arm)
         )
+        # Keep the contact history only when something reads it.
+        self._sensing = config.egm_force or config.netft is not None or bool(self._obstacles)
+        self.plant.record_contact = self._sensing
         self._handler = ReferenceHandler(
             config.servo,
             config.period,
@@ -340,10 +343,14 @@ class ArmChannel:
     def sensor_source(self, model: SensorModel | None = None) -> Callable[[float], FloatArray]:
         """The reading of this arm's sensor at a time [s], for :class:`sim_server.netft.SimNetFt`.
 
+        Calling it makes the channel keep its contact history from the next tick on.
+
         Args:
             model: The sensor model (default: a new :meth:`sensor_model`).
         """
         sensor = self.sensor_model() if model is None else model
+        self._sensing = True
+        self.plant.record_contact = True
 
         def read(t: float) -> FloatArray:
             return sensor.reading(*self.contact_at(t))
@@ -471,7 +478,7 @@ class ArmChannel:
             self._record_contact(t, *self.plant.contact_sample(wrench, contact))
         self._ref_new = False
         self._update_convergence(t)
-        return self._emit(t, self._contact[-1][1])
+        return self._emit(t, self._contact[-1][1] if self._sensing else wrench)
 
     # --- internals -----------------------------------------------------------------
 
@@ -632,7 +639,8 @@ class ArmChannel:
         if not self._motors_on:
             plant.brake()
             self._handler.hold()
-            self._record_contact(t, *plant.contact_sample(wrench, contact))
+            if self._sensing:
+                self._record_contact(t, *plant.contact_sample(wrench, contact))
             return
         if plant.ideal:
             if following and self._ref_new:
@@ -658,6 +666,8 @@ class ArmChannel:
         self._record_samples(t)
 
     def _record_samples(self, t: float) -> None:
+        if not self._sensing:
+            return
         # The plant's samples: the start of each sub-step, then the end of the tick.
         *starts, end = self.plant.contact_samples
         h = self._period / max(1, len(starts))

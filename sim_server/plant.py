@@ -115,7 +115,8 @@ class ArmPlant:
     After each :meth:`step`, :attr:`contact_samples` holds the contact wrench (scripted plus
     obstacles, on the robot at tool0, base axes) and the tool0 orientation at the start of
     every sub-step and, last, at the end of the tick (only the latter in ideal mode), for the
-    simulated force/torque sensors.
+    simulated force/torque sensors; nothing (and no cost) while :attr:`record_contact` is
+    false.
 
     Args:
         arm: ``"right"`` or ``"left"``.
@@ -175,6 +176,8 @@ class ArmPlant:
         self._q_d_prev: FloatArray | None = None
         self._qpin = np.zeros(self._model.nq)
         self.contact_samples: list[tuple[FloatArray, FloatArray]] = []
+        #: Fill :attr:`contact_samples` (off when no sensor reads them).
+        self.record_contact = True
 
     # --- model terms (chain order) -------------------------------------------------
 
@@ -277,7 +280,8 @@ class ArmPlant:
             self._substep(start + (i / n) * (q_d - start), v_d, wrench, h, contact)
             tau_sum += self.tau_m
         self.tau_m = tau_sum / n
-        self.contact_samples.append(self.contact_sample(wrench, contact))
+        if self.record_contact:
+            self.contact_samples.append(self.contact_sample(wrench, contact))
         self._q_d_prev = np.array(q_d, dtype=np.float64)
 
     def _substep(
@@ -304,7 +308,8 @@ class ArmPlant:
             touch = contact(np.array(placement.translation), jac[:3] @ v)
         if touch is not None:
             wrench = np.concatenate((wrench[:3] + touch.force, wrench[3:]))
-        self.contact_samples.append((wrench, np.array(placement.rotation)))
+        if self.record_contact:
+            self.contact_samples.append((wrench, np.array(placement.rotation)))
         tau = np.empty(model.nv)
         tau[self._idx] = tau_m - self.friction(v) + jac.T @ wrench
         vp = self._to_pin(v)
@@ -351,7 +356,8 @@ class ArmPlant:
         )
         self.q, self.v, self.a = q, v, a
         sample = self.contact_sample(wrench, contact)
-        self.contact_samples.append(sample)
+        if self.record_contact:
+            self.contact_samples.append(sample)
         self.tau_m = rnea + self.friction(v) - self.jacobian(q).T @ sample[0]
 
     def brake(self) -> None:
