@@ -3,8 +3,9 @@
 It speaks the raw EGM wire format (protobuf over UDP) with the generated classes of
 ``egm_dmp.egm.egm_pb2`` -- never through egm-dmp's codec, so that unit or axis-order bugs
 cannot cancel out -- and simulates each arm with Pinocchio: ABB-style reference handling,
-a PD + gravity joint servo at 1 kHz, friction, scripted contact wrenches, sensor noise,
-session supervision and seeded fault injection. ``egm_dmp`` never imports this package.
+a PD + gravity joint servo at 1 kHz, friction, scripted contact wrenches, stiff obstacles,
+a force/torque sensor per arm (over RDT and in ``measuredForce``), sensor noise, session
+supervision and seeded fault injection (docs/simulator.md). ``egm_dmp`` never imports this package.
 
 Entry points: :class:`SimRobot` (in-process), ``egm-sim`` / ``python -m sim_server``
 (separate process, :mod:`sim_server.cli`). The torque sign convention is stated in
@@ -16,13 +17,16 @@ from .clock import ClockStats, TickClock
 from .config import (
     REAL_CONTROLLER_PERIOD,
     ArmConfig,
+    NetFtConfig,
     PlantConfig,
+    SensorConfig,
     ServoConfig,
     SessionConfig,
     SimConfig,
 )
 from .contact import WrenchEvent
 from .faults import FaultConfig, parse_fault_spec
+from .obstacle import Obstacle
 from .robot import SimRobot
 from .scenarios import SCENARIOS, Scenario, StateEvent, get_scenario
 from .truth import TruthSample
@@ -35,8 +39,11 @@ __all__ = [
     "ChannelStats",
     "ClockStats",
     "FaultConfig",
+    "NetFtConfig",
+    "Obstacle",
     "PlantConfig",
     "Scenario",
+    "SensorConfig",
     "ServoConfig",
     "SessionConfig",
     "SimConfig",

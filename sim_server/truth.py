@@ -11,7 +11,8 @@ also written as one JSON object per line (SI units, chain order, sign convention
      "rapid_running": true, "converged": false}
 
 ``seqno`` is that of the EgmRobot built for the tick (``null`` when not streaming);
-``sent`` is false when fault injection swallowed it. ``tau`` is the true motor torque
+``sent`` is false when fault injection swallowed it (with a transport delay: when no
+datagram left during the tick). ``tau`` is the true motor torque
 (without sensor noise); ``q`` the true joint angles.
 """
 
@@ -39,7 +40,8 @@ class TruthSample:
         seqno: Sequence number of this tick's EgmRobot, or ``None`` if not streaming.
         session: Session counter (1 for the first session, 0 before any).
         sent: The EgmRobot left the simulator (not dropped by fault injection).
-        wrench: Applied wrench on the robot at tool0, world axes [N, N·m], shape (6,).
+        wrench: Contact wrench on the robot at tool0, world axes [N, N·m], shape (6,): the
+            scripted pushes plus the obstacles' force at the end of the tick.
         q: Joint angles [rad], shape (7,).
         qd: Joint speeds [rad/s], shape (7,).
         tau: Motor torques [N·m], shape (7,).
