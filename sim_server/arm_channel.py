@@ -262,6 +262,7 @@ class ArmChannel:
         self._fired_sim: set[int] = set()
         self._fired_session: set[int] = set()
         self.truth: TruthSample | None = None
+        self._tick_wrench = np.zeros(6)
         # (time, contact wrench on tool0 in base axes, R_base_tool0) of recent sub-steps.
         self._contact: deque[tuple[float, FloatArray, FloatArray]] = deque(maxlen=_CONTACT_HISTORY)
         self._record_contact(0.0, *self.plant.contact_sample(np.zeros(6), self._contact_model(0.0)))
@@ -446,7 +447,8 @@ class ArmChannel:
         self._counts.missing_replies += 1
 
     def tick(self, t: float, steps: int) -> bool:
-        """Run one controller cycle ending at simulated time ``t`` [s].
+        """Run one controller cycle ending at simulated time ``t`` [s]: :meth:`advance`, then
+        :meth:`emit`.
 
         Args:
             t: Time of this tick [s].
@@ -456,6 +458,11 @@ class ArmChannel:
         Returns:
             True if at least one datagram was put on the wire.
         """
+        self.advance(t, steps)
+        return self.emit(t)
+
+    def advance(self, t: float, steps: int) -> None:
+        """Steps 1-5 of a cycle (module docstring): everything up to the message."""
         self._apply_requests(t)
         self._run_events(t)
         for data in self._in.release(t):
@@ -478,7 +485,15 @@ class ArmChannel:
             self._record_contact(t, *self.plant.contact_sample(wrench, contact))
         self._ref_new = False
         self._update_convergence(t)
-        return self._emit(t, self._contact[-1][1] if self._sensing else wrench)
+        self._tick_wrench = self._contact[-1][1] if self._sensing else wrench
+
+    def emit(self, t: float) -> bool:
+        """Step 6 of the cycle after :meth:`advance` at the same ``t``: build and send.
+
+        Returns:
+            True if at least one datagram was put on the wire.
+        """
+        return self._emit(t, self._tick_wrench)
 
     # --- internals -----------------------------------------------------------------
 

@@ -52,6 +52,8 @@ FloatArray = NDArray[np.float64]
 _INT32_MIN = -(1 << 31)
 _INT32_MAX = (1 << 31) - 1
 _UINT32_MASK = 0xFFFF_FFFF
+#: A record due this little after ``now`` [s] is due now (sample times carry rounding).
+_TIME_EPS = 1e-9
 
 
 def _vector(name: str, value: ArrayLike, size: int) -> FloatArray:
@@ -193,6 +195,10 @@ class SimNetFt:
         self._client: tuple[str, int] | None = None
         self._remaining: int | None = None  # records left in a finite stream
         self._rdt_sequence = 0
+        # Record k of a stream is due at _stream_start + k / rate: no sum of periods, whose
+        # rounding would let a record due at a tick's time slip to the next tick.
+        self._stream_start = 0.0
+        self._due_index = 0
         self._next_due = 0.0
         self.counters: dict[str, int] = {
             "requests": 0,
@@ -285,6 +291,8 @@ class SimNetFt:
                 self._client = (str(source[0]), int(source[1]))
                 self._remaining = request.count or None
                 self._rdt_sequence = 0
+                self._stream_start = now
+                self._due_index = 0
                 self._next_due = now
             elif request.command == CMD_STOP_STREAMING:
                 self.counters["stops"] += 1
@@ -300,9 +308,11 @@ class SimNetFt:
         if client is None:
             return 0
         sent = 0
-        while self._next_due <= now and sent < self._max_burst:
+        limit = now + _TIME_EPS
+        while self._next_due <= limit and sent < self._max_burst:
             t = self._next_due
-            self._next_due = t + self._period
+            self._due_index += 1
+            self._next_due = self._stream_start + self._due_index * self._period
             self._send_record(client, t)
             sent += 1
             if self._remaining is not None:
@@ -310,10 +320,11 @@ class SimNetFt:
                 if self._remaining <= 0:
                     self._client = None
                     return sent
-        if self._next_due <= now:
-            behind = math.floor((now - self._next_due) / self._period) + 1
+        if self._next_due <= limit:
+            behind = math.floor((limit - self._next_due) / self._period) + 1
             self.counters["skipped"] += behind
-            self._next_due += behind * self._period
+            self._due_index += behind
+            self._next_due = self._stream_start + self._due_index * self._period
         return sent
 
     def _send_record(self, client: tuple[str, int], t: float) -> None:
@@ -326,7 +337,7 @@ class SimNetFt:
             raw = np.clip(np.nan_to_num(raw), _INT32_MIN, _INT32_MAX)
         c = [int(v) for v in raw]
         self._rdt_sequence = (self._rdt_sequence + 1) & _UINT32_MASK
-        ft_sequence = int(t * self._rate) & _UINT32_MASK
+        ft_sequence = math.floor(t * self._rate + 1e-6) & _UINT32_MASK
         data = encode_record(
             self._rdt_sequence, ft_sequence, status, (c[0], c[1], c[2], c[3], c[4], c[5])
         )

@@ -19,8 +19,9 @@ Real-time contract of :class:`SimRobot`:
 * Nothing on the wire raises; everything is counted (:meth:`SimRobot.stats`).
 
 The simulated RDT force/torque sensor (``config.netft``, :mod:`sim_server.netft`) runs in the
-same loop, without a thread: every tick services it at the tick's time, so lock-step sends
-the records due up to the current simulated time (each computed at its own sample time).
+same loop, without a thread: every tick services it at the tick's time, after the plant moved
+and before the EgmRobot leaves, so lock-step sends the records due up to the current simulated
+time (each computed at its own sample time) ahead of the tick's message.
 In real time the loop also services it between ticks: instead of sleeping until the next
 slot it waits on the sensor's socket until the next record or delayed EgmRobot
 (``config.transport_delay``) falls due, so a 1 kHz stream and the delayed datagrams leave at
@@ -176,13 +177,18 @@ class SimRobot:
     def _tick(self, steps: int) -> None:
         t = self.time
         sent = []
-        for ch in self._channels.values():
+        channels = self._channels.values()
+        for ch in channels:
             ch.poll(t)
-            if ch.tick(t, steps):
-                sent.append(ch)
-        self._awaiting = sent
+            ch.advance(t, steps)
+        # The sensor's records up to t leave before the EgmRobot of t, so a peer that reads
+        # both when the EgmRobot arrives sees the same records in every lock-step run.
         if self._netft is not None:
             self._netft.service(t)
+        for ch in channels:
+            if ch.emit(t):
+                sent.append(ch)
+        self._awaiting = sent
 
     def _idle(self, seconds: float) -> None:
         """Real time: wait ``seconds`` for the next slot, serving the sensor and the delayed

@@ -316,8 +316,9 @@ def test_an_obstacle_blocks_the_tool_shows_in_every_sensor_and_releases_it_on_ti
     force = r_b0 @ np.array(rest.measuredForce.force[:3])
     assert float(force @ normal) > 10.0
     np.testing.assert_allclose(np.cross(force, normal), 0.0, atol=1e-6 * np.linalg.norm(force))
-    # The RDT sensor reads the same contact (its newest record is a tick or so older).
-    np.testing.assert_allclose(rdt[rest.header.tm], list(rest.measuredForce.force), atol=0.05)
+    # The RDT sensor reads the same contact: its records up to the tick's time leave before
+    # the tick's EgmRobot, so the newest one is of the same instant (1 count = 1e-6).
+    np.testing.assert_allclose(rdt[rest.header.tm], list(rest.measuredForce.force), atol=1e-6)
     model, data, tool = _right_model()
     q = chain_joints(rest)
     jac = pin.computeFrameJacobian(model, data, q, tool, pin.LOCAL_WORLD_ALIGNED)
