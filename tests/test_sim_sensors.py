@@ -28,7 +28,7 @@ from egm_dmp.tools.processes import free_udp_port
 from sim_server import ArmConfig, Scenario, SessionConfig, SimConfig, SimRobot, WrenchEvent
 from sim_server.cli import build_config, main, parse_args
 from sim_server.config import NetFtConfig, SensorConfig
-from sim_server.obstacle import Obstacle
+from sim_server.obstacle import Obstacle, contact_force
 
 T = 0.004
 GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -327,6 +327,25 @@ def test_an_obstacle_blocks_the_tool_shows_in_every_sensor_and_releases_it_on_ti
     # (The arm still creeps into the wall: torqueRef is the tick's mean, the force its end.)
     expected = pin.computeGeneralizedGravity(model, data, q) - contact
     np.testing.assert_allclose(chain_torques(rest), expected, atol=0.1)
+
+
+def test_a_box_pushes_out_through_the_nearest_face_and_an_obstacle_never_pulls() -> None:
+    box = Obstacle("box", (0.4, 0.0, 0.2), (0.05, 0.1, 0.02), stiffness=1e4, damping=100.0)
+    at_rest = np.zeros(3)
+    assert contact_force([box], np.array([0.4, 0.0, 0.23]), at_rest) is None  # above it
+    inside = np.array([0.42, 0.05, 0.215])  # 5 mm below the top face, the nearest one
+    touch = contact_force([box], inside, at_rest)
+    assert touch is not None
+    np.testing.assert_allclose(touch.force, [0.0, 0.0, 1e4 * 0.005])
+    np.testing.assert_allclose(touch.stiffness, np.diag([0.0, 0.0, 1e4]))
+    # Pressing in (moving down) adds damping; leaving faster than the spring pushes: no force.
+    assert contact_force([box], inside, np.array([0.0, 0.0, -0.1])).force[2] == pytest.approx(60)
+    assert contact_force([box], inside, np.array([0.0, 0.0, 0.6])) is None
+    # Two obstacles add up; a removed one is gone.
+    plane = Obstacle("plane", (0.0, 0.0, 0.22), (0.0, 0.0, 2.0), until=1.0)
+    both = contact_force([box, plane], inside, at_rest)
+    assert both is not None and both.force[2] == pytest.approx(50.0 + 1e5 * 0.005)
+    assert plane.present(0.99, "right") and not plane.present(1.0, "right")
 
 
 def test_transport_delay_adds_its_length_to_the_loop_lag() -> None:
