@@ -14,7 +14,10 @@ Layout of the file (all sections and keys optional)::
     [realtime]      gc freeze, CPU affinity, SCHED_FIFO policy
     [coupling]      the paper's gains (CouplingGains)
     [ik]            differential IK (IkConfig)
-    [wrench]        contact estimation and load disturbance (WrenchConfig)
+    [wrench]        contact estimation and load disturbance (WrenchConfig): its source
+                    (joint torques, EGM measuredForce, a Net F/T sensor, none)
+    [wrench.sensor] the force/torque sensor: mounting, tool, tare, staleness, overload
+    [wrench.netft]  the RDT sensor's address and scale
     [limits]        joint speed scale, ramp-in, acceleration bounds
     [recording]     flush interval, ring capacity
     [arms.right]    port, bind address, allowed robot address, DMP file
@@ -46,6 +49,7 @@ __all__ = [
     "RecordingConfig",
     "build_dataclass",
     "check_ports",
+    "check_wrench",
     "load_config",
     "parse_address",
 ]
@@ -365,6 +369,9 @@ def _check_type(name: str, value: Any, annotation: Any) -> Any:
         args = typing.get_args(annotation)
         item_type = args[0] if args else Any
         return tuple(_check_type(f"{name}[{i}]", v, item_type) for i, v in enumerate(value))
+    if isinstance(annotation, type) and dataclasses.is_dataclass(annotation):
+        # A nested table, e.g. [wrench.sensor]: built and checked like a section.
+        return build_dataclass(annotation, value, name)
     if origin in (types.UnionType, typing.Union):
         errors = []
         for option in typing.get_args(annotation):
@@ -470,6 +477,8 @@ def load_config(path: str | Path | None = None, data: Mapping[str, Any] | None =
         merged = {"port": DEFAULT_PORTS[name], **dict(table)}
         arms[name] = build_dataclass(ArmChannelConfig, merged, f"arms.{name}")
     check_ports(arms)
+    wrench = build_dataclass(WrenchConfig, data.get("wrench", {}), "wrench")
+    check_wrench(wrench)
     return Config(
         daemon=build_dataclass(DaemonConfig, data.get("daemon", {}), "daemon"),
         realtime=build_dataclass(RealtimeConfig, data.get("realtime", {}), "realtime"),
@@ -477,7 +486,20 @@ def load_config(path: str | Path | None = None, data: Mapping[str, Any] | None =
         recording=build_dataclass(RecordingConfig, data.get("recording", {}), "recording"),
         coupling=build_dataclass(CouplingGains, data.get("coupling", {}), "coupling"),
         ik=build_dataclass(IkConfig, data.get("ik", {}), "ik"),
-        wrench=build_dataclass(WrenchConfig, data.get("wrench", {}), "wrench"),
+        wrench=wrench,
         arms=arms,
         source=source,
     )
+
+
+def check_wrench(wrench: Any) -> None:
+    """What :class:`~egm_dmp.robot.wrench.WrenchConfig` cannot check alone (it sits below
+    this module): ``wrench.netft.address`` is ``HOST`` or ``HOST:PORT`` and
+    ``wrench.netft.bind`` a local IPv4 address.
+
+    Raises:
+        ConfigError: naming ``wrench.netft.address`` or ``wrench.netft.bind``.
+    """
+    parse_address(wrench.netft.address, "wrench.netft.address")
+    if not _is_ipv4(wrench.netft.bind):
+        raise ConfigError("wrench.netft.bind", wrench.netft.bind, "expected a local IPv4 address")

@@ -24,7 +24,7 @@ from egm_dmp.config import (
 from egm_dmp.dmp.coupling import CouplingGains
 from egm_dmp.errors import ConfigError
 from egm_dmp.robot.ik import IkConfig
-from egm_dmp.robot.wrench import WrenchConfig
+from egm_dmp.robot.wrench import NetFtConfig, WrenchConfig, WrenchSensorConfig
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -37,6 +37,8 @@ SECTIONS: dict[str, type[Any]] = {
     "coupling": CouplingGains,
     "ik": IkConfig,
     "wrench": WrenchConfig,
+    "wrench.sensor": WrenchSensorConfig,
+    "wrench.netft": NetFtConfig,
     "arms.right": ArmChannelConfig,
 }
 
@@ -128,6 +130,18 @@ def test_non_finite_or_negative_numbers_name_the_field(
         ("wrench", "observer_gain", [1.0, 2.0]),
         ("wrench", "axis_mask", [True, False]),
         ("wrench", "contact_enter_cycles", 0),
+        ("wrench", "source", "joint_torques"),
+        ("wrench", "sensor", 3),
+        ("wrench.sensor", "pose", [0.0, 0.0, 0.0, 1.0]),
+        ("wrench.sensor", "pose", [0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0]),
+        ("wrench.sensor", "tool_com", [0.0, 0.0]),
+        ("wrench.sensor", "stale_after", 0.0),
+        ("wrench.sensor", "max_force", 0.0),
+        ("wrench.netft", "address", "sensor box"),
+        ("wrench.netft", "address", "192.168.1.1:0"),
+        ("wrench.netft", "counts_per_torque", 0.0),
+        ("wrench.netft", "bind", "localhost"),
+        ("wrench.netft", "local_port", 65536),
         ("arms.right", "port", -1),
         ("arms.right", "port", 65536),
         ("arms.right", "max_datagram", 10),

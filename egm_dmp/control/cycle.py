@@ -7,10 +7,13 @@ run it; it does no I/O. Per cycle:
 1. measured state (:class:`~egm_dmp.control.feedback.FeedbackEstimator`): ``q``,
    ``q̇`` by a (optionally low-passed) finite difference over the robot's own clock,
    and the period; the TCP pose by the model's FK;
-2. contact wrench from the torque reading (:class:`egm_dmp.robot.wrench.ContactEstimator`,
-   the reading aligned with ``q̇`` by
-   :meth:`~egm_dmp.control.feedback.FeedbackEstimator.aligned_torque`) → load-disturbance
-   acceleration, plus any disturbance the caller injects (the paper's scripted push);
+2. contact wrench (:class:`~egm_dmp.control.contact.ContactSensing`, ``wrench.source``):
+   from the torque reading (:class:`egm_dmp.robot.wrench.ContactEstimator`, the reading
+   aligned with ``q̇`` by
+   :meth:`~egm_dmp.control.feedback.FeedbackEstimator.aligned_torque`) or from a
+   force/torque sensor's reading (:attr:`Feedback.force`, at the measured orientation) →
+   load-disturbance acceleration, plus any disturbance the caller injects (the paper's
+   scripted push). Without a usable input the wrench is zero and ``contact`` false;
 3. the temporally coupled DMP with PD and feedforward (:func:`egm_dmp.dmp.coupling.step`)
    → ``ÿ_r``, ``ω̇_r`` (Eqs. our_ddoty, our_dotomega), plus the disturbance; the DMP and
    its error filter are advanced over the period by ``daemon.dmp_substeps`` sub-steps of
@@ -63,6 +66,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from egm_dmp.config import Config
+from egm_dmp.control.contact import ContactSensing
 from egm_dmp.control.deviation import MeasuredDeviation
 from egm_dmp.control.feedback import NOMINAL_PERIOD, Feedback, FeedbackEstimator
 from egm_dmp.control.limiter import CommandLimiter
@@ -74,7 +78,7 @@ from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.errors import EgmDmpError, SafetyLimitExceeded
 from egm_dmp.robot.ik import IkConfig, JointReference, ik_step
 from egm_dmp.robot.kinematics import ArmModel
-from egm_dmp.robot.wrench import ContactEstimator
+from egm_dmp.robot.wrench import ContactEstimator, SensorContactEstimator, WrenchConfig
 
 __all__ = ["NOMINAL_PERIOD", "ControlCycle", "CycleResult", "Feedback", "StepTrace"]
 
@@ -138,7 +142,9 @@ class ControlCycle:
             refilled in place by every cycle.
         feedback: The joint-state estimator.
         limiter: The command limits.
-        estimator: The contact estimator (None without a ``[wrench]`` section).
+        contact: The contact input (``wrench.source``; ``"none"`` without a ``[wrench]``
+            section).
+        estimator: Its estimator (None for ``"none"``).
         safety_events: Commands clamped or replaced by a hold so far.
         fault_holds: Cycles held because the loop produced no valid command.
         dmp_restarts: Times the DMP was (re)started from the measured pose.
@@ -165,7 +171,12 @@ class ControlCycle:
             _ = params.step_constants  # build the cached tables now, not in the loop
         self.gains: coupling.CouplingGains = config.coupling or coupling.CouplingGains()
         self.ik_config: IkConfig = config.ik or IkConfig()
-        self.estimator = ContactEstimator(model, config.wrench) if config.wrench else None
+        self.contact = ContactSensing(
+            model,
+            config.wrench if config.wrench is not None else WrenchConfig(source="none"),
+            hold_before_start=daemon.hold_before_start,
+        )
+        self.estimator: ContactEstimator | SensorContactEstimator | None = self.contact.estimator
         self.substeps = daemon.dmp_substeps if substeps is None else substeps
         cutoff = daemon.velocity_cutoff if velocity_cutoff is None else velocity_cutoff
         self.feedback = FeedbackEstimator(cutoff, daemon.torque_alignment)
@@ -253,8 +264,7 @@ class ControlCycle:
         self._sent = JointReference.at_rest(q)
         self._session_time = 0.0
         self._resume_check = self._state is not None
-        if self.estimator is not None:
-            self.estimator.reset(q, self._zero7)
+        self.contact.start_session(q)
         if self.deviation is not None:
             self.deviation.reset()
 
@@ -297,23 +307,43 @@ class ControlCycle:
             self._sent = JointReference(self._sent.q, self._zero7)
             return self._finish(False, False, 0.0, 0.0, False, False)
         if mode not in (Mode.RUNNING, Mode.CONVERGED) or self.params is None:
-            return self._hold(q)
+            return self._hold(q, feedback=feedback)
         try:
-            return self._run(feedback.torques, q, qd, dt, disturbance)
+            return self._run(feedback, q, qd, dt, disturbance)
         except EgmDmpError:
             # SafetyLimitExceeded (non-finite IK, tracking), ModelError: never send, hold.
             self.fault_holds += 1
             self.safety_events += 1
             return self._hold(q, fault=True)
 
-    def _hold(self, q: FloatArray, fault: bool = False) -> CycleResult:
-        self._views.record_measured_pose(*self.model.fk(q))
+    def _hold(
+        self, q: FloatArray, fault: bool = False, feedback: Feedback | None = None
+    ) -> CycleResult:
+        y_m, q_m = self.model.fk(q)
+        self._views.record_measured_pose(y_m, q_m)
+        self._hold_contact(feedback, q_m)
         self._ref = JointReference.at_rest(q)
         self._sent = self._ref
         if self.deviation is not None:
             self.deviation.restart()
         self._views.saturated[0] = float(fault)
         return self._finish(False, False, 0.0, 0.0, fault, fault)
+
+    def _hold_contact(self, feedback: Feedback | None, q_m: FloatArray) -> None:
+        """The contact input of a holding cycle: noted, the sensor tared if due; no wrench."""
+        contact = self.contact
+        if feedback is not None and contact.estimator is not None:
+            sensor = contact.source != "torque"
+            contact.hold(
+                feedback.torques,
+                feedback.force,
+                quat.to_matrix(q_m) if sensor else None,
+                self._session_time,
+            )
+        v = self._views
+        v.wrench[:] = 0.0
+        v.contact[0] = 0.0
+        v.disturbance[:] = 0.0
 
     def _finish(
         self,
@@ -332,18 +362,18 @@ class ControlCycle:
 
     def _run(
         self,
-        torques: FloatArray | None,
+        feedback: Feedback,
         q: FloatArray,
         qd: FloatArray,
         dt: float,
         disturbance: FloatArray | None,
     ) -> CycleResult:
         model = self.model
-        estimator = self.estimator if torques is not None else None
-        # One kinematics pass per joint state: the measured pose (and J for the contact
-        # estimator), and at the reference pose, J and J̇q̇ for the PD and the IK.
+        torques = feedback.torques if self.contact.source == "torque" else None
+        # One kinematics pass per joint state: the measured pose (and J for the torque
+        # observer), and at the reference pose, J and J̇q̇ for the PD and the IK.
         jac_m: FloatArray | None = None
-        if estimator is not None:
+        if torques is not None:
             y_m, q_m, jac_m = model.pose_and_jacobian(q)
         else:
             y_m, q_m = model.fk(q)
@@ -379,13 +409,24 @@ class ControlCycle:
         measured = coupling.Measured(y_a=y_a, q_a=q_a, v_a=twist[:3], w_a=twist[3:])
 
         v = self._views
-        if estimator is not None:
-            assert torques is not None
-            est = estimator.update(q, qd, self.feedback.aligned_torque(torques), dt, jacobian=jac_m)
+        contact = self.contact
+        if contact.estimator is not None:
+            est = contact.update(
+                None if torques is None else self.feedback.aligned_torque(torques),
+                feedback.force,
+                q,
+                qd,
+                dt,
+                jacobian=jac_m,
+                R_base_tool0=None if torques is not None else quat.to_matrix(q_m),
+                session_time=self._session_time,
+            )
             v.wrench[:] = est.wrench_filtered
             v.contact[0] = float(est.in_contact)
             v.disturbance[:] = est.accel_disturbance
         else:
+            v.wrench[:] = 0.0
+            v.contact[0] = 0.0
             v.disturbance[:] = 0.0
         if disturbance is not None:
             np.add(v.disturbance, disturbance, out=v.disturbance)

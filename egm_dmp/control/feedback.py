@@ -1,7 +1,8 @@
 """The robot's feedback as the control cycle reads it, and the joint-state estimate.
 
 :class:`Feedback` is a plain value (no protocol types): the daemon builds it from a
-decoded ``EgmRobot``, the offline simulator from its ideal arm, tests by hand.
+decoded ``EgmRobot`` (and the Net F/T client's newest sample), the offline simulator
+from its ideal arm, tests by hand.
 
 :class:`FeedbackEstimator` turns consecutive samples into the measured state:
 
@@ -50,12 +51,16 @@ class Feedback:
             clock (the nominal period is then assumed).
         seqno: The robot's sequence number (recorded in the telemetry).
         torques: Motor torque reading (7,) [N·m] for the contact estimator, or None.
+        force: Force/torque sensor reading ``(fx, fy, fz, tx, ty, tz)`` [N, N·m] in the
+            sensor frame, about the sensor origin (EGM ``measuredForce``, or the newest
+            valid Net F/T sample), or None when there is none (absent, or stale).
     """
 
     q: FloatArray
     time_s: float | None = None
     seqno: int = 0
     torques: FloatArray | None = None
+    force: FloatArray | None = None
 
 
 class FeedbackEstimator:

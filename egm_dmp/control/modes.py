@@ -3,7 +3,8 @@
 =========  ================================================================
 waiting    no robot (before the first message, or after a silence)
 holding    session started: send the measured joints with zero speed; also
-           while motors are off, RAPID is stopped or EGM (MCI) is not running
+           while motors are off, RAPID is stopped or EGM (MCI) is not running,
+           and while the contact sensor is stale or being tared
 running    the DMP executes (coupled loop, IK, joint references)
 converged  the state ξ is below tolerance: keep regulating at the goal
 stopping   SIGINT/SIGTERM: send hold references, then exit
@@ -37,6 +38,8 @@ class ModeInputs:
         converged: The state ξ is below the convergence tolerance.
         diverged: The state left the converged set (a push at the goal).
         stop_requested: SIGINT/SIGTERM arrived.
+        sensor_ready: The contact sensor (``wrench.source`` ``"egm_force"`` or ``"netft"``)
+            has a fresh reading and its bias is tared (always True for the other sources).
     """
 
     message: bool = False
@@ -48,6 +51,7 @@ class ModeInputs:
     converged: bool = False
     diverged: bool = False
     stop_requested: bool = False
+    sensor_ready: bool = True
 
 
 def next_mode(mode: Mode, inputs: ModeInputs) -> Mode:
@@ -65,7 +69,7 @@ def next_mode(mode: Mode, inputs: ModeInputs) -> Mode:
         return mode
     if inputs.session_started or mode is Mode.WAITING:
         return Mode.HOLDING
-    if not inputs.robot_ready or not inputs.has_motion:
+    if not inputs.robot_ready or not inputs.has_motion or not inputs.sensor_ready:
         return Mode.HOLDING
     if mode is Mode.HOLDING:
         return Mode.RUNNING if inputs.hold_elapsed else Mode.HOLDING

@@ -6,22 +6,32 @@ codec's message; this is the one place that converts.
 
 from __future__ import annotations
 
+import numpy as np
+from numpy.typing import NDArray
+
 from egm_dmp.control.feedback import Feedback
 from egm_dmp.egm.codec import MciState, MotorState, RapidState, RobotMessage
 
 __all__ = ["feedback_of", "robot_ready"]
 
+FloatArray = NDArray[np.float64]
 
-def feedback_of(msg: RobotMessage) -> Feedback:
+
+def feedback_of(
+    msg: RobotMessage, source: str = "torque", sensor: FloatArray | None = None
+) -> Feedback:
     """The control cycle's feedback in ``msg``.
 
     The robot's clock is ``feedBack.time`` when present, else the header's ``tm``
-    (milliseconds), else unknown.
+    (milliseconds), else unknown. The force reading depends on ``wrench.source``:
+    ``measuredForce`` for ``"egm_force"``, else ``sensor`` (the Net F/T client's newest
+    valid sample for ``"netft"``, or None).
     """
     t = msg.time_s
     if t is None and msg.tm_ms is not None:
         t = msg.tm_ms * 1e-3
-    return Feedback(msg.q, t, msg.seqno, msg.torques)
+    force = msg.measured_force if source == "egm_force" else sensor
+    return Feedback(msg.q, t, msg.seqno, msg.torques, force)
 
 
 def robot_ready(msg: RobotMessage) -> bool:

@@ -42,6 +42,18 @@ the session log's final counts), each record with a ``kind`` attribute
 configures no logging sees nothing; ``egm-dmp run`` prints them as
 ``egm-dmp: ...`` lines on stderr.
 
+**Contact sensing** (``wrench.source``, :mod:`egm_dmp.control.contact`). With
+``"netft"`` the daemon owns one :class:`~egm_dmp.sensors.netft.NetFtClient`: its socket
+is registered with the same selector, :meth:`~egm_dmp.sensors.netft.NetFtClient.poll`
+runs on every loop iteration before the arms are served (it drains the sensor's records
+and re-sends the start request while none arrive), and each cycle gets the newest valid
+sample, or none when it is older than ``wrench.sensor.stale_after``. A stale or untared
+sensor holds the arm (the mode machine's ``sensor_ready``). What the contact input has to
+say (a missing ``torqueRef`` or ``measuredForce``, a stale sensor, a tare, rejected
+readings) is logged as events (``kind`` ``"contact"`` or ``"rejection"``) only after the
+cycle's replies are sent, rejections at most once per second per reason; the status line
+names the source and its state, and the summary has its counts.
+
 Each arm's channel comes from ``transport_factory`` (:func:`udp_transport` by
 default; anything that provides :class:`~egm_dmp.egm.transport.Transport`), and
 :meth:`Daemon.poll_once` serves what is queued, one step at a time, so that a
@@ -63,7 +75,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from egm_dmp.config import ArmChannelConfig, Config
+from egm_dmp.config import ArmChannelConfig, Config, parse_address
 from egm_dmp.control.cycle import ControlCycle, CycleResult
 from egm_dmp.control.modes import ModeInputs, next_mode
 from egm_dmp.control.telemetry import ARM_NAMES, LAYOUT, Mode
@@ -75,8 +87,10 @@ from egm_dmp.dmp.primitive import load as load_dmp
 from egm_dmp.egm.codec import RobotDecoder, RobotMessage, SensorEncoder
 from egm_dmp.egm.session import SessionStart, SessionState, is_silent, observe
 from egm_dmp.egm.transport import Datagram, Transport, UdpChannel
-from egm_dmp.errors import ProtocolError
+from egm_dmp.errors import ConfigError, ProtocolError
 from egm_dmp.robot.kinematics import ArmModel
+from egm_dmp.sensors.netft import NetFtClient, RejectionEvent
+from egm_dmp.sensors.rdt import DEFAULT_PORT as RDT_PORT
 
 __all__ = [
     "LOGGER_NAME",
@@ -144,14 +158,51 @@ class _Recorder(Protocol):
 
 # Event levels and kinds (numbers of egm_dmp.record.recorder.Level / EventKind).
 _INFO, _WARNING = 2, 3
-_KIND_MODE, _KIND_REJECTION, _KIND_WATCHDOG, _KIND_SESSION = 1, 2, 3, 4
+_KIND_CONTACT, _KIND_MODE, _KIND_REJECTION, _KIND_WATCHDOG, _KIND_SESSION = 0, 1, 2, 3, 4
 _LOG_LEVELS = {_INFO: logging.INFO, _WARNING: logging.WARNING}
 _KIND_NAMES = {
+    _KIND_CONTACT: "contact",
     _KIND_MODE: "mode",
     _KIND_REJECTION: "rejection",
     _KIND_WATCHDOG: "watchdog",
     _KIND_SESSION: "session",
 }
+
+
+class _SensorKey:
+    """Selector data of an F/T sensor's socket (its datagrams are read by ``poll``)."""
+
+    __slots__ = ("arm",)
+
+    def __init__(self, arm: ArmRuntime) -> None:
+        self.arm = arm
+
+
+def netft_client(config: Config) -> NetFtClient:
+    """The RDT client of ``[wrench.netft]`` and ``[wrench.sensor]`` (not yet started).
+
+    Raises:
+        ConfigError: the sensor's host does not resolve.
+        OSError: the local socket cannot be bound.
+    """
+    wrench = config.wrench
+    net, sensor = wrench.netft, wrench.sensor
+    host, port = parse_address(net.address, "wrench.netft.address")
+    try:
+        return NetFtClient(
+            host,
+            counts_per_force=net.counts_per_force,
+            counts_per_torque=net.counts_per_torque,
+            port=RDT_PORT if port is None else port,
+            bind=net.bind,
+            local_port=net.local_port,
+            force_limit=sensor.max_force,
+            torque_limit=sensor.max_torque,
+            stale_after=sensor.stale_after,
+            restart_after=net.restart_after,
+        )
+    except ConfigError as exc:
+        raise ConfigError(f"wrench.netft.{exc.field}", exc.value, exc.reason) from None
 
 
 @dataclass
@@ -183,6 +234,9 @@ class ArmRuntime:
     max_latency_ns: int = 0
     foreign_logged: int = 0
     last_drop_log: float = -math.inf
+    sensor: NetFtClient | None = None
+    contact_logged: dict[str, int] = field(default_factory=dict)
+    contact_log_time: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -201,6 +255,7 @@ class DaemonSummary:
     max_latency_ms: float
     gc_collections: int
     gc_pause_max_ms: float
+    contact: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def to_json(self) -> str:
         """The summary as JSON."""
@@ -252,7 +307,16 @@ class Daemon:
         self._selector = selectors.DefaultSelector()
         self._polled: list[ArmRuntime] = []
         log_dmps: Mapping[str, DmpParameters | None] | None = {} if hold_only else dmps
+        source = config.wrench.source if config.wrench is not None else "none"
+        self._source = source
         try:
+            if source == "netft" and len(config.arms) != 1:
+                raise ConfigError(
+                    "wrench.source",
+                    source,
+                    f"one Net F/T sensor serves one arm, but {len(config.arms)} arms are "
+                    "configured (run one daemon per arm, or select one with --arm)",
+                )
             if dmps is None:
                 dmps = {} if hold_only else _configured_dmps(config)
             for name, channel_config in config.arms.items():
@@ -282,12 +346,20 @@ class Daemon:
                     self._polled.append(arm)
                 else:
                     self._selector.register(fd, selectors.EVENT_READ, arm)
+                if source == "netft":
+                    arm.sensor = netft_client(config)
+                    self._selector.register(
+                        arm.sensor.fileno(), selectors.EVENT_READ, _SensorKey(arm)
+                    )
+                    arm.sensor.start()
             if recorder is None and config.daemon.log:
                 self._owned_log = open_session_log(config, config.daemon.log, dmps=log_dmps)
                 self.recorder = self._owned_log
         except BaseException:
             self.close()
             raise
+        for arm in self.arms:
+            self._event(arm.index, _INFO, self._contact_line(arm), _KIND_CONTACT)
         self._gc = GcGuard(config.realtime.gc_freeze)
 
     def __enter__(self) -> Daemon:
@@ -318,6 +390,32 @@ class Daemon:
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
 
+    def _contact_line(self, arm: ArmRuntime) -> str:
+        """What the arm's contact sensing uses, in one line."""
+        what = {
+            "torque": "torque (EGM torqueRef, momentum observer)",
+            "egm_force": "egm_force (EGM measuredForce, ABB Force Control)",
+            "none": "none (no contact estimate)",
+        }
+        if arm.sensor is not None:
+            ip, port = arm.sensor.sensor_address
+            local = arm.sensor.local_address
+            text = f"netft (RDT sensor at {ip}:{port}, from local port {local[1]})"
+        else:
+            text = what.get(self._source, self._source)
+        return f"{arm.name}: contact sensing: {text}"
+
+    def contact_source(self) -> str:
+        """``wrench.source`` in use."""
+        return self._source
+
+    def sensor_address(self, arm: str) -> tuple[str, int] | None:
+        """Local address of an arm's F/T sensor socket (None without ``"netft"``)."""
+        for a in self.arms:
+            if a.name == arm:
+                return None if a.sensor is None else a.sensor.local_address
+        raise KeyError(arm)
+
     def local_address(self, arm: str) -> tuple[str, int]:
         """Bound address of an arm's channel."""
         for a in self.arms:
@@ -332,6 +430,8 @@ class Daemon:
         """
         for arm in self.arms:
             arm.channel.close()
+            if arm.sensor is not None:
+                arm.sensor.close()
         self._selector.close()
         owned, self._owned_log = self._owned_log, None
         if owned is not None:
@@ -432,11 +532,32 @@ class Daemon:
             True if a channel was readable or a polled channel held datagrams.
         """
         ready = False
-        for key, _mask in self._selector.select(timeout):
+        keys = self._selector.select(timeout)
+        # The sensors first, on every iteration (readable or not: poll re-sends the start
+        # request when due), so that the cycles below get their newest samples; what they
+        # rejected is logged once the replies are out.
+        sensor_events: list[tuple[ArmRuntime, list[RejectionEvent]]] = []
+        for arm in self.arms:
+            if arm.sensor is not None:
+                events = arm.sensor.poll(time.monotonic())
+                if events:
+                    sensor_events.append((arm, events))
+        for key, _mask in keys:
+            if isinstance(key.data, _SensorKey):
+                continue
             self._serve(key.data)
             ready = True
         for arm in self._polled:
             ready = self._serve(arm) or ready
+        for arm, events in sensor_events:
+            for event in events:
+                self._event(
+                    arm.index,
+                    _WARNING,
+                    f"{arm.name}: {arm.control.contact.sensor_name}: {event.new} datagram(s) "
+                    f"rejected: {event.reason} [{event.total} so far], last: {event.detail}",
+                    _KIND_REJECTION,
+                )
         return ready
 
     def _stop_done(self, now: float) -> bool:
@@ -517,6 +638,8 @@ class Daemon:
         if newest is not None:
             dgram, msg = newest
             last = arm.last_result
+            sample = None if arm.sensor is None else arm.sensor.latest(time.monotonic())
+            feedback = feedback_of(msg, self._source, None if sample is None else sample.wrench)
             inputs = ModeInputs(
                 message=True,
                 session_started=start_msg is not None,
@@ -526,9 +649,10 @@ class Daemon:
                 converged=last is not None and last.converged,
                 diverged=last is not None and last.diverged,
                 stop_requested=self._stop_requested,
+                sensor_ready=control.contact.ready(feedback.force, control.session_time),
             )
             self._set_mode(arm, next_mode(arm.mode, inputs))
-            result = control.cycle(feedback_of(msg), arm.mode)
+            result = control.cycle(feedback, arm.mode)
             arm.last_result = result
             arm.cycles += 1
             if self._share_tau():
@@ -555,6 +679,37 @@ class Daemon:
         if self.recorder is not None:
             self._record(arm, valid, replies, latency, t_sent - t_compute, ref_dgram)
         arm.last_recv_ns = ref_dgram.recv_ns
+        self._contact_events(arm)
+
+    def _contact_events(self, arm: ArmRuntime) -> None:
+        """Log what the contact input reported in this cycle (after the replies are out):
+        its notices, and its rejected readings at most once per second per reason."""
+        contact = arm.control.contact
+        for notice in contact.take_notices():
+            self._event(
+                arm.index,
+                _WARNING if notice.warning else _INFO,
+                f"{arm.name}: {notice.text}",
+                _KIND_CONTACT,
+            )
+        if not contact.rejections:
+            return
+        now = time.monotonic()
+        for reason, total in contact.rejections.items():
+            logged = arm.contact_logged.get(reason, 0)
+            if total == logged:
+                continue
+            if now - arm.contact_log_time.get(reason, -math.inf) < _REJECT_LOG_INTERVAL:
+                continue
+            arm.contact_logged[reason] = total
+            arm.contact_log_time[reason] = now
+            self._event(
+                arm.index,
+                _WARNING,
+                f"{arm.name}: {contact.sensor_name}: {total - logged} reading(s) rejected: "
+                f"{reason} [{total} so far]",
+                _KIND_REJECTION,
+            )
 
     def _record(
         self,
@@ -694,7 +849,8 @@ class Daemon:
             parts.append(
                 f"[{arm.name}] {rate:5.1f} Hz lat p50 {p50:.2f} max {mx:.2f} ms "
                 f"{arm.mode.name.lower():9s} |e| {err * 1e3:6.2f} mm "
-                f"tau_a/tau {tau_ratio:5.2f} drops {drops}"
+                f"tau_a/tau {tau_ratio:5.2f} drops {drops} "
+                f"contact {arm.control.contact.describe()}"
             )
             arm.n_latencies = 0
         _STATUS_LOG.info("  ".join(parts), extra={"kind": "status"})
@@ -713,4 +869,11 @@ class Daemon:
             max_latency_ms=max((a.max_latency_ns for a in self.arms), default=0) * 1e-6,
             gc_collections=self._gc.collections,
             gc_pause_max_ms=self._gc.pause_ns_max * 1e-6,
+            contact={a.name: self._contact_summary(a) for a in self.arms},
         )
+
+    def _contact_summary(self, arm: ArmRuntime) -> dict[str, Any]:
+        out: dict[str, Any] = dict(arm.control.contact.summary())
+        if arm.sensor is not None:
+            out["netft"] = arm.sensor.counters
+        return out

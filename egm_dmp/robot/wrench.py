@@ -25,6 +25,15 @@ joint (63 % after ≈ 20 ms, ``K_O T = 0.2`` at 4 ms); no friction model and no 
 dead zones 3 N and 0.3 N·m; contact entered after 2 cycles above them and left after 25 cycles
 (100 ms) below half of them; no low-pass; ``m_v = 2 kg``, ``I_v = 0.05 kg·m²``; saturations
 2 m/s² and 6 rad/s²; all six axes enabled.
+
+**Where the wrench comes from** (``wrench.source``). ``"torque"`` is the chain above (EGM
+``torqueRef``). ``"egm_force"`` and ``"netft"`` read a force/torque sensor between the flange and
+the tool instead: :class:`SensorContactEstimator` removes the sensor's bias (tared while the arm
+holds), the tool's weight at the measured orientation, and moves the reading to tool0 in base
+axes (:class:`~egm_dmp.robot.sensor_wrench.SensorWrench`), which replaces the first four lines.
+From ``F̂`` on, both paths run the same :class:`WrenchStages` (low-pass, dead zones, contact
+hysteresis, virtual mass, saturation), so a given wrench yields the same disturbance whatever its
+source.
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import eigenpy  # ships with pin
 import numpy as np
@@ -41,12 +51,19 @@ from numpy.typing import NDArray
 from egm_dmp.errors import ConfigError, EgmDmpError
 from egm_dmp.robot.kinematics import ArmModel
 from egm_dmp.robot.momentum_observer import MomentumObserver
+from egm_dmp.robot.sensor_wrench import SensorWrench
 
 __all__ = [
+    "WRENCH_SOURCES",
     "ContactEstimate",
     "ContactEstimator",
     "EstimateStatus",
+    "NetFtConfig",
+    "SensorContactEstimator",
     "WrenchConfig",
+    "WrenchSensorConfig",
+    "WrenchStages",
+    "cleared_estimate",
     "friction_torque",
     "saturate_norm",
     "soft_deadzone_norm",
@@ -57,15 +74,127 @@ FloatArray = NDArray[np.float64]
 _SUCCESS = eigenpy.ComputationInfo.Success
 
 
+#: Where the contact wrench comes from (``wrench.source``).
+WRENCH_SOURCES: tuple[str, ...] = ("torque", "egm_force", "netft", "none")
+
+WrenchSource = Literal["torque", "egm_force", "netft", "none"]
+
+
 def _seven(value: float) -> tuple[float, ...]:
     return (value,) * 7
 
 
+def _check_number(name: str, value: object, *, positive: bool) -> None:
+    """A finite number, > 0 (``positive``) or >= 0; else ConfigError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(name, value, "must be a number")
+    if not math.isfinite(value):
+        raise ConfigError(name, value, "must be finite")
+    if positive and value <= 0.0:
+        raise ConfigError(name, value, "must be > 0")
+    if value < 0.0:
+        raise ConfigError(name, value, "must be >= 0")
+
+
+def _check_vector(name: str, values: object, size: int) -> None:
+    if not isinstance(values, tuple) or len(values) != size:
+        raise ConfigError(name, values, f"must be {size} numbers")
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ConfigError(name, values, "entries must be finite numbers")
+
+
 @dataclass(frozen=True)
-class WrenchConfig:
-    """Settings of :class:`ContactEstimator` (SI units; defaults in the module docstring).
+class WrenchSensorConfig:
+    """A force/torque sensor between the flange and the tool (``wrench.source`` ``"egm_force"``
+    or ``"netft"``).
+
+    A reading of ``+F`` along the sensor's x axis is a force ``+F`` on the robot along that
+    axis; the moment is about the sensor origin.
 
     Attributes:
+        pose: The sensor frame in tool0: ``x, y, z`` [m], then the unit quaternion
+            ``qw, qx, qy, qz``.
+        tool_mass: Mass of everything below the sensor (the tool) [kg], >= 0.
+        tool_com: Its centre of mass in the sensor frame [m].
+        bias_on_start: Tare the sensor's bias while the arm holds at the start of each
+            session (the movement waits until the tare is done).
+        tare_time: Length of that tare, from the session's first valid reading [s], > 0.
+        stale_after: No valid reading for this long makes the sensor stale: the arm holds
+            until fresh readings return [s], > 0.
+        max_force: A reading with a force component beyond this is rejected as an
+            overload [N], > 0; set it to the sensor's rated range or below.
+        max_torque: The same for the torque components [N·m], > 0.
+    """
+
+    pose: tuple[float, ...] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+    tool_mass: float = 0.0
+    tool_com: tuple[float, ...] = (0.0, 0.0, 0.0)
+    bias_on_start: bool = True
+    tare_time: float = 0.1
+    stale_after: float = 0.05
+    max_force: float = 200.0
+    max_torque: float = 10.0
+
+    def __post_init__(self) -> None:
+        _check_vector("wrench.sensor.pose", self.pose, 7)
+        norm = math.sqrt(sum(v * v for v in self.pose[3:]))
+        if abs(norm - 1.0) > 1e-3:
+            raise ConfigError(
+                "wrench.sensor.pose", self.pose, f"the quaternion's norm is {norm:.6g}, not 1"
+            )
+        _check_vector("wrench.sensor.tool_com", self.tool_com, 3)
+        _check_number("wrench.sensor.tool_mass", self.tool_mass, positive=False)
+        for name in ("tare_time", "stale_after", "max_force", "max_torque"):
+            _check_number(f"wrench.sensor.{name}", getattr(self, name), positive=True)
+        if not isinstance(self.bias_on_start, bool):
+            raise ConfigError("wrench.sensor.bias_on_start", self.bias_on_start, "true or false")
+
+
+@dataclass(frozen=True)
+class NetFtConfig:
+    """The RDT sensor (ATI Net F/T, OnRobot HEX) of ``wrench.source = "netft"``.
+
+    Attributes:
+        address: The sensor's ``HOST`` or ``HOST:PORT`` (RDT's port 49152 when omitted).
+        counts_per_force: Counts per newton, from the sensor's configuration (ATI:
+            ``cfgcpf`` of ``netftapi2.xml``; OnRobot HEX: 10000), > 0.
+        counts_per_torque: Counts per newton-metre (ATI: ``cfgcpt``, converted to N·m if the
+            sensor's torque unit is N·mm; OnRobot HEX: 100000), > 0.
+        restart_after: Re-send the start request after this long without a valid
+            record [s], > 0.
+        bind: Local address of the daemon's sensor socket.
+        local_port: Local UDP port of that socket (0 = any free port).
+    """
+
+    address: str = "192.168.1.1:49152"
+    counts_per_force: float = 1_000_000.0
+    counts_per_torque: float = 1_000_000.0
+    restart_after: float = 0.1
+    bind: str = "0.0.0.0"
+    local_port: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.address, str) or not self.address:
+            raise ConfigError("wrench.netft.address", self.address, "expected HOST[:PORT]")
+        for name in ("counts_per_force", "counts_per_torque", "restart_after"):
+            _check_number(f"wrench.netft.{name}", getattr(self, name), positive=True)
+        if isinstance(self.local_port, bool) or not (
+            isinstance(self.local_port, int) and 0 <= self.local_port <= 65535
+        ):
+            raise ConfigError("wrench.netft.local_port", self.local_port, "must be in 0..65535")
+
+
+@dataclass(frozen=True)
+class WrenchConfig:
+    """Settings of the contact estimation (SI units; defaults in the module docstring).
+
+    Attributes:
+        source: Where the contact wrench comes from: ``"torque"`` (EGM ``torqueRef``
+            through the momentum observer; RobotWare 7 at External Motion Interface level
+            Raw), ``"egm_force"`` (EGM ``measuredForce``, ABB's Force Control option),
+            ``"netft"`` (an ATI Net F/T or OnRobot HEX over RDT, ``[wrench.netft]``) or
+            ``"none"`` (no contact estimate).
         observer_gain: Momentum-observer gains ``K_O`` (7,) [1/s], chain order.
         nominal_period: Expected cycle time ``T`` [s]; ``K_O·T < 1`` is required.
         max_gap: A cycle longer than this re-anchors the observer and clears the estimate [s].
@@ -86,8 +215,12 @@ class WrenchConfig:
         max_linear_accel: Saturation of ``‖a_dist‖`` [m/s²], > 0.
         max_angular_accel: Saturation of ``‖α_dist‖`` [rad/s²], > 0.
         axis_mask: Enable flags of ``(x, y, z, rx, ry, rz)`` of the disturbance (base axes).
+        sensor: The force/torque sensor of ``"egm_force"`` and ``"netft"``
+            (``[wrench.sensor]``, :class:`WrenchSensorConfig`).
+        netft: The RDT sensor's link (``[wrench.netft]``, :class:`NetFtConfig`).
     """
 
+    source: WrenchSource = "torque"
     observer_gain: tuple[float, ...] = field(default_factory=lambda: _seven(50.0))
     nominal_period: float = 0.004
     max_gap: float = 0.1
@@ -107,8 +240,16 @@ class WrenchConfig:
     max_linear_accel: float = 2.0
     max_angular_accel: float = 6.0
     axis_mask: tuple[bool, ...] = (True, True, True, True, True, True)
+    sensor: WrenchSensorConfig = field(default_factory=WrenchSensorConfig)
+    netft: NetFtConfig = field(default_factory=NetFtConfig)
 
     def __post_init__(self) -> None:
+        if self.source not in WRENCH_SOURCES:
+            raise ConfigError("wrench.source", self.source, f"must be one of {WRENCH_SOURCES}")
+        if not isinstance(self.sensor, WrenchSensorConfig):
+            raise ConfigError("wrench.sensor", self.sensor, "must be a WrenchSensorConfig")
+        if not isinstance(self.netft, NetFtConfig):
+            raise ConfigError("wrench.netft", self.netft, "must be a NetFtConfig")
         positive = (
             "nominal_period",
             "max_gap",
@@ -272,8 +413,137 @@ def saturate_norm(vector: FloatArray, limit: float) -> tuple[FloatArray, bool]:
     return vector * (limit / norm), True
 
 
+class WrenchStages:
+    """The stages after the contact wrench, shared by every source (module docstring)::
+
+        F̂_f    = first-order low-pass(F̂)                    optional
+        F̂_dz   = soft dead zone on ‖force‖ and on ‖moment‖   direction kept
+        a_dist = sat(mask · F̂_dz,force / m_v),   α_dist = sat(mask · F̂_dz,moment / I_v)
+
+    plus the contact hysteresis on ``‖F̂_f‖``. :class:`ContactEstimator` feeds it the wrench of
+    the momentum observer, :class:`SensorContactEstimator` that of a force/torque sensor.
+    Plain arithmetic on six floats; never raises for finite input.
+
+    Args:
+        config: Validated settings (dead zones, hysteresis, low-pass, virtual mass, limits).
+    """
+
+    def __init__(self, config: WrenchConfig) -> None:
+        self._config = config
+        # Axis mask and virtual mass / inertia in one gain: a_dist = mask · F̂_dz / (m_v | I_v).
+        gain = np.array(config.axis_mask, dtype=np.float64) * np.array(
+            [1.0 / config.virtual_mass] * 3 + [1.0 / config.virtual_inertia] * 3
+        )
+        self._accel_gain_list: list[float] = gain.tolist()
+        self._wrench_lowpass = np.zeros(6)
+        self._above = 0
+        self._below = 0
+        self._in_contact = False
+
+    @property
+    def in_contact(self) -> bool:
+        """The latest contact decision."""
+        return self._in_contact
+
+    def clear(self) -> None:
+        """Forget the low-pass state and the contact decision."""
+        self._wrench_lowpass[:] = 0.0
+        self._above = 0
+        self._below = 0
+        self._in_contact = False
+
+    def update(
+        self, wrench: FloatArray, dt: float, tau_external: list[float], residual: float
+    ) -> ContactEstimate:
+        """One cycle from the contact wrench ``F̂`` (6,) on the robot at tool0, base axes.
+
+        Args:
+            wrench: ``F̂`` [N, N·m], finite; kept (made read-only) in the estimate.
+            dt: Time since the previous update [s], > 0 (the low-pass step).
+            tau_external: The joint torques of the contact (7 values) for the estimate.
+            residual: The fit residual for the estimate [N·m].
+        """
+        cfg = self._config
+        lowpass = self._wrench_lowpass
+        if cfg.lowpass_cutoff > 0.0:
+            alpha = 1.0 - math.exp(-2.0 * math.pi * cfg.lowpass_cutoff * dt)
+            lowpass += alpha * (wrench - lowpass)
+        else:
+            lowpass[:] = wrench
+        # Per-axis arithmetic on six floats: soft dead zones on ‖force‖ and ‖moment‖ (as
+        # soft_deadzone_norm), the gain, and the saturations (as saturate_norm).
+        fx, fy, fz, mx, my, mz = lowpass.tolist()
+        force_norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        moment_norm = math.sqrt(mx * mx + my * my + mz * mz)
+        self._update_contact(force_norm, moment_norm)
+        f_scale = _deadzone_scale(force_norm, cfg.force_deadzone)
+        m_scale = _deadzone_scale(moment_norm, cfg.moment_deadzone)
+        filtered = [
+            fx * f_scale,
+            fy * f_scale,
+            fz * f_scale,
+            mx * m_scale,
+            my * m_scale,
+            mz * m_scale,
+        ]
+        g0, g1, g2, g3, g4, g5 = self._accel_gain_list
+        accel = [
+            filtered[0] * g0,
+            filtered[1] * g1,
+            filtered[2] * g2,
+            filtered[3] * g3,
+            filtered[4] * g4,
+            filtered[5] * g5,
+        ]
+        sat_lin = _saturate(accel, 0, cfg.max_linear_accel)
+        sat_ang = _saturate(accel, 3, cfg.max_angular_accel)
+        wrench.setflags(write=False)
+        # Filtered wrench, disturbance and τ̂_ext: read-only views of one buffer.
+        out = _frozen_list(filtered + accel + tau_external)
+        return ContactEstimate(
+            wrench=wrench,
+            wrench_filtered=out[:6],
+            tau_external=out[12:],
+            in_contact=self._in_contact,
+            residual=residual,
+            accel_disturbance=out[6:12],
+            saturated=sat_lin or sat_ang,
+            status=EstimateStatus.OK,
+        )
+
+    def _update_contact(self, force_norm: float, moment_norm: float) -> None:
+        cfg = self._config
+        above = force_norm > cfg.force_deadzone or moment_norm > cfg.moment_deadzone
+        ratio = cfg.contact_release_ratio
+        # <=: with a zero dead zone a zero wrench must still release the contact.
+        below = (
+            force_norm <= ratio * cfg.force_deadzone and moment_norm <= ratio * cfg.moment_deadzone
+        )
+        self._above = self._above + 1 if above else 0
+        self._below = self._below + 1 if below else 0
+        if not self._in_contact and self._above >= cfg.contact_enter_cycles:
+            self._in_contact = True
+        elif self._in_contact and self._below >= cfg.contact_exit_cycles:
+            self._in_contact = False
+
+
+def cleared_estimate() -> ContactEstimate:
+    """An estimate of no contact: zero wrench and disturbance, status ``RESYNCED``."""
+    zero6 = _frozen(np.zeros(6))
+    return ContactEstimate(
+        wrench=zero6,
+        wrench_filtered=zero6,
+        tau_external=_frozen(np.zeros(7)),
+        in_contact=False,
+        residual=0.0,
+        accel_disturbance=zero6,
+        saturated=False,
+        status=EstimateStatus.RESYNCED,
+    )
+
+
 class ContactEstimator:
-    """Per-cycle contact wrench and load-disturbance estimation for one arm.
+    """Per-cycle contact wrench and load-disturbance estimation for one arm, from joint torques.
 
     Real-time contract: :meth:`update` is called once per EGM sample; it never raises (bad input
     or a model failure returns the previous estimate with ``status = REJECTED`` and leaves the
@@ -297,26 +567,18 @@ class ContactEstimator:
         self._model = model
         self._config = config
         self._observer = MomentumObserver(model, np.array(config.observer_gain), config.max_gap)
+        self._stages = WrenchStages(config)
         self._viscous = np.array(config.friction_viscous)
         self._coulomb = np.array(config.friction_coulomb)
         self._joint_deadzone = np.array(config.joint_deadzone)
         self._damping_sq_eye = config.damping**2 * np.eye(6)
         self._has_friction = bool(self._viscous.any() or self._coulomb.any())
         self._has_joint_deadzone = bool(self._joint_deadzone.any())
-        # Axis mask and virtual mass / inertia in one gain: a_dist = mask · F̂_dz / (m_v | I_v).
-        self._accel_gain = np.array(config.axis_mask, dtype=np.float64) * np.array(
-            [1.0 / config.virtual_mass] * 3 + [1.0 / config.virtual_inertia] * 3
-        )
-        self._accel_gain_list: list[float] = self._accel_gain.tolist()
         self._tau = np.empty(7)
         self._tau_ext = np.empty(7)
-        self._wrench_lowpass = np.zeros(6)
-        self._above = 0
-        self._below = 0
-        self._in_contact = False
         self.rejected_count = 0
         self.resync_count = 0
-        self._last = self._cleared_estimate()
+        self._last = cleared_estimate()
 
     @property
     def config(self) -> WrenchConfig:
@@ -328,26 +590,10 @@ class ContactEstimator:
         """The latest estimate (a cleared one before the first update)."""
         return self._last
 
-    def _cleared_estimate(self) -> ContactEstimate:
-        zero6 = _frozen(np.zeros(6))
-        return ContactEstimate(
-            wrench=zero6,
-            wrench_filtered=zero6,
-            tau_external=_frozen(np.zeros(7)),
-            in_contact=False,
-            residual=0.0,
-            accel_disturbance=zero6,
-            saturated=False,
-            status=EstimateStatus.RESYNCED,
-        )
-
     def _clear(self) -> None:
-        self._wrench_lowpass[:] = 0.0
-        self._above = 0
-        self._below = 0
-        self._in_contact = False
+        self._stages.clear()
         self.resync_count += 1
-        self._last = self._cleared_estimate()
+        self._last = cleared_estimate()
 
     def reset(self, q: FloatArray, qd: FloatArray) -> None:
         """Re-anchor the observer at ``(q, q̇)`` and clear the estimate and contact state.
@@ -450,52 +696,7 @@ class ContactEstimator:
             return self._reject()
         misfit = tau_ext - jac.T @ wrench
         fit_error = math.sqrt(float(misfit @ misfit))
-        lowpass = self._wrench_lowpass
-        if cfg.lowpass_cutoff > 0.0:
-            alpha = 1.0 - math.exp(-2.0 * math.pi * cfg.lowpass_cutoff * dt_f)
-            lowpass += alpha * (wrench - lowpass)
-        else:
-            lowpass[:] = wrench
-        # The rest is per-axis arithmetic on six floats: soft dead zones on ‖force‖ and
-        # ‖moment‖ (as soft_deadzone_norm), the gain, and the saturations (as saturate_norm).
-        fx, fy, fz, mx, my, mz = lowpass.tolist()
-        force_norm = math.sqrt(fx * fx + fy * fy + fz * fz)
-        moment_norm = math.sqrt(mx * mx + my * my + mz * mz)
-        self._update_contact(force_norm, moment_norm)
-        f_scale = _deadzone_scale(force_norm, cfg.force_deadzone)
-        m_scale = _deadzone_scale(moment_norm, cfg.moment_deadzone)
-        filtered = [
-            fx * f_scale,
-            fy * f_scale,
-            fz * f_scale,
-            mx * m_scale,
-            my * m_scale,
-            mz * m_scale,
-        ]
-        g0, g1, g2, g3, g4, g5 = self._accel_gain_list
-        accel = [
-            filtered[0] * g0,
-            filtered[1] * g1,
-            filtered[2] * g2,
-            filtered[3] * g3,
-            filtered[4] * g4,
-            filtered[5] * g5,
-        ]
-        sat_lin = _saturate(accel, 0, cfg.max_linear_accel)
-        sat_ang = _saturate(accel, 3, cfg.max_angular_accel)
-        wrench.setflags(write=False)
-        # Filtered wrench, disturbance and τ̂_ext: read-only views of one buffer.
-        out = _frozen_list(filtered + accel + tau_ext.tolist())
-        self._last = ContactEstimate(
-            wrench=wrench,
-            wrench_filtered=out[:6],
-            tau_external=out[12:],
-            in_contact=self._in_contact,
-            residual=fit_error,
-            accel_disturbance=out[6:12],
-            saturated=sat_lin or sat_ang,
-            status=EstimateStatus.OK,
-        )
+        self._last = self._stages.update(wrench, dt_f, tau_ext.tolist(), fit_error)
         return self._last
 
     def _solve_wrench(self, jac: FloatArray, tau_ext: FloatArray) -> FloatArray | None:
@@ -517,17 +718,102 @@ class ContactEstimator:
         except np.linalg.LinAlgError:
             return None
 
-    def _update_contact(self, force_norm: float, moment_norm: float) -> None:
-        cfg = self._config
-        above = force_norm > cfg.force_deadzone or moment_norm > cfg.moment_deadzone
-        ratio = cfg.contact_release_ratio
-        # <=: with a zero dead zone a zero wrench must still release the contact.
-        below = (
-            force_norm <= ratio * cfg.force_deadzone and moment_norm <= ratio * cfg.moment_deadzone
-        )
-        self._above = self._above + 1 if above else 0
-        self._below = self._below + 1 if below else 0
-        if not self._in_contact and self._above >= cfg.contact_enter_cycles:
-            self._in_contact = True
-        elif self._in_contact and self._below >= cfg.contact_exit_cycles:
-            self._in_contact = False
+
+class SensorContactEstimator:
+    """Per-cycle contact wrench and load disturbance from a force/torque sensor's readings.
+
+    The reading (sensor frame, about the sensor origin) goes through
+    :class:`~egm_dmp.robot.sensor_wrench.SensorWrench` (bias, tool weight at the measured
+    orientation, moment moved to tool0, base axes) and then the same :class:`WrenchStages` as
+    the torque observer's wrench. The caller decides when to tare (while the arm holds and
+    nothing touches the tool) and never passes a stale or rejected reading.
+
+    Args:
+        config: Validated settings; ``config.sensor`` describes the sensor.
+        gravity: Gravity in base axes (3,) [m/s²]
+            (:attr:`egm_dmp.robot.kinematics.ArmModel.gravity_vector`).
+
+    Attributes:
+        tares: Tares finished since construction.
+        tare_bias: The bias of the latest tare (6,), sensor frame, or None.
+    """
+
+    def __init__(self, config: WrenchConfig, gravity: FloatArray) -> None:
+        if not isinstance(config, WrenchConfig):
+            raise ConfigError("wrench", config, "must be a WrenchConfig")
+        self._config = config
+        self._gravity = np.array(gravity, dtype=np.float64)
+        self._stages = WrenchStages(config)
+        self._zero7 = [0.0] * 7
+        self._sensor = self._new_sensor()
+        self._tared = False
+        self.tares = 0
+        self.tare_bias: FloatArray | None = None
+        self._last = cleared_estimate()
+
+    def _new_sensor(self) -> SensorWrench:
+        s = self._config.sensor
+        return SensorWrench(s.pose, s.tool_mass, s.tool_com, self._gravity)
+
+    @property
+    def config(self) -> WrenchConfig:
+        """The settings in use."""
+        return self._config
+
+    @property
+    def last(self) -> ContactEstimate:
+        """The latest estimate (a cleared one before the first update)."""
+        return self._last
+
+    @property
+    def tared(self) -> bool:
+        """True once a tare finished since the last :meth:`reset`."""
+        return self._tared
+
+    @property
+    def tare_samples(self) -> int:
+        """Readings in the running tare."""
+        return self._sensor.tare_samples
+
+    def reset(self, *, untare: bool) -> None:
+        """Clear the estimate and the contact state; with ``untare``, drop the bias too
+        (a new session that tares again)."""
+        if untare:
+            self._sensor = self._new_sensor()
+            self._tared = False
+        self._stages.clear()
+        self._last = cleared_estimate()
+
+    def add_tare_sample(self, raw: FloatArray, R_base_tool0: FloatArray) -> None:
+        """Add a reading taken while nothing touches the tool to the running tare.
+
+        Raises:
+            ValueError: ``raw`` is not 6 finite numbers.
+        """
+        self._sensor.add_tare_sample(raw, R_base_tool0)
+
+    def finish_tare(self) -> FloatArray:
+        """Set the bias from the running tare (:meth:`SensorWrench.finish_tare`).
+
+        Raises:
+            ValueError: no sample was added.
+        """
+        bias = self._sensor.finish_tare()
+        self._tared = True
+        self.tares += 1
+        self.tare_bias = bias
+        return bias
+
+    def update(self, raw: FloatArray, R_base_tool0: FloatArray, dt: float) -> ContactEstimate:
+        """One cycle from a valid reading (6,) and the measured tool0 orientation (3, 3).
+
+        ``tau_external`` of the estimate is zero (no joint-space estimate) and ``residual``
+        0. A non-finite result (it cannot come from finite input) clears the estimate.
+        """
+        wrench = self._sensor.to_tool0_base(raw, R_base_tool0)
+        if not math.isfinite(sum(wrench.tolist())) or not dt > 0.0:
+            self._stages.clear()
+            self._last = cleared_estimate()
+            return self._last
+        self._last = self._stages.update(wrench, dt, self._zero7, 0.0)
+        return self._last

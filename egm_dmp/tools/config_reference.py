@@ -30,7 +30,7 @@ def sections() -> list[tuple[str, type[Any]]]:
     from egm_dmp import config
     from egm_dmp.dmp.coupling import CouplingGains
     from egm_dmp.robot.ik import IkConfig
-    from egm_dmp.robot.wrench import WrenchConfig
+    from egm_dmp.robot.wrench import NetFtConfig, WrenchConfig, WrenchSensorConfig
 
     return [
         ("daemon", config.DaemonConfig),
@@ -38,6 +38,8 @@ def sections() -> list[tuple[str, type[Any]]]:
         ("coupling", CouplingGains),
         ("ik", IkConfig),
         ("wrench", WrenchConfig),
+        ("wrench.sensor", WrenchSensorConfig),
+        ("wrench.netft", NetFtConfig),
         ("limits", config.LimitsConfig),
         ("recording", config.RecordingConfig),
         ("arms.right / arms.left", config.ArmChannelConfig),
@@ -60,6 +62,12 @@ def _attribute_docs(cls: type[Any]) -> dict[str, str]:
         elif current and line.strip():
             docs[current] += " " + line.strip()
     return docs
+
+
+def _is_table(field: dataclasses.Field[Any]) -> bool:
+    """True for a field that is a nested TOML table (a dataclass, e.g. ``wrench.sensor``)."""
+    factory = field.default_factory
+    return factory is not dataclasses.MISSING and dataclasses.is_dataclass(factory)
 
 
 def _default(field: dataclasses.Field[Any]) -> str:
@@ -95,8 +103,8 @@ def markdown_reference() -> str:
         out.append("| key | default | meaning |")
         out.append("|---|---|---|")
         for field in dataclasses.fields(cls):
-            if not field.init:
-                continue
+            if not field.init or _is_table(field):
+                continue  # a nested table has its own block, listed in sections()
             text = docs.get(field.name, "").replace("|", "\\|")
             out.append(f"| `{field.name}` | {_default(field)} | {text} |")
         out.append("")
