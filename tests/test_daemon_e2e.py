@@ -16,6 +16,7 @@ import re
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -143,7 +144,9 @@ def test_loopback_ideal_equals_offline_simulation(tmp_path: Path) -> None:
     dmp_path = tmp_path / "dmp.json"
     dmp.save(setup.params, dmp_path)
     config = tmp_path / "ideal.toml"
-    config.write_text(daemon_config_text(3, ideal=True))
+    # No contact estimate: the offline simulation has none, and the ideal plant's torques
+    # include a friction the daemon has not identified here.
+    config.write_text(daemon_config_text(3, ideal=True, contact="none"))
     log = tmp_path / "ideal.mcap"
     daemon = subprocess.Popen(daemon_command(port, dmp_path, log, config=config))
     try:
@@ -235,17 +238,26 @@ if __name__ == "__main__":  # pragma: no cover
     sys.exit(pytest.main([__file__, "-q"]))
 
 
-def test_demo_friction_is_the_simulators_and_the_example_configs() -> None:
-    """The 'identified' friction the demo gives the estimator is egm-sim's plant
-    friction, and examples/sim.toml says the same."""
-    from egm_dmp.commands import demo
+def test_demo_friction_is_the_identified_one_and_the_example_config_the_plants() -> None:
+    """The demo gives the estimator the friction of an ``egm-dmp identify`` file, as it is;
+    examples/sim.toml carries egm-sim's plant friction."""
     from egm_dmp.config import load_config
     from sim_server.config import PlantConfig
 
+    identified = {
+        "friction_viscous": [0.51, 0.49, 0.31, 0.29, 0.052, 0.048, 0.021],
+        "friction_coulomb": [0.41, 0.39, 0.31, 0.29, 0.051, 0.049, 0.019],
+        "friction_speed_scale": 0.005,
+    }
+    text = daemon_config_text(2, friction=identified)
+    wrench = load_config(data=tomllib.loads(text)).wrench
+    assert wrench.source == "torque"
+    assert wrench.friction_viscous == tuple(identified["friction_viscous"])
+    assert wrench.friction_coulomb == tuple(identified["friction_coulomb"])
+    assert wrench.friction_speed_scale == identified["friction_speed_scale"]
+    # Half of each Coulomb friction is the joint dead zone: v_s is not identified.
+    assert wrench.joint_deadzone == pytest.approx([0.5 * v for v in identified["friction_coulomb"]])
     plant = PlantConfig()
-    assert plant.viscous == demo.SIM_FRICTION_VISCOUS
-    assert plant.coulomb == demo.SIM_FRICTION_COULOMB
-    assert plant.coulomb_speed == demo.SIM_FRICTION_SPEED
     example = load_config(Path(__file__).parents[1] / "examples" / "sim.toml").wrench
     assert example.friction_viscous == plant.viscous
     assert example.friction_coulomb == plant.coulomb

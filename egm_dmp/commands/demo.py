@@ -1,4 +1,5 @@
-"""``egm-dmp demo --setup 1|2|3 [--out DIR]``: a paper setup on the bundled simulator.
+"""``egm-dmp demo --setup 1|2|3 [--contact SOURCE] [--out DIR]``: a paper setup on the
+bundled simulator.
 
 Starts ``egm-sim`` (package ``sim_server``) and ``egm-dmp run`` as two separate
 processes talking EGM over loopback UDP, with egm-sim's scenario of the setup
@@ -10,12 +11,25 @@ session log:
 * the simulated arm starts at the DMP's start pose (Setup 1: at its goal, the
   DMP converged), passed to ``egm-sim --home``; the simulator's
   \\MaxSpeedDeviation is that of the example RAPID program (90 deg/s);
-* the daemon's configuration (``DIR/daemon.toml``) adds the simulator's joint
-  friction to the contact estimator, as an identification would;
-* ``DIR/session.mcap`` is the daemon's log; figures go to ``DIR`` via
-  ``egm-dmp plot``; the summary is printed and the exit code is 0 only if the
-  goal was reached (final pose error ≤ 1 mm and 0.01 rad) and every state
-  converged.
+* the contact wrench comes from ``--contact`` (``wrench.source``):
+
+  - ``torque`` (default): EGM ``torqueRef`` (egm-sim as RobotWare 7). The joint
+    friction the observer needs is first identified by ``egm-dmp identify`` against
+    egm-sim at the start pose (``DIR/friction.toml``; ``--friction FILE`` reuses one),
+    and the identified values go into the daemon's configuration, with half of each
+    Coulomb friction as the joint dead zone (:data:`JOINT_DEADZONE_SHARE`);
+  - ``egm_force``: EGM ``measuredForce`` of a force/torque sensor between the flange and
+    a tool (egm-sim as RobotWare 6, which has no ``torqueRef``, with ``--egm-force``);
+  - ``netft``: the same sensor served over RDT by egm-sim (``--netft``, RobotWare 6),
+    read by the daemon's Net F/T client;
+
+  the sensor, its mounting and its tool are
+  :data:`~egm_dmp.offline.setups.DEMO_SENSOR`; the daemon knows the mounting and the
+  tool, and tares the bias;
+* ``DIR/daemon.toml`` is the daemon's configuration, ``DIR/session.mcap`` its log;
+  figures go to ``DIR`` via ``egm-dmp plot``; the summary is printed and the exit code
+  is 0 only if the goal was reached (final pose error ≤ 1 mm and 0.01 rad) and every
+  state converged.
 
 ``--lockstep`` runs the simulator as fast as the daemon answers (simulated time);
 the default is real time at 250 Hz.
@@ -29,23 +43,37 @@ import math
 import os
 import subprocess
 import sys
-from collections.abc import Sequence
+import tomllib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from egm_dmp.dmp import primitive as dmp
 from egm_dmp.dmp import quaternion as quat
-from egm_dmp.offline.setups import SETUP_NUMBERS, DaemonSetup, Push, daemon_setup
+from egm_dmp.offline.setups import (
+    CONTACT_SOURCES,
+    DEMO_SENSOR,
+    SETUP_NUMBERS,
+    DaemonSetup,
+    DemoSensor,
+    Push,
+    daemon_setup,
+)
 from egm_dmp.tools.processes import free_udp_port, wait_for_bind
 
 __all__ = [
+    "JOINT_DEADZONE_SHARE",
+    "DemoFailed",
     "SessionCheck",
     "check_session",
     "daemon_command",
     "daemon_config_text",
+    "identify_friction",
+    "read_friction",
     "register",
     "run",
     "run_setup",
@@ -54,36 +82,104 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 
-#: egm-sim's joint friction (sim_server.config.PlantConfig defaults, chain order), given to
-#: the contact estimator as an identified friction model: ``F_v`` [N·m·s/rad], ``F_c`` [N·m],
-#: ``v_s`` [rad/s]. Without it the estimator reads the friction of free motion as contact
-#: and the load disturbance stalls the DMP.
-SIM_FRICTION_VISCOUS = (0.5, 0.5, 0.3, 0.3, 0.05, 0.05, 0.02)
-SIM_FRICTION_COULOMB = (0.4, 0.4, 0.3, 0.3, 0.05, 0.05, 0.02)
-SIM_FRICTION_SPEED = 0.05
-
 #: RAPID \MaxSpeedDeviation of examples/EGM_DMP.mod [deg/s]; the simulator gets the same.
 MAX_SPEED_DEVIATION = 90.0
 
+_FRICTION_KEYS = ("friction_viscous", "friction_coulomb", "friction_speed_scale")
 
-def daemon_config_text(number: int, *, ideal: bool = False) -> str:
+#: Share of each identified Coulomb friction that the demo puts into the observer's joint
+#: dead zone (``wrench.joint_deadzone``): ``egm-dmp identify`` fits ``F_v`` and ``F_c`` at
+#: cruise speeds and does not estimate the tanh's ``v_s``, so near zero speed the friction
+#: model is uncertain by up to ``F_c``. Without the dead zone a plant whose friction rounds
+#: off more slowly than the model reads the slow final approach as a contact and stalls it.
+JOINT_DEADZONE_SHARE = 0.5
+
+
+class DemoFailed(Exception):
+    """A step of the demo (the identification) did not succeed; the message says why."""
+
+
+def _toml_list(values: Sequence[float]) -> str:
+    return "[" + ", ".join(repr(float(v)) for v in values) + "]"
+
+
+def daemon_config_text(
+    number: int,
+    *,
+    ideal: bool = False,
+    contact: str = "torque",
+    friction: Mapping[str, Any] | None = None,
+    netft_port: int | None = None,
+    sensor: DemoSensor = DEMO_SENSOR,
+) -> str:
     """The daemon's TOML for a demo run against egm-sim (documented defaults otherwise).
 
-    ``ideal``: egm-sim ``--ideal`` reports the torque of the end of each tick, not its
-    mean (``daemon.torque_alignment = "sample"``).
+    Args:
+        number: The setup (Setup 1 starts converged).
+        ideal: egm-sim ``--ideal`` reports the torque of the end of each tick, not its
+            mean (``daemon.torque_alignment = "sample"``).
+        contact: ``wrench.source``.
+        friction: The ``[wrench]`` table of an ``egm-dmp identify`` file (``torque``); None
+            leaves the estimator without a friction model.
+        netft_port: egm-sim's RDT port on 127.0.0.1 (``netft``).
+        sensor: The sensor egm-sim simulates; its mounting and tool (not its bias) go into
+            ``[wrench.sensor]``.
+
+    Raises:
+        ValueError: ``netft`` without ``netft_port``, or an unknown ``contact``.
     """
+    if contact not in (*CONTACT_SOURCES, "none"):
+        raise ValueError(f"unknown contact source {contact!r}")
     lines = [
         "# egm-dmp demo: the daemon's configuration against egm-sim (written by egm-dmp demo).",
         "[daemon]",
         f"start_converged = {'true' if number == 1 else 'false'}",
         f'torque_alignment = "{"sample" if ideal else "tick_mean"}"',
         "[wrench]",
-        "# identified friction of the simulated arm (egm-sim's plant)",
-        f"friction_viscous = {list(SIM_FRICTION_VISCOUS)}",
-        f"friction_coulomb = {list(SIM_FRICTION_COULOMB)}",
-        f"friction_speed_scale = {SIM_FRICTION_SPEED}",
+        f'source = "{contact}"',
     ]
+    if contact == "torque" and friction is not None:
+        lines.append("# joint friction identified by egm-dmp identify against egm-sim")
+        coulomb = [float(v) for v in friction["friction_coulomb"]]
+        lines += [
+            f"friction_viscous = {_toml_list(friction['friction_viscous'])}",
+            f"friction_coulomb = {_toml_list(coulomb)}",
+            f"friction_speed_scale = {float(friction['friction_speed_scale'])!r}",
+            "# the identification leaves the tanh's v_s open: below a few 0.01 rad/s the",
+            "# Coulomb term is uncertain by a good part of F_c, so half of it is a dead zone",
+            f"joint_deadzone = {_toml_list([JOINT_DEADZONE_SHARE * v for v in coulomb])}",
+        ]
+    if contact in ("egm_force", "netft"):
+        lines += [
+            "[wrench.sensor]  # mounting and tool as egm-sim simulates them; the bias is tared",
+            f"pose = {_toml_list(sensor.pose)}",
+            f"tool_mass = {sensor.tool_mass!r}",
+            f"tool_com = {_toml_list(sensor.tool_com)}",
+        ]
+    if contact == "netft":
+        if netft_port is None:
+            raise ValueError("contact 'netft' needs netft_port")
+        lines += [
+            "[wrench.netft]",
+            f'address = "127.0.0.1:{netft_port}"',
+            f"counts_per_force = {sensor.counts_per_force!r}",
+            f"counts_per_torque = {sensor.counts_per_torque!r}",
+            "restart_after = 0.02  # egm-sim starts after the daemon: pick its stream up soon",
+        ]
     return "\n".join(lines) + "\n"
+
+
+def read_friction(path: Path) -> dict[str, Any]:
+    """The friction keys of the ``[wrench]`` table of an ``egm-dmp identify`` file.
+
+    Raises:
+        DemoFailed: the file cannot be read or lacks a key.
+    """
+    try:
+        table = tomllib.loads(path.read_text(encoding="utf-8"))["wrench"]
+        return {key: table[key] for key in _FRICTION_KEYS}
+    except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError) as exc:
+        raise DemoFailed(f"{path}: no identified friction ({exc})") from None
 
 
 def sim_command(
@@ -96,10 +192,16 @@ def sim_command(
     ideal: bool = False,
     pushes: Sequence[Push] = (),
     extra: tuple[str, ...] = (),
+    contact: str = "torque",
+    netft_port: int | None = None,
+    sensor: DemoSensor = DEMO_SENSOR,
 ) -> list[str]:
     """argv that starts egm-sim for the right arm, streaming to 127.0.0.1:port.
 
-    ``pushes`` are added to the scenario's own with ``--push``.
+    ``pushes`` are added to the scenario's own with ``--push``. For the sensor sources
+    (``contact`` ``egm_force`` or ``netft``) egm-sim is a RobotWare 6 controller (no
+    ``torqueRef``) with ``sensor`` between tool0 and its tool, reported in
+    ``measuredForce`` or served over RDT on 127.0.0.1:``netft_port``.
     """
     argv = [sys.executable, "-m", "sim_server", "--sensor", f"127.0.0.1:{port}"]
     argv += ["--scenario", scenario, "--max-speed-deviation", f"{MAX_SPEED_DEVIATION:g}"]
@@ -114,7 +216,24 @@ def sim_command(
         argv += ["--lockstep", "--reply-timeout", "0.5"]
     if ideal:
         argv.append("--ideal")
+    if contact in ("egm_force", "netft"):
+        argv += ["--robotware", "6"]
+        argv += ["--sensor-pose", _csv(sensor.pose), "--tool-mass", repr(sensor.tool_mass)]
+        argv += ["--tool-com", _csv(sensor.tool_com), "--sensor-bias", _csv(sensor.bias)]
+        argv += ["--sensor-noise", _csv(sensor.noise)]
+    if contact == "egm_force":
+        argv.append("--egm-force")
+    elif contact == "netft":
+        if netft_port is None:
+            raise ValueError("contact 'netft' needs netft_port")
+        argv += ["--netft", f"127.0.0.1:{netft_port}"]
+        argv += ["--counts-per-force", repr(sensor.counts_per_force)]
+        argv += ["--counts-per-torque", repr(sensor.counts_per_torque)]
     return [*argv, *extra]
+
+
+def _csv(values: Sequence[float]) -> str:
+    return ",".join(repr(float(v)) for v in values)
 
 
 def daemon_command(
@@ -176,6 +295,49 @@ def check_session(log: Path, params: dmp.DmpParameters, tolerance: float = 1e-3)
     return SessionCheck(len(arm), pos_err, ori_err, xi, float(tau.max()), rotation, ok)
 
 
+def identify_friction(
+    setup: DaemonSetup,
+    out_dir: Path,
+    *,
+    sim_extra: tuple[str, ...] = (),
+    timeout: float = 120.0,
+) -> Path:
+    """``egm-dmp identify`` against egm-sim (lock-step) at the setup's start pose.
+
+    Returns:
+        ``out_dir/friction.toml``, the identified ``[wrench]`` table.
+
+    Raises:
+        DemoFailed: the identification failed (its report is in the message).
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = out_dir / "friction.toml"
+    port = free_udp_port()
+    argv = [sys.executable, "-m", "egm_dmp.cli", "identify", "--port", str(port)]
+    argv += ["--arm", "right", "-o", str(out), "--quiet"]
+    ident = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sim: subprocess.Popen[str] | None = None
+    try:
+        wait_for_bind(ident, [port], timeout=30.0)
+        sim = subprocess.Popen(
+            sim_command(port, q_start=setup.q_start, lockstep=True, extra=sim_extra),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        _out, report = ident.communicate(timeout=timeout)
+        sim.terminate()
+        sim.communicate(timeout=30.0)
+    finally:
+        for proc in (sim, ident):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    if ident.returncode != 0:
+        raise DemoFailed(f"egm-dmp identify exited {ident.returncode}:\n{report}")
+    return out
+
+
 def run_setup(
     setup: DaemonSetup,
     out_dir: Path,
@@ -184,16 +346,37 @@ def run_setup(
     config: Path | None = None,
     timeout: float = 120.0,
     ideal: bool = False,
+    contact: str = "torque",
+    friction: Path | None = None,
+    sim_extra: tuple[str, ...] = (),
 ) -> tuple[Path, int, int]:
     """Run one setup: simulator and daemon as separate processes over loopback.
 
+    Without ``config``, the daemon's configuration is written to ``out_dir/daemon.toml``
+    for ``contact``; with the ``torque`` source against the dynamic plant, the friction
+    is identified first (:func:`identify_friction`) unless ``friction`` names an
+    ``egm-dmp identify`` file. ``sim_extra`` goes to both egm-sim runs.
+
     Returns:
         ``(session log, simulator exit code, daemon exit code)``.
+
+    Raises:
+        DemoFailed: the identification failed.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
+    netft_port = free_udp_port() if contact == "netft" else None
     if config is None:
+        table = None
+        if contact == "torque" and not ideal:
+            if friction is None:
+                friction = identify_friction(setup, out_dir, sim_extra=sim_extra)
+            table = read_friction(friction)
         config = out_dir / "daemon.toml"
-        config.write_text(daemon_config_text(setup.number, ideal=ideal))
+        config.write_text(
+            daemon_config_text(
+                setup.number, ideal=ideal, contact=contact, friction=table, netft_port=netft_port
+            )
+        )
     dmp_path = out_dir / f"setup{setup.number}.json"
     dmp.save(setup.params, dmp_path)
     log = out_dir / "session.mcap"
@@ -217,6 +400,9 @@ def run_setup(
                 seconds=setup.duration,
                 lockstep=lockstep,
                 ideal=ideal,
+                extra=sim_extra,
+                contact=contact,
+                netft_port=netft_port,
             ),
             env=env,
             stdout=subprocess.PIPE,
@@ -239,6 +425,19 @@ def run_setup(
 def register(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``egm-dmp demo``."""
     parser.add_argument("--setup", type=int, choices=SETUP_NUMBERS, default=2)
+    parser.add_argument(
+        "--contact",
+        choices=CONTACT_SOURCES,
+        default="torque",
+        help="contact wrench from EGM torqueRef (RobotWare 7), EGM measuredForce or a "
+        "Net F/T sensor (both on a simulated RobotWare 6)",
+    )
+    parser.add_argument(
+        "--friction",
+        type=Path,
+        default=None,
+        help="egm-dmp identify file to use instead of identifying (torque)",
+    )
     parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output directory")
     parser.add_argument("--lockstep", action="store_true", help="simulated time (fast)")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
@@ -248,11 +447,19 @@ def run(args: argparse.Namespace) -> int:
     """Execute ``egm-dmp demo``; returns the exit code."""
     setup = daemon_setup(args.setup)
     print(
-        f"egm-dmp demo: {setup.title}; {setup.duration:.1f} s "
+        f"egm-dmp demo: {setup.title}; contact from {args.contact}; {setup.duration:.1f} s "
         f"{'simulated (lock-step)' if args.lockstep else 'real time'}",
         flush=True,
     )
-    log, sim_rc, daemon_rc = run_setup(setup, args.out, lockstep=args.lockstep)
+    if args.contact == "torque" and args.friction is None:
+        print("egm-dmp demo: identifying the joint friction (egm-dmp identify)", flush=True)
+    try:
+        log, sim_rc, daemon_rc = run_setup(
+            setup, args.out, lockstep=args.lockstep, contact=args.contact, friction=args.friction
+        )
+    except DemoFailed as exc:
+        print(f"egm-dmp demo: FAILED: {exc}", file=sys.stderr)
+        return 1
     check = check_session(log, setup.params)
     if not args.no_plots:
         subprocess.run(

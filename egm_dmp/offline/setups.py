@@ -64,7 +64,9 @@ if TYPE_CHECKING:
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    "CONTACT_SOURCES",
     "DEMO_DURATION",
+    "DEMO_SENSOR",
     "GRIPPER_DOWN",
     "LOOPBACK_DURATIONS",
     "PUSHES",
@@ -79,6 +81,7 @@ __all__ = [
     "TITLES",
     "WORKSPACE_ORIGIN",
     "DaemonSetup",
+    "DemoSensor",
     "Push",
     "Setup",
     "daemon_setup",
@@ -460,6 +463,42 @@ class DaemonSetup:
     scenario: str
     duration: float
     pushes: tuple[Push, ...] = ()
+
+
+#: The contact sources the loopback demo runs (``wrench.source`` of the daemon).
+CONTACT_SOURCES = ("torque", "egm_force", "netft")
+
+
+@dataclass(frozen=True)
+class DemoSensor:
+    """The force/torque sensor of the loopback demo with a sensor source.
+
+    egm-sim mounts it between tool0 and a tool on the simulated arm; the daemon's
+    ``[wrench.sensor]`` describes the same mounting and tool (what an operator knows), but
+    not the bias, which it tares. Counts are an OnRobot HEX's.
+
+    Attributes:
+        pose: The sensor frame in tool0: 35 mm along tool0's z, turned 90° about it
+            ``(x, y, z [m], qw, qx, qy, qz)``.
+        tool_mass: The tool below the sensor [kg].
+        tool_com: Its centre of mass in the sensor frame [m].
+        bias: The sensor's offset [N, N·m] (unknown to the daemon).
+        noise: Standard deviation of each force [N] and torque [N·m] component.
+        counts_per_force: RDT counts per N.
+        counts_per_torque: RDT counts per N·m.
+    """
+
+    pose: tuple[float, ...] = (0.0, 0.0, 0.035, math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
+    tool_mass: float = 0.25
+    tool_com: tuple[float, float, float] = (0.0, 0.005, 0.04)
+    bias: tuple[float, ...] = (0.6, -0.4, 1.5, 0.02, -0.01, 0.015)
+    noise: tuple[float, float] = (0.03, 0.001)
+    counts_per_force: float = 10000.0
+    counts_per_torque: float = 100000.0
+
+
+#: The sensor of ``egm-dmp demo --contact egm_force|netft``.
+DEMO_SENSOR = DemoSensor()
 
 
 def daemon_setup(number: int) -> DaemonSetup:
