@@ -271,14 +271,20 @@ class LimitsConfig:
             time at the start of a session [s].
         position_margin: Distance kept from the joint position limits [rad].
         max_pose_error: Pose error beyond which the daemon holds instead of
-            tracking (a fault, e.g. ‖d_ac‖ > π) [m, rad].
+            tracking [m, rad]: the measured tool pose against the reference
+            delayed by the controller's estimated lag (with
+            ``coupling.measured_deviation``; else against the latest reference).
+            A blocked arm stays much closer, because the measured deviation
+            makes the movement wait (``docs/control-cycle.md``); beyond this
+            bound something else moves the arm (a person pulling it, a
+            collision), and it is held.
     """
 
     joint_speed_scale: float = 0.5
     joint_accel_limit: float = 20.0
     ramp_in_time: float = 0.2
     position_margin: float = 0.02
-    max_pose_error: float = 0.5
+    max_pose_error: float = 0.1
 
     def __post_init__(self) -> None:
         if not 0.0 < self.joint_speed_scale <= 1.0:

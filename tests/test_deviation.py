@@ -217,15 +217,16 @@ def test_blocked_arm_makes_the_movement_wait_and_resume(delay: float) -> None:
 
 
 def test_without_the_term_the_reference_runs_away() -> None:
-    """The same stop without the measured deviation: nothing slows the movement, and
-    the reference runs away from the arm until the pose supervision holds it."""
+    """The same stop without the measured deviation: nothing slows the movement, the
+    reference runs on until the pose supervision (against the latest reference) holds
+    the arm."""
     arm = DelayedArm(SETUP.q_start, 0.02, stops=((1.5, 3.5),))
     run = _run(arm, 3.5, {"coupling": {"measured_deviation": False}})
     held = np.flatnonzero(run["held"])
-    assert held.size > 0
-    before = (run["t"] >= 1.5) & (np.arange(run["t"].size) < held[0])
-    assert np.nanmax(run["tau"][before]) < 1.05
-    assert run["gap"][before].max() > 0.05
+    assert held.size > 0 and run["t"][held[0]] > 1.5
+    before = np.flatnonzero(run["t"] >= 1.5)[0], held[0]
+    assert np.nanmax(run["tau"][before[0] : before[1]]) < 1.05
+    assert np.linalg.norm(run["y_c"][before[1] - 1] - run["y_c"][before[0]]) > 0.01
 
 
 # -- the deviation and its term, directly --------------------------------------------------
