@@ -11,22 +11,27 @@ from __future__ import annotations
 
 import bisect
 import math
+import subprocess
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+from egm_dmp.commands.demo import check_session, daemon_command, sim_command
 from egm_dmp.config import load_config
 from egm_dmp.control.cycle import ControlCycle
 from egm_dmp.control.deviation import MeasuredDeviation
 from egm_dmp.control.feedback import Feedback
 from egm_dmp.control.telemetry import Mode
 from egm_dmp.dmp import coupling
+from egm_dmp.dmp import primitive as dmp
 from egm_dmp.dmp import quaternion as quat
 from egm_dmp.errors import ConfigError
 from egm_dmp.offline.setups import daemon_setup
+from egm_dmp.record.reader import read_session
 from egm_dmp.robot.kinematics import ArmModel
+from egm_dmp.tools.processes import free_udp_port, wait_for_bind
 
 DT = 0.004
 MODEL = ArmModel("right")
@@ -303,3 +308,125 @@ def test_deviation_settings_load_from_toml(tmp_path: Path) -> None:
     gains = load_config(path).coupling
     assert gains.deviation_deadband == (0.003, 0.02)
     assert (gains.max_lag, gains.k_dev, gains.k_dev_o) == (0.08, 5e4, 1e5)
+
+
+# -- end to end: egm-sim and the daemon as processes ---------------------------------------
+
+#: egm-sim's transport delay of the feedback in these runs [s].
+TRANSPORT_DELAY = 0.02
+#: The wall across Setup 2's path: the plane x = 0.35 m, free side towards smaller x.
+WALL_X = 0.35
+#: Simulated time at which egm-sim removes the wall [s].
+WALL_UNTIL = 5.0
+#: The daemon's configuration: no contact estimate, only the coupling reacts.
+NO_CONTACT_ESTIMATE = '[wrench]\nsource = "none"\n'
+
+
+def _run_on_sim(tmp_path: Path, config: str, sim_flags: list[str], seconds: float) -> Path:
+    """Setup 2 against egm-sim in lock-step with ``sim_flags``; returns the session log."""
+    dmp_path = tmp_path / "setup2.json"
+    dmp.save(SETUP.params, dmp_path)
+    config_path = tmp_path / "daemon.toml"
+    config_path.write_text(config)
+    log = tmp_path / "session.mcap"
+    port = free_udp_port()
+    daemon = subprocess.Popen(
+        daemon_command(port, dmp_path, log, config=config_path),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        wait_for_bind(daemon, [port], timeout=30.0)
+        argv = sim_command(
+            port, q_start=SETUP.q_start, seconds=seconds, lockstep=True, extra=tuple(sim_flags)
+        )
+        sim = subprocess.run(argv, capture_output=True, text=True, timeout=150)
+        daemon.send_signal(2)
+        daemon.communicate(timeout=30)
+    finally:
+        if daemon.poll() is None:
+            daemon.kill()
+            daemon.wait()
+    assert sim.returncode == 0, sim.stderr
+    assert daemon.returncode == 0
+    return log
+
+
+def _series(log: Path) -> dict[str, np.ndarray]:
+    arm = read_session(log).telemetry["right"]
+    t = arm.series("t_robot")
+    q_meas, q_ref = arm.series("q_meas"), arm.series("q_ref")
+    gap = [
+        np.linalg.norm(MODEL.fk(a)[0] - MODEL.fk(b)[0]) for a, b in zip(q_meas, q_ref, strict=True)
+    ]
+    return {
+        "t": t - t[0],
+        "running": arm.series("mode") >= 2,
+        "tau": arm.series("tau_a") / TAU,
+        "gap": np.array(gap),
+        "y": np.array([MODEL.fk(q)[0] for q in q_meas]),
+    }
+
+
+def _reached_at(data: dict[str, np.ndarray]) -> float:
+    """First time the measured tool is within 1 mm of the goal [s]."""
+    near = np.linalg.norm(data["y"] - SETUP.params.goal_position, axis=1) < 1e-3
+    return float(data["t"][np.flatnonzero(near)[0]])
+
+
+@pytest.mark.e2e
+@pytest.mark.timeout(240)
+def test_e2e_free_motion_with_transport_delay_is_not_slowed(tmp_path: Path) -> None:
+    """Setup 2 without pushes, the feedback 20 ms late, nothing but the coupling to slow
+    the movement (``wrench.source = "none"``): the deviation stays in its dead band,
+    τ_a/τ stays at most 1.05, the goal is reached."""
+    flags = ["--transport-delay", str(TRANSPORT_DELAY)]
+    log = _run_on_sim(tmp_path, NO_CONTACT_ESTIMATE, flags, 10.0)
+    data = _series(log)
+    running = data["running"]
+    assert running.sum() > 2000
+    peak = float(data["tau"][running].max())
+    print(f"free, 20 ms delay: max tau_a/tau {peak:.4f}, goal (1 mm) at {_reached_at(data):.2f} s")
+    assert peak <= 1.05
+    # The gap to the newest reference is the speed times the lag: millimetres, not 0.
+    assert 0.001 < data["gap"][running].max() < 0.02
+    check = check_session(log, SETUP.params)
+    assert check.final_position_error < 1e-3 and check.final_orientation_error < 0.01
+
+
+@pytest.mark.e2e
+@pytest.mark.timeout(240)
+def test_e2e_obstacle_blocks_the_arm_the_movement_waits_and_resumes(tmp_path: Path) -> None:
+    """No contact estimate at all (``wrench.source = "none"``, as on a RobotWare 6
+    controller without a force sensor) and a stiff wall across the path until 5 s:
+    τ_a rises while the arm is pressed against the wall, the reference stays within
+    2 cm of the arm, and once the wall is gone the movement resumes and ends at the
+    goal."""
+    flags = [
+        "--obstacle",
+        f"plane:{WALL_X},0,0,-1,0,0",
+        "--obstacle-until",
+        str(WALL_UNTIL),
+        "--transport-delay",
+        str(TRANSPORT_DELAY),
+    ]
+    data = _series(_run_on_sim(tmp_path, NO_CONTACT_ESTIMATE, flags, 12.0))
+    t, running, tau, gap, x = data["t"], data["running"], data["tau"], data["gap"], data["y"][:, 0]
+    # The wall stops the arm: it reaches the plane and stays there until the wall goes.
+    touch = float(t[np.flatnonzero(x > WALL_X - 0.001)[0]])
+    blocked = (t > touch + 0.3) & (t < WALL_UNTIL - 0.1)
+    assert 1.5 < touch < 3.0
+    assert np.all(x[blocked] < WALL_X + 0.003)
+    assert np.all(tau[blocked] > 10.0)
+    peak = float(tau[running].max())
+    assert gap[running].max() < 0.02
+    # The wall gone, the movement goes on: past the wall, back to τ, at the goal.
+    assert x[t > WALL_UNTIL + 1.0].max() > WALL_X + 0.1
+    assert tau[running & (t > WALL_UNTIL + 2.0)].max() < 1.01
+    reached = _reached_at(data)
+    print(
+        f"wall: tau_a/tau peak {peak:.1f}, max gap {gap[running].max() * 100:.2f} cm, "
+        f"goal (1 mm) at {reached:.2f} s"
+    )
+    assert WALL_UNTIL < reached < 10.0
