@@ -10,17 +10,36 @@ noise, plus ``Jᵀ F`` during two 0.2 s pushes per episode so that the estimator
 contact path runs. An episode is Setup 2's 4 s reaching motion plus 1 s at the goal;
 each episode starts a new session at the home posture.
 
+``--source`` chooses the contact source (``wrench.source``) of the configuration and
+what the robot sends with it:
+
+* ``torque`` (default): the above, a RobotWare 7 ``EgmRobot`` with ``torqueRef``;
+* ``egm_force``: a RobotWare 6 ``EgmRobot`` (no ``torqueRef``) whose V1.1
+  ``measuredForce`` carries the reading of a sensor between tool0 and a tool (the
+  simulator's ``SensorModel``: mounted off tool0 and turned, a tool's weight, the
+  pushes), turned into the contact wrench by ``SensorContactEstimator``;
+* ``netft``: a RobotWare 6 ``EgmRobot`` without force, and the same reading streamed at
+  1 kHz of robot time by the simulator's RDT server on 127.0.0.1 to a real
+  ``NetFtClient``; the cycle adds the client's ``poll`` (four records drained and
+  checked) and ``latest``, as the daemon does every cycle (``netft poll``);
+* ``none``: no contact estimate;
+* ``all``: each of them in turn.
+
+The sensor's bias is not tared here (``bias_on_start = false``): the tare runs in the
+session's hold, not in a running cycle.
+
 Two passes over the same cycles:
 
-* ``total``: decode + cycle + encode with nothing patched (the real cost);
+* ``total``: decode + cycle + encode (+ the sensor poll) with nothing patched (the
+  real cost);
 * ``stages``: the same, with timing shims around the ``ArmModel`` kinematics
-  (``fk``, ``jacobian``, ``pose_and_jacobian``, ``pose_and_task_terms``),
-  ``ContactEstimator.update``, ``coupling.step`` and ``ik_step``; ``glue`` is the
+  (``fk``, ``jacobian``, ``pose_and_jacobian``, ``pose_and_task_terms``), the contact
+  estimator's ``update``, ``coupling.step`` and ``ik_step``; ``glue`` is the
   cycle minus those stages (the cycle's own work, plus the shims' small overhead).
 
 Usage::
 
-    python scripts/bench_cycle.py [--cycles 5000] [--warmup 500] [--json]
+    python scripts/bench_cycle.py [--cycles 5000] [--warmup 500] [--source SOURCE] [--json]
 """
 
 from __future__ import annotations
@@ -47,12 +66,15 @@ from egm_dmp.daemon.feedback import feedback_of
 from egm_dmp.dmp import coupling
 from egm_dmp.egm import egm_pb2
 from egm_dmp.egm.codec import RobotDecoder, SensorEncoder
-from egm_dmp.offline.setups import setup2
+from egm_dmp.offline.setups import DEMO_SENSOR, setup2
 from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
+from egm_dmp.sensors.netft import NetFtClient
+from sim_server.netft import SensorModel, SimNetFt
 from sim_server.wire import EgmRobotWriter, RobotStatus
 
 step_module: Any = importlib.import_module("egm_dmp.control.cycle")  # patched by the shims
 
+SOURCES = ("torque", "egm_force", "netft", "none")
 EPISODE_CYCLES = 1250  # 5 s at 250 Hz
 PUSHES = (
     (1.0, 1.2, np.array([0.0, 15.0, 0.0, 0.0, 0.0, 1.0])),
@@ -89,20 +111,64 @@ def _wait(seconds: float) -> None:
         time.sleep(seconds)
 
 
+def _config(source: str) -> Any:
+    sensor = DEMO_SENSOR
+    table: dict[str, Any] = {"source": source}
+    if source in ("egm_force", "netft"):
+        table["sensor"] = {
+            "pose": list(sensor.pose),
+            "tool_mass": sensor.tool_mass,
+            "tool_com": list(sensor.tool_com),
+            "bias_on_start": False,
+            "stale_after": 0.05,
+        }
+    return load_config(data={"wrench": table})
+
+
+class _Sensor:
+    """The sensor's reading at the robot's pose, and for ``netft`` its RDT link."""
+
+    def __init__(self, source: str, plant: ArmModel) -> None:
+        sensor = DEMO_SENSOR
+        self._plant = plant
+        self.model = SensorModel(sensor.pose, tool_mass=sensor.tool_mass, tool_com=sensor.tool_com)
+        self.wrench = np.zeros(6)
+        self.q = np.zeros(7)
+        self.server: SimNetFt | None = None
+        self.client: NetFtClient | None = None
+        if source == "netft":
+            self.server = SimNetFt(self.reading, rate=1000.0)
+            host, port = self.server.address
+            self.client = NetFtClient(
+                host, counts_per_force=1e6, counts_per_torque=1e6, port=port, bind="127.0.0.1"
+            )
+            self.client.start()
+
+    def reading(self, _t: float) -> Any:
+        return self.model.ideal(self.wrench, self._plant.rotation(self.q))
+
+    def close(self) -> None:
+        for part in (self.client, self.server):
+            if part is not None:
+                part.close()
+
+
 def _run(
-    cycles: int, warmup: int, seed: int, staged: bool, idle: float = 0.0
+    cycles: int, warmup: int, seed: int, staged: bool, idle: float = 0.0, source: str = "torque"
 ) -> dict[str, list[float]]:
-    config = load_config(data={})
+    config = _config(source)
     model = ArmModel("right")
     params = setup2().params
     home = np.array(HOME_CONFIGURATION["right"])
     rng = np.random.default_rng(seed)
-    wire = EgmRobotWriter(epoch=1.7e9)
+    robotware = 7 if source == "torque" else 6
+    wire = EgmRobotWriter(epoch=1.7e9, robotware=robotware, measured_force=source == "egm_force")
     status = RobotStatus(True, egm_pb2.EgmMCIState.MCI_RUNNING, True, False)
     decoder = RobotDecoder(7)
     encoder = SensorEncoder(7)
     # A second model for the simulated robot, so that the cycle's model Data is its own.
     plant = ArmModel("right")
+    sensor = _Sensor(source, plant)
 
     timers: dict[str, _Timer] = {}
     restore: list[tuple[Any, str, Any]] = []
@@ -115,7 +181,7 @@ def _run(
         for name in ("fk", "jacobian", "pose_and_jacobian", "pose_and_task_terms"):
             setattr(model, name, timers["fk_jacobian"].wrap(getattr(model, name)))
 
-    names = ["decode", "cycle", "encode", "total", *timers]
+    names = ["decode", "poll", "cycle", "encode", "total", *timers]
     samples: dict[str, list[float]] = {n: [] for n in names}
     clock = time.perf_counter_ns
     control: ControlCycle | None = None
@@ -137,10 +203,14 @@ def _run(
             assert control is not None
             t_episode = tick * NOMINAL_PERIOD
             tau = plant.gravity(q_robot) + 0.02 * rng.standard_normal(7)
+            sensor.wrench = np.zeros(6)
+            sensor.q = q_robot
             for start, end, wrench in PUSHES:
                 if start <= t_episode < end:
                     tau -= plant.jacobian(q_robot).T @ wrench  # τ_m balances g − Jᵀ F
+                    sensor.wrench = wrench
             pose = plant.fk(q_robot)
+            force = sensor.reading(t_robot) + 0.02 * rng.standard_normal(6)
             data = wire.build(
                 seqno=seqno,
                 t=t_robot,
@@ -151,15 +221,25 @@ def _run(
                 torque=tau,
                 status=status,
                 utilization=10.0,
+                force=force,
             )
+            if sensor.server is not None:
+                sensor.server.service(t_robot)  # the sensor's side: not the daemon's cost
             for timer in timers.values():
                 timer.current = 0
             t0 = clock()
             msg = decoder.decode(data)
             t1 = clock()
+            reading = None
+            if sensor.client is not None:
+                sensor.client.poll(t_robot)
+                sample = sensor.client.latest(t_robot)
+                reading = None if sample is None else sample.wrench
+            tp = clock()
+            feedback = feedback_of(msg, source, reading)
             if tick == 0:
-                control.start_session(feedback_of(msg))
-            result = control.cycle(feedback_of(msg), Mode.RUNNING)
+                control.start_session(feedback)
+            result = control.cycle(feedback, Mode.RUNNING)
             t2 = clock()
             encoder.encode(result.q_ref, result.qd_ref, seqno * 4)
             t3 = clock()
@@ -171,13 +251,15 @@ def _run(
             if k < warmup:
                 continue
             samples["decode"].append((t1 - t0) * 1e-3)
-            samples["cycle"].append((t2 - t1) * 1e-3)
+            samples["poll"].append((tp - t1) * 1e-3)
+            samples["cycle"].append((t2 - tp) * 1e-3)
             samples["encode"].append((t3 - t2) * 1e-3)
             samples["total"].append((t3 - t0) * 1e-3)
             for name, timer in timers.items():
                 samples[name].append(timer.current * 1e-3)
     finally:
         gc.unfreeze()
+        sensor.close()
         for owner, attr, value in restore:
             setattr(owner, attr, value)
     if staged:
@@ -195,6 +277,24 @@ def _stats(values: list[float]) -> dict[str, float]:
     }
 
 
+def _rows(plain: dict[str, list[float]], staged: dict[str, list[float]], source: str) -> Any:
+    rows: list[tuple[str, dict[str, float]]] = [("decode", _stats(staged["decode"]))]
+    if source == "netft":
+        rows.append(("netft poll + latest", _stats(staged["poll"])))
+    rows += [
+        ("fk + jacobian", _stats(staged["fk_jacobian"])),
+        ("wrench estimator", _stats(staged["wrench"])),
+        ("coupling.step", _stats(staged["coupling"])),
+        ("ik_step", _stats(staged["ik"])),
+        ("glue (cycle.py)", _stats(staged["glue"])),
+        ("encode", _stats(staged["encode"])),
+        ("cycle, shimmed", _stats(staged["cycle"])),
+        ("cycle (cycle.py)", _stats(plain["cycle"])),
+        ("TOTAL decode+poll+cycle+encode", _stats(plain["total"])),
+    ]
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--cycles", type=int, default=5000, help="timed cycles per pass")
@@ -206,36 +306,44 @@ def main(argv: list[str] | None = None) -> int:
         default=0.0,
         help="sleep between cycles, as the daemon waits for the robot (cold caches)",
     )
+    parser.add_argument(
+        "--source",
+        choices=(*SOURCES, "all"),
+        default="torque",
+        help="contact source (wrench.source) and what the robot sends with it",
+    )
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
     args = parser.parse_args(argv)
     command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])])
 
     idle = args.idle_ms * 1e-3
-    plain = _run(args.cycles, args.warmup, args.seed, staged=False, idle=idle)
-    staged = _run(args.cycles, args.warmup, args.seed, staged=True, idle=idle)
-    rows: list[tuple[str, dict[str, float]]] = [
-        ("decode", _stats(staged["decode"])),
-        ("fk + jacobian", _stats(staged["fk_jacobian"])),
-        ("wrench estimator", _stats(staged["wrench"])),
-        ("coupling.step", _stats(staged["coupling"])),
-        ("ik_step", _stats(staged["ik"])),
-        ("glue (cycle.py)", _stats(staged["glue"])),
-        ("encode", _stats(staged["encode"])),
-        ("cycle, shimmed", _stats(staged["cycle"])),
-        ("cycle (cycle.py)", _stats(plain["cycle"])),
-        ("TOTAL decode+cycle+encode", _stats(plain["total"])),
-    ]
+    sources = SOURCES if args.source == "all" else (args.source,)
+    results: dict[str, Any] = {}
+    for source in sources:
+        plain = _run(args.cycles, args.warmup, args.seed, staged=False, idle=idle, source=source)
+        staged = _run(args.cycles, args.warmup, args.seed, staged=True, idle=idle, source=source)
+        results[source] = _rows(plain, staged, source)
     if args.json:
-        print(json.dumps({"command": command, "cycles": args.cycles, "stages": dict(rows)}))
+        stages = {source: dict(rows) for source, rows in results.items()}
+        out: dict[str, Any] = {"command": command, "cycles": args.cycles}
+        out["stages"] = stages[args.source] if args.source != "all" else stages
+        print(json.dumps(out))
         return 0
     print(f"command: {command}")
     print(
         f"{args.cycles} timed cycles per pass after {args.warmup} warm-up, gc frozen, "
         f"{args.idle_ms:g} ms idle between cycles"
     )
-    print(f"{'stage':<28}{'median µs':>11}{'p99 µs':>10}{'max µs':>10}")
-    for name, s in rows:
-        print(f"{name:<28}{s['median_us']:>11.1f}{s['p99_us']:>10.1f}{s['max_us']:>10.1f}")
+    for source, rows in results.items():
+        print(f"source: {source}")
+        print(f"{'stage':<32}{'median µs':>11}{'p99 µs':>10}{'max µs':>10}")
+        for name, st in rows:
+            print(f"{name:<32}{st['median_us']:>11.1f}{st['p99_us']:>10.1f}{st['max_us']:>10.1f}")
+    if len(results) > 1:
+        print(f"{'TOTAL per source':<32}{'median µs':>11}{'p99 µs':>10}")
+        for source, rows in results.items():
+            total = dict(rows)["TOTAL decode+poll+cycle+encode"]
+            print(f"{source:<32}{total['median_us']:>11.1f}{total['p99_us']:>10.1f}")
     return 0
 
 

@@ -9,7 +9,10 @@ mounting, the tool's weight at the measured orientation and the bias to find the
 
 from __future__ import annotations
 
+import re
+import tomllib
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -272,3 +275,14 @@ def test_sensor_config_reaches_the_estimator() -> None:
     assert control.contact.ready(np.zeros(6), 0.0)  # no tare needed
     assert not control.contact.ready(None, 0.0)  # netft: no sample is a stale sensor
     assert "Net F/T sensor at 192.168.1.1:49152" in control.contact.sensor_name
+
+
+def test_the_readmes_sensor_example_is_a_valid_configuration() -> None:
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    start = text.index("\n## Contact sensing on your controller\n")
+    section = text[start : text.index("\n## ", start + 1)]
+    (block,) = re.findall(r"^```toml\n(.*?)^```$", section, flags=re.DOTALL | re.MULTILINE)
+    wrench = load_config(data=tomllib.loads(block)).wrench
+    assert wrench.source == "netft"
+    assert (wrench.netft.counts_per_force, wrench.netft.counts_per_torque) == (1e4, 1e5)
+    assert wrench.sensor.tool_mass > 0.0
