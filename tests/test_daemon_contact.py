@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hostile_robot import RobotPeer, chain_from_sensor, free_port, robot_bytes
+from hostile_robot import RobotPeer, chain_from_sensor, free_port, robot_bytes, robot_message
 from numpy.typing import NDArray
 from test_daemon_loop import FakeTransport
 
@@ -389,3 +389,56 @@ def test_hostile_datagrams_on_the_sensor_socket_are_counted_and_never_used(
     assert set(per_reason) == set(sent)
     for reason, count in per_reason.items():
         assert count <= math.ceil(seconds) + 1, (reason, count)
+
+
+# -- EGM measuredForce, the robot in memory ----------------------------------------------
+
+
+def _force_bytes(seqno: int, q: FloatArray, force: FloatArray | None) -> bytes:
+    msg = robot_message(seqno, q, seqno * DT, torques=False)
+    if force is not None:
+        msg.measuredForce.fcActive = False
+        msg.measuredForce.force.extend([float(v) for v in force])
+    return msg.SerializeToString()
+
+
+def test_egm_force_rejections_are_counted_logged_once_a_second_and_never_used(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """Every other reading beyond max_force: counted, logged at most once a second, never
+    used, and the arm keeps moving on the valid ones; then a stream without measuredForce
+    is reported once, naming it, and the arm runs on without contact sensing."""
+    caplog.set_level(logging.INFO, logger="egm_dmp")
+    daemon, fake = _fake_daemon(_config({"source": "egm_force"}))
+    overload = RESTING + np.array([0.0, 0.0, 500.0, 0.0, 0.0, 0.0])
+    q = Q_START.copy()
+    modes: list[Mode] = []
+    wrench: list[FloatArray] = []
+    with daemon:
+        t0 = time.monotonic()
+        for k in range(300):
+            force: FloatArray | None = RESTING
+            if 100 <= k < 200 and k % 2:
+                force = overload
+            elif k >= 200:
+                force = None
+            fake.queue(_force_bytes(k, q, force))
+            assert daemon.poll_once() == 1
+            q = chain_from_sensor(fake.sent[-1][0])
+            arm = daemon.arms[0]
+            modes.append(arm.mode)
+            wrench.append(np.array(arm.control.telemetry[LAYOUT.slice("wrench")]))
+        summary = daemon.summary()
+        elapsed = time.monotonic() - t0
+    assert all(m is Mode.RUNNING for m in modes[90:])
+    assert np.abs(np.array(wrench)).max() == 0.0  # the overload never reached the estimate
+    assert summary.contact["right"]["rejections"] == {"overload": 50}
+    lines = [
+        r.getMessage()
+        for r in caplog.records
+        if getattr(r, "kind", "") == "rejection" and "measuredForce" in r.getMessage()
+    ]
+    assert 1 <= len(lines) <= math.floor(elapsed) + 1, lines  # at most one a second
+    assert "rejected: overload [1 so far]" in lines[0], lines
+    warnings = _contact_records(caplog, logging.WARNING)
+    assert len(warnings) == 1 and warnings[0].startswith("right: no measuredForce"), warnings
