@@ -369,6 +369,19 @@ def _series(log: Path) -> dict[str, np.ndarray]:
     }
 
 
+def _replayed_lag(log: Path) -> float:
+    """The daemon's lag estimate at the end of the session [s]: the cycle's inputs (the
+    reference sent one cycle earlier, the measured joints) replayed from the log."""
+    arm = read_session(log).telemetry["right"]
+    q_meas, q_ref = arm.series("q_meas"), arm.series("q_ref")
+    deviation = MeasuredDeviation(coupling.CouplingGains())
+    for k in np.flatnonzero(arm.series("mode") >= 2):
+        y_r, r = MODEL.fk(q_ref[k - 1])
+        y_m, m = MODEL.fk(q_meas[k])
+        deviation.update(q_ref[k - 1], y_r, r, q_meas[k], y_m, m, DT)
+    return deviation.lag
+
+
 def _reached_at(data: dict[str, np.ndarray]) -> float:
     """First time the measured tool is within 1 mm of the goal [s]."""
     near = np.linalg.norm(data["y"] - SETUP.params.goal_position, axis=1) < 1e-3
@@ -387,8 +400,14 @@ def test_e2e_free_motion_with_transport_delay_is_not_slowed(tmp_path: Path) -> N
     running = data["running"]
     assert running.sum() > 2000
     peak = float(data["tau"][running].max())
-    print(f"free, 20 ms delay: max tau_a/tau {peak:.4f}, goal (1 mm) at {_reached_at(data):.2f} s")
+    lag = _replayed_lag(log)
+    print(
+        f"free, 20 ms delay: max tau_a/tau {peak:.4f}, lag {lag * 1e3:.1f} ms, "
+        f"goal (1 mm) at {_reached_at(data):.2f} s"
+    )
     assert peak <= 1.05
+    # The loop's lag: the transport delay plus the simulated servo's few milliseconds.
+    assert TRANSPORT_DELAY < lag < TRANSPORT_DELAY + 0.015
     # The gap to the newest reference is the speed times the lag: millimetres, not 0.
     assert 0.001 < data["gap"][running].max() < 0.02
     check = check_session(log, SETUP.params)
