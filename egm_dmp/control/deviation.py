@@ -55,8 +55,6 @@ class MeasuredDeviation:
     Attributes:
         term: ``c_m`` at the start of the latest cycle [1].
         term_rate: ``ċ_m`` at the start of the latest cycle [1/s].
-        position_deviation: ``δ_p`` before the dead band, latest cycle (3,) [m].
-        orientation_deviation: ``δ_o`` before the dead band, latest cycle (3,) [rad].
         updates: Samples that updated the lag estimate so far.
     """
 
@@ -91,14 +89,24 @@ class MeasuredDeviation:
         self._e_o = [0.0, 0.0, 0.0]
         self.term = 0.0
         self.term_rate = 0.0
-        self.position_deviation = np.zeros(3)
-        self.orientation_deviation = np.zeros(3)
+        self._dp = [0.0, 0.0, 0.0]
+        self._do = [0.0, 0.0, 0.0]
         self.updates = 0
 
     @property
     def lag(self) -> float:
         """The estimated lag ``L̂`` [s]."""
         return self._nu * self._period
+
+    @property
+    def position_deviation(self) -> FloatArray:
+        """``δ_p`` before the dead band, latest cycle (3,) [m]."""
+        return np.array(self._dp)
+
+    @property
+    def orientation_deviation(self) -> FloatArray:
+        """``δ_o`` before the dead band, latest cycle (3,) [rad]."""
+        return np.array(self._do)
 
     @property
     def filtered(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -147,7 +155,8 @@ class MeasuredDeviation:
         order = self._order[self._head]
         rows = self._q[order]
         rows -= q_meas
-        cost = np.einsum("ij,ij->i", rows, rows)
+        rows *= rows
+        cost = rows.sum(axis=1)
         self._update_lag(order, cost, q_meas, y_meas, quat_meas)
         self._q_prev[:] = q_meas
         dp, do = self._deviation(order, y_meas, quat_meas)
@@ -233,8 +242,7 @@ class MeasuredDeviation:
         w, x, y, z = (g * q0[i] + f * q1[i] for i in range(4))
         n = math.sqrt(w * w + x * x + y * y + z * z)
         do = _rotation_vector(quat_meas.tolist(), [w / n, x / n, y / n, z / n])
-        self.position_deviation = np.array(dp)
-        self.orientation_deviation = np.array(do)
+        self._dp, self._do = dp, do
         return dp, do
 
     def _filter(self, dp: list[float], do: list[float], dt: float) -> float:
