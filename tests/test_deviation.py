@@ -137,6 +137,7 @@ def test_lag_estimate_converges_to_the_true_delay(delay: float) -> None:
     assert np.max(np.abs(run["lag"][moving] - delay)) < 0.1 * DT
 
 
+@pytest.mark.slow
 def test_lag_estimate_holds_at_rest() -> None:
     """Once the movement has ended, the arm resting at the goal with noisy joints
     teaches nothing: the estimate keeps the value learnt during the movement."""
@@ -160,6 +161,7 @@ def test_pd_on_the_measured_pose_has_no_deviation_term() -> None:
 # -- free motion ---------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_free_motion_with_delay_leaves_the_movement_unchanged() -> None:
     """A 20 ms delay with the lag compensated: the deviation stays inside the dead band,
     its term is exactly 0, and τ_a is that of the same run without the term."""
@@ -177,6 +179,7 @@ def test_free_motion_with_delay_leaves_the_movement_unchanged() -> None:
     assert not with_term["held"][running].any()
 
 
+@pytest.mark.slow
 def test_supervision_compares_with_the_delayed_reference() -> None:
     """``limits.max_pose_error`` applies to what the lag does not explain: at 3 mm a
     40 ms delay in free motion (a 6 mm gap to the newest reference) keeps running, a
