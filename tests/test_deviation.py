@@ -126,7 +126,7 @@ def _goal_error(run: dict[str, Any]) -> float:
 # -- the lag estimate ----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("delay", [0.012, 0.014, 0.02, 0.037])
+@pytest.mark.parametrize("delay", [0.012, 0.014, 0.02, 0.037, 0.049])
 def test_lag_estimate_converges_to_the_true_delay(delay: float) -> None:
     """During the movement the estimate is the arm's delay to well within one cycle,
     also for delays that are not a whole number of cycles; it starts at half of

@@ -192,7 +192,8 @@ class MeasuredDeviation:
         j = int(np.argmin(cost))  # lag j + 1 rows
         # The reference must have moved at that lag (at rest every lag fits), and the
         # arm must have moved as much (a stalled or held arm says nothing about the lag).
-        step = self._q[order[j]] - self._q[order[min(j + 1, self._n_lags - 1)]]
+        row = int(order[j])
+        step = self._q[row] - self._q[row - 1]  # the next older row (index -1 wraps)
         ref_step = float(np.sqrt(step @ step))
         if ref_step < self._min_step:
             return
@@ -201,7 +202,6 @@ class MeasuredDeviation:
         if not 0.5 * ref_step <= meas_step <= 2.0 * ref_step:
             return
         # The best lag must explain the measurement within the dead band.
-        row = order[j]
         if _dist3(y_meas, self._y[row]) > self._band_p:
             return
         if _angle(quat_meas, self._quat[row]) > self._band_o:
