@@ -358,8 +358,6 @@ class Daemon:
         except BaseException:
             self.close()
             raise
-        for arm in self.arms:
-            self._event(arm.index, _INFO, self._contact_line(arm), _KIND_CONTACT)
         self._gc = GcGuard(config.realtime.gc_freeze)
 
     def __enter__(self) -> Daemon:
@@ -489,6 +487,8 @@ class Daemon:
         report = apply_policy(self.config.realtime)
         for refusal in report.refusals:
             _LOG.warning("real-time request not granted: %s", refusal, extra={"kind": "realtime"})
+        for arm in self.arms:
+            self._event(arm.index, _INFO, self._contact_line(arm), _KIND_CONTACT)
         start = time.monotonic()
         deadline = start + duration if duration > 0 else math.inf
         next_status = start + cfg.status_interval
