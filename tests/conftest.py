@@ -1,16 +1,17 @@
 """The ``e2e`` and ``slow`` marks.
 
-``e2e``: the test starts a process: egm-sim or egm-dmp, the session-log writer process,
-or any other Python interpreter. A test not marked ``e2e`` that starts one fails, with a
-message that says to list it below.
+``tests/unit/`` holds the unit tests, ``tests/e2e/`` the end-to-end tests, ``tests/support/``
+the peers and helpers both use (on ``sys.path`` through pyproject's ``pythonpath``).
 
-``slow``: the test starts no process but takes a second or more (whole closed-loop
-simulations, the paper's setups, real-time runs of the simulator).
+``e2e``: every test under ``tests/e2e/``, and the tests listed in :data:`E2E_TESTS`: the test
+starts a process (egm-sim or egm-dmp, the session-log writer process, or any other Python
+interpreter). A test not marked ``e2e`` that starts one fails, with a message that says to
+list it below.
 
-``python3 -m pytest -m "not e2e and not slow"`` is the quick run; ``python3 -m pytest``
-runs everything. The marks are given here, by module and by test name, so the test
-files need no edits.
-"""
+``slow``: the test starts no process but runs a whole closed loop for seconds of robot time
+(the paper's setups, real-time runs of the simulator, whole commands). A slow test is marked
+``e2e`` as well, so that ``python3 -m pytest -m "not e2e"`` is the quick run of the unit tests
+(under a minute on two cores) and ``python3 -m pytest`` runs everything."""
 
 from __future__ import annotations
 
@@ -22,21 +23,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-#: Modules whose every test starts processes.
-E2E_MODULES = frozenset(
-    {
-        "test_address_filter.py",
-        "test_daemon_e2e.py",
-        "test_faults_e2e.py",
-        "test_hostile_input.py",
-        "test_lifecycle.py",
-        "test_processes.py",
-        "test_readme_api.py",
-        "test_recording.py",
-        "test_shared_tau_e2e.py",
-    }
-)
 
 #: Single tests that start processes, in modules whose other tests do not
 #: (``module::function``; every parametrization of the function).
@@ -85,6 +71,9 @@ SLOW_TESTS = frozenset(
     }
 )
 
+#: Every test below this folder is end to end.
+_E2E_DIR = Path(__file__).resolve().parent / "e2e"
+
 #: Where this interpreter and the console scripts (egm-dmp, egm-sim) live.
 _BIN = Path(sys.executable).parent
 
@@ -98,10 +87,11 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     """Mark the listed tests (before ``-m`` selects)."""
     for item in items:
         key = _key(item)
-        if item.path.name in E2E_MODULES or key in E2E_TESTS:
-            item.add_marker(pytest.mark.e2e)
+        slow = key in SLOW_TESTS or item.get_closest_marker("slow") is not None
         if key in SLOW_TESTS:
             item.add_marker(pytest.mark.slow)
+        if _E2E_DIR in item.path.parents or key in E2E_TESTS or slow:
+            item.add_marker(pytest.mark.e2e)
 
 
 @pytest.fixture(autouse=True)
@@ -133,6 +123,6 @@ def _no_process_unless_e2e(
     if started:
         pytest.fail(
             f"{request.node.nodeid} starts a process ({started[0]}) but is not marked e2e: "
-            "add it to E2E_TESTS or E2E_MODULES in tests/conftest.py",
+            "move it to tests/e2e/ or add it to E2E_TESTS in tests/conftest.py",
             pytrace=False,
         )

@@ -16,7 +16,7 @@ from egm_dmp.tools.processes import free_udp_port
 
 __all__ = ["REPO", "Process", "egm_dmp", "egm_sim", "free_udp_port", "running"]
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def egm_dmp(*args: str) -> list[str]:

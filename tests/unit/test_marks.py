@@ -7,13 +7,16 @@ from pathlib import Path
 
 import conftest
 
-TESTS = Path(__file__).resolve().parent
+TESTS = Path(__file__).resolve().parents[1]
+
+
+def _find(module: str) -> Path | None:
+    found = sorted(TESTS.glob(f"*/{module}"))
+    return found[0] if found else None
 
 
 def test_every_listed_module_and_test_exists() -> None:
-    for module in conftest.E2E_MODULES:
-        assert (TESTS / module).is_file(), module
     for entry in conftest.E2E_TESTS | conftest.SLOW_TESTS:
         module, _, name = entry.partition("::")
-        assert (TESTS / module).is_file(), entry
+        assert _find(module) is not None, entry
         assert callable(getattr(importlib.import_module(module[: -len(".py")]), name, None)), entry

@@ -15,7 +15,7 @@ import pytest
 from egm_dmp.dmp.primitive import load
 from egm_dmp.record.reader import read_session
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+README = Path(__file__).resolve().parents[2] / "README.md"
 
 pytestmark = pytest.mark.timeout(180)
 

@@ -37,7 +37,7 @@ from egm_dmp.record.reader import read_session
 
 pytestmark = pytest.mark.timeout(90)
 
-TESTS = Path(__file__).resolve().parent
+TESTS = Path(__file__).resolve().parents[1] / "support"
 _REJECTION_KIND = 2
 _LINE = re.compile(
     r"rejected datagram from [\d.]+:\d+ \((\d+) bytes\): (\w+): (.+) \[(\d+) so far\]"

@@ -258,7 +258,7 @@ def test_demo_friction_is_the_identified_one_and_the_example_config_the_plants()
     # Half of each Coulomb friction is the joint dead zone: v_s is not identified.
     assert wrench.joint_deadzone == pytest.approx([0.5 * v for v in identified["friction_coulomb"]])
     plant = PlantConfig()
-    example = load_config(Path(__file__).parents[1] / "examples" / "sim.toml").wrench
+    example = load_config(Path(__file__).parents[2] / "examples" / "sim.toml").wrench
     assert example.friction_viscous == plant.viscous
     assert example.friction_coulomb == plant.coulomb
     assert example.friction_speed_scale == plant.coulomb_speed
