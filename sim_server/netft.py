@@ -25,7 +25,6 @@ the error and saturation bits in its status word, as a real sensor flags it.
 from __future__ import annotations
 
 import math
-import socket
 from collections.abc import Callable
 from types import TracebackType
 
@@ -44,6 +43,7 @@ from egm_dmp.sensors.rdt import (
     decode_request,
     encode_record,
 )
+from egm_dmp.system.udp import open_udp
 
 __all__ = ["SensorModel", "SimNetFt"]
 
@@ -212,14 +212,7 @@ class SimNetFt:
             "send_errors": 0,
             "ignored_while_muted": 0,
         }
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.bind((host, port))
-            sock.setblocking(False)
-        except OSError:
-            sock.close()
-            raise
-        self._sock = sock
+        self._sock = open_udp(host, port)
 
     @property
     def address(self) -> tuple[str, int]:

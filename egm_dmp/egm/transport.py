@@ -29,6 +29,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Protocol
 
+from egm_dmp.system.udp import open_udp
+
 __all__ = [
     "Datagram",
     "Transport",
@@ -191,15 +193,7 @@ class UdpChannel:
         self._bufsize = max_datagram + 1
         self._max_datagram = max_datagram
         self._max_batch = max_batch
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RECV_BUFFER_BYTES)
-            sock.bind((bind, port))
-            sock.setblocking(False)
-        except OSError:
-            sock.close()
-            raise
-        self._sock = sock
+        self._sock = open_udp(bind, port, _RECV_BUFFER_BYTES)
 
     @property
     def local_address(self) -> tuple[str, int]:

@@ -66,6 +66,7 @@ from egm_dmp.sensors.rdt import (
     decode_record,
     encode_request,
 )
+from egm_dmp.system.udp import open_udp
 
 __all__ = [
     "ERROR_REASONS",
@@ -222,15 +223,7 @@ class NetFtClient:
         self._latest: FtSample | None = None
         self._closed = False
 
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _SO_RCVBUF)
-            sock.bind((bind, local_port))
-            sock.setblocking(False)
-        except OSError:
-            sock.close()
-            raise
-        self._sock = sock
+        self._sock = open_udp(bind, local_port, _SO_RCVBUF)
 
     # -- properties -------------------------------------------------------------------------
 
