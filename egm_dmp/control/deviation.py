@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from egm_dmp.control.feedback import NOMINAL_PERIOD
 from egm_dmp.dmp.coupling import CouplingGains
+from egm_dmp.dmp.quaternion import so3_angle
 
 __all__ = ["LAG_TIME_CONSTANT", "MIN_REFERENCE_SPEED", "MeasuredDeviation"]
 
@@ -204,7 +205,7 @@ class MeasuredDeviation:
         # The best lag must explain the measurement within the dead band.
         if _dist3(y_meas, self._y[row]) > self._band_p:
             return
-        if _angle(quat_meas, self._quat[row]) > self._band_o:
+        if so3_angle(quat_meas, self._quat[row]) > self._band_o:
             return
         cost_mean = self._cost
         if self.updates:
@@ -275,12 +276,6 @@ def _shrink(norm: float, band: float) -> float:
 def _dist3(a: FloatArray, b: FloatArray) -> float:
     d = a - b
     return float(math.sqrt(d @ d))
-
-
-def _angle(q1: FloatArray, q2: FloatArray) -> float:
-    """Rotation angle between two unit quaternions [rad], sign invariant."""
-    c = abs(float(q1 @ q2))
-    return 2.0 * math.acos(min(1.0, c))
 
 
 def _rotation_vector(q: list[float], r: list[float]) -> list[float]:
