@@ -306,6 +306,7 @@ class Daemon:
         self._stop_reason = ""
         self._selector = selectors.DefaultSelector()
         self._polled: list[ArmRuntime] = []
+        self._sensed: list[ArmRuntime] = []  # arms with a Net F/T client to poll
         log_dmps: Mapping[str, DmpParameters | None] | None = {} if hold_only else dmps
         source = config.wrench.source if config.wrench is not None else "none"
         self._source = source
@@ -352,6 +353,7 @@ class Daemon:
                         arm.sensor.fileno(), selectors.EVENT_READ, _SensorKey(arm)
                     )
                     arm.sensor.start()
+                    self._sensed.append(arm)
             if recorder is None and config.daemon.log:
                 self._owned_log = open_session_log(config, config.daemon.log, dmps=log_dmps)
                 self.recorder = self._owned_log
@@ -537,11 +539,11 @@ class Daemon:
         # request when due), so that the cycles below get their newest samples; what they
         # rejected is logged once the replies are out.
         sensor_events: list[tuple[ArmRuntime, list[RejectionEvent]]] = []
-        for arm in self.arms:
-            if arm.sensor is not None:
-                events = arm.sensor.poll(time.monotonic())
-                if events:
-                    sensor_events.append((arm, events))
+        for arm in self._sensed:
+            assert arm.sensor is not None
+            events = arm.sensor.poll(time.monotonic())
+            if events:
+                sensor_events.append((arm, events))
         for key, _mask in keys:
             if isinstance(key.data, _SensorKey):
                 continue
