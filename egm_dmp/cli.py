@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("egm_dmp.commands.replay", "serve a session log to Foxglove (--live)"),
     "bench-loop": ("egm_dmp.commands.bench_loop", "real-time latency benchmark against egm-sim"),
     "ctl": ("egm_dmp.commands.ctl", "send a command to a running daemon (start, goal, stop...)"),
+    "warm-up": ("egm_dmp.commands.warm_up", "compile the numba kernels into the cache now"),
 }
 
 

@@ -15,6 +15,7 @@ __all__ = [
     "DmpFileError",
     "EgmDmpError",
     "IdentificationError",
+    "KernelFallbackError",
     "ModelError",
     "ProtocolError",
     "SafetyLimitExceeded",
@@ -120,3 +121,22 @@ class SessionLogError(EgmDmpError, ValueError):
         self.path = path
         self.reason = reason
         super().__init__(f"{path}: {reason}")
+
+
+class KernelFallbackError(Exception):
+    """A compiled kernel was selected but a call fell back to the Python reference.
+
+    Raised only where fallbacks are made fatal (``EGM_DMP_KERNEL_FALLBACK=raise``, as the
+    test suite sets it); elsewhere a fallback is counted and logged once per kernel. It
+    derives from neither :class:`EgmDmpError` nor ``ValueError``/``TypeError`` on
+    purpose: no handler of bad input may swallow it.
+
+    Attributes:
+        kernel: The kernel's name.
+        cause: The exception the compiled call raised.
+    """
+
+    def __init__(self, kernel: str, cause: BaseException) -> None:
+        self.kernel = kernel
+        self.cause = cause
+        super().__init__(f"compiled kernel {kernel} fell back to the reference: {cause!r}")

@@ -16,6 +16,7 @@ list it below.
 from __future__ import annotations
 
 import multiprocessing.process
+import os
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -23,6 +24,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
+# A compiled kernel that falls back to the Python reference is a bug: under the suite it
+# raises (here and in every process the tests start, which inherit the environment).
+os.environ["EGM_DMP_KERNEL_FALLBACK"] = "raise"
 
 #: Single tests that start processes, in modules whose other tests do not
 #: (``module::function``; every parametrization of the function).

@@ -153,6 +153,14 @@ def format_status(status: dict[str, Any]) -> list[str]:
     if status["counters"]:
         counts = ", ".join(f"{k} {v}" for k, v in sorted(status["counters"].items()))
         lines.append(f"channel: {counts}")
+    kernels = status.get("kernels")
+    if kernels:
+        seconds = kernels["compile_seconds"]
+        lines.append(
+            f"kernels: {kernels['path']}, cycles compiled {kernels['cycles_compiled']}, "
+            f"reference {kernels['cycles_reference']}, fallbacks {kernels['fallbacks']}"
+            + (f", compiled in {seconds:.1f} s" if seconds is not None else "")
+        )
     return lines
 
 

@@ -56,7 +56,7 @@ from egm_dmp.offline.setups import (
     DaemonSetup,
     daemon_setup,
 )
-from egm_dmp.tools.processes import free_udp_port, wait_for_bind
+from egm_dmp.tools.processes import StartupError, free_udp_port, wait_for_ready
 from egm_dmp.tools.sim_session import (
     JOINT_DEADZONE_SHARE,
     SessionCheck,
@@ -156,7 +156,10 @@ def identify_friction(
     ident = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sim: subprocess.Popen[str] | None = None
     try:
-        wait_for_bind(ident, [port], timeout=30.0)
+        try:
+            early = wait_for_ready(ident)
+        except StartupError as exc:
+            raise DemoFailed(f"egm-dmp identify did not start: {exc}") from None
         sim = subprocess.Popen(
             sim_command(port, q_start=setup.q_start, lockstep=True, extra=sim_extra),
             stdout=subprocess.PIPE,
@@ -164,6 +167,7 @@ def identify_friction(
             text=True,
         )
         _out, report = ident.communicate(timeout=timeout)
+        report = early + report
         sim.terminate()
         sim.communicate(timeout=30.0)
     finally:
@@ -225,12 +229,18 @@ def run_setup(
         daemon_command(port, dmp_path, log, config=config, live=live),
         env=env,
         stdout=subprocess.PIPE,
-        stderr=None if live else subprocess.PIPE,  # --live: show the daemon's address line
+        stderr=subprocess.PIPE,
         text=True,
     )
+    daemon_log = out_dir / "daemon.log"
     sim: subprocess.Popen[str] | None = None
+    early = ""
     try:
-        wait_for_bind(daemon, [port], timeout=30.0)
+        try:  # --live: show the daemon's lines up to readiness (the view's address)
+            early = wait_for_ready(daemon, echo=live is not None, log=str(daemon_log))
+        except StartupError as exc:
+            daemon_log.write_text((daemon.communicate(timeout=30.0)[1] or ""), encoding="utf-8")
+            raise DemoFailed(f"the daemon did not start: {exc}") from None
         sim = subprocess.Popen(
             sim_command(
                 port,
@@ -250,7 +260,8 @@ def run_setup(
         )
         _sim_out, sim_err = sim.communicate(timeout=timeout)
         daemon.send_signal(2)  # SIGINT: graceful stop, the log is finalised
-        daemon.communicate(timeout=30.0)
+        daemon_err = daemon.communicate(timeout=30.0)[1] or ""
+        daemon_log.write_text(early + daemon_err, encoding="utf-8")
         if sim.returncode != 0:
             print(sim_err, file=sys.stderr)
         return log, sim.returncode, daemon.returncode

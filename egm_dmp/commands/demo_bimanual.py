@@ -31,7 +31,7 @@ import numpy as np
 
 from egm_dmp.dmp import primitive as dmp
 from egm_dmp.offline.setups import BimanualSetup, bimanual_setup
-from egm_dmp.tools.processes import free_udp_port, wait_for_bind
+from egm_dmp.tools.processes import free_udp_port, wait_for_ready
 from egm_dmp.tools.sim_session import daemon_config_text, judge_arm, sim_command
 
 __all__ = ["ArmCheck", "check_bimanual", "run", "run_bimanual"]
@@ -142,7 +142,7 @@ def run_bimanual(
     )
     sim: subprocess.Popen[str] | None = None
     try:
-        wait_for_bind(daemon, [ports["right"], ports["left"], control], timeout=60.0)
+        early = wait_for_ready(daemon)
         sim_argv = sim_command(
             ports["right"],
             scenario=setup.scenario,
@@ -172,7 +172,7 @@ def run_bimanual(
         if sim.returncode != 0:
             print(sim_err, file=sys.stderr)
         if daemon.returncode != 0:
-            print(daemon_err, file=sys.stderr)
+            print(early + daemon_err, file=sys.stderr)
         return log, check_bimanual(log, dict(setup.params)), sim.returncode, daemon.returncode
     finally:
         for proc in (sim, daemon):

@@ -193,7 +193,8 @@ def run(args: argparse.Namespace) -> int:
     except (EgmDmpError, OSError) as exc:
         print(f"egm-dmp identify: {exc}", file=sys.stderr)
         return 2
-    from egm_dmp.daemon.identify import IdentifySettings, identify
+    from egm_dmp.daemon.identify import IdentifySettings, identify, open_channel
+    from egm_dmp.system.notify import READY_PREFIX, notify
 
     settings = IdentifySettings(excitation=excitation)
     channel = config.arms[arm]
@@ -205,8 +206,16 @@ def run(args: argparse.Namespace) -> int:
             flush=True,
         )
     try:
+        bound = open_channel(config, arm)
+    except (EgmDmpError, OSError) as exc:
+        print(f"egm-dmp identify: {exc}", file=sys.stderr)
+        return 2
+    host, port = bound.local_address
+    print(f"{READY_PREFIX}{arm} {host}:{port}", file=sys.stderr, flush=True)
+    notify("READY=1")
+    try:
         with command_line_logging(args.quiet):
-            result = identify(config, arm, settings)
+            result = identify(config, arm, settings, channel=bound)
     except IdentificationError as exc:
         print(f"egm-dmp identify: identification failed: {exc}", file=sys.stderr)
         return 1

@@ -31,12 +31,15 @@ from typing import Any
 from egm_dmp.config import DEFAULT_PORTS, ArmChannelConfig, Config, load_config, parse_address
 from egm_dmp.control.telemetry import ARM_NAMES
 from egm_dmp.errors import ConfigError, EgmDmpError
+from egm_dmp.system.notify import READY_PREFIX
 
 __all__ = [
     "add_common_arguments",
+    "announce_ready",
     "build_config",
     "command_line_logging",
     "open_recorder",
+    "ready_line",
     "register",
     "run",
     "serve",
@@ -260,6 +263,7 @@ def _serve(config: Config, *, hold_only: bool, library: dict[str, Any] | None = 
             library=library,
             command_channel=not hold_only,
             control_socket=command_socket,
+            background_kernels=True,
         )
     except BaseException:
         if recorder is not None:
@@ -279,11 +283,6 @@ def _serve(config: Config, *, hold_only: bool, library: dict[str, Any] | None = 
                 file=sys.stderr,
                 flush=True,
             )
-        print(
-            f"egm-dmp: compiled kernels ready in {daemon.warm_up_seconds:.2f} s",
-            file=sys.stderr,
-            flush=True,
-        )
         server = daemon.control_server
         if server is not None:
             host, port = server.local_address
@@ -299,6 +298,7 @@ def _serve(config: Config, *, hold_only: bool, library: dict[str, Any] | None = 
                 file=sys.stderr,
                 flush=True,
             )
+        announce_ready(daemon)
         summary = daemon.run()
     finally:
         daemon.close()
@@ -313,6 +313,33 @@ def _serve(config: Config, *, hold_only: bool, library: dict[str, Any] | None = 
             flush=True,
         )
     return 0
+
+
+def ready_line(daemon: Any) -> str:
+    """The one line that says the daemon answers: every bound address and the kernels.
+
+    ``egm-dmp: ready: right 0.0.0.0:6511, left 0.0.0.0:6512, control 127.0.0.1:6600,
+    kernels reference (compiling)``; programs that start the daemon wait for it
+    (:func:`egm_dmp.tools.processes.wait_for_ready`).
+    """
+    parts = []
+    for runtime in daemon.arms:
+        host, port = runtime.channel.local_address
+        parts.append(f"{runtime.name} {host}:{port}")
+    server = daemon.control_server
+    if server is not None:
+        parts.append("control {}:{}".format(*server.local_address))
+    kernels = daemon.kernels
+    parts.append(f"kernels {kernels.path}" + (" (compiling)" if kernels.compiling else ""))
+    return READY_PREFIX + ", ".join(parts)
+
+
+def announce_ready(daemon: Any) -> None:
+    """Print :func:`ready_line` on stderr and tell a service manager (``READY=1``)."""
+    from egm_dmp.system.notify import notify
+
+    print(ready_line(daemon), file=sys.stderr, flush=True)
+    notify("READY=1")
 
 
 def run(args: argparse.Namespace) -> int:

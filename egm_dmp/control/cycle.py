@@ -85,7 +85,7 @@ from egm_dmp.control.goal import GoalFilter
 from egm_dmp.control.limiter import CommandLimiter
 from egm_dmp.control.telemetry import LAYOUT, Mode
 from egm_dmp.control.views import TelemetryViews
-from egm_dmp.dmp import coupling
+from egm_dmp.dmp import coupling, jit
 from egm_dmp.dmp import quaternion as quat
 from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.errors import EgmDmpError, SafetyLimitExceeded
@@ -283,8 +283,8 @@ class ControlCycle:
         self._session_time = 0.0
         self._resume_check = self._state is not None
         self.contact.start_session(q)
-        if self.deviation is not None:
-            self.deviation.reset()
+        if self.deviation is not None:  # the path the daemon selected, from this session on
+            self.deviation.use_kernel(jit.use_compiled)
 
     # -- commanded motion ------------------------------------------------------------------
 

@@ -121,7 +121,8 @@ class MeasuredDeviation:
 
     @property
     def uses_kernel(self) -> bool:
-        """Whether :meth:`update` runs the compiled kernel (fixed at construction)."""
+        """Whether :meth:`update` runs the compiled kernel (``egm_dmp.dmp.jit.use_compiled``
+        at construction, or :meth:`use_kernel`)."""
         return self._compiled
 
     @property
@@ -159,6 +160,18 @@ class MeasuredDeviation:
         """Forget the references: the next one fills the whole ring (the arm was held)."""
         self._empty = True
         self._k_state[compiled.S_EMPTY] = 1.0
+
+    def use_kernel(self, use: bool) -> None:
+        """Run the compiled kernel (True) or the reference from now on, keeping the lag
+        estimate; the other state restarts as after :meth:`reset`. A daemon that loaded
+        its kernels between two sessions calls it at the next session's start."""
+        if use != self._compiled:
+            if use:
+                self._k_state[compiled.S_NU] = self._nu
+            else:
+                self._nu = float(self._k_state[compiled.S_NU])
+            self._compiled = use
+        self.reset()
 
     def reset(self) -> None:
         """A new session: forget the references and the filtered deviation; keep the lag."""

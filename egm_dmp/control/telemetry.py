@@ -112,6 +112,8 @@ DEFAULT_FIELDS: tuple[TelemetryField, ...] = (
     TelemetryField("rejected_count", 1, "", "invalid datagrams so far (cumulative)"),
     TelemetryField("late_count", 1, "", "late or missing datagrams so far (cumulative)"),
     TelemetryField("watchdog_count", 1, "", "watchdog expiries so far (cumulative)"),
+    TelemetryField("kernels_compiled", 1, "", "1 if the cycle ran the compiled kernels"),
+    TelemetryField("kernel_fallbacks", 1, "", "compiled-kernel fallbacks so far (cumulative)"),
 )
 
 #: Slices that form the paper's state vector ξ, in the paper's order.

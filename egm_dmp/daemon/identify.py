@@ -55,6 +55,7 @@ __all__ = [
     "IdentifyResult",
     "IdentifySettings",
     "identify",
+    "open_channel",
     "record_excitation",
 ]
 
@@ -330,7 +331,13 @@ class _Run:
         )
 
 
-def _open_channel(config: Config, arm: str) -> UdpChannel:
+def open_channel(config: Config, arm: str) -> UdpChannel:
+    """The arm's EGM channel, bound as ``config.arms[arm]`` says.
+
+    Raises:
+        ConfigError: The arm is not configured.
+        OSError: The port cannot be bound.
+    """
     if arm not in config.arms:
         raise ConfigError("arm", arm, f"not configured (arms: {sorted(config.arms)})")
     channel_config = config.arms[arm]
@@ -373,7 +380,7 @@ def record_excitation(
     """
     cfg = IdentifySettings() if settings is None else settings
     arm_model = ArmModel(arm) if model is None else model  # type: ignore[arg-type]
-    chan = _open_channel(config, arm) if channel is None else channel
+    chan = open_channel(config, arm) if channel is None else channel
     run = _Run(config, arm, arm_model, cfg)
     selector = selectors.DefaultSelector()
     selector.register(chan.fileno(), selectors.EVENT_READ)

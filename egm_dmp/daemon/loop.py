@@ -88,14 +88,15 @@ from typing import Any, Protocol
 import numpy as np
 
 from egm_dmp.config import ArmChannelConfig, Config, parse_address
-from egm_dmp.control.compiled import warm_up as warm_up_kernels
 from egm_dmp.control.cycle import ControlCycle, CycleResult
 from egm_dmp.control.modes import ModeInputs, next_mode
 from egm_dmp.control.telemetry import ARM_NAMES, LAYOUT, Mode
 from egm_dmp.daemon.commanding import ArmCommandState, CommandHandler
 from egm_dmp.daemon.feedback import feedback_of, robot_ready
+from egm_dmp.daemon.kernels import KernelLoader
 from egm_dmp.daemon.realtime import GcGuard, apply_policy
 from egm_dmp.daemon.session_log import open_session_log
+from egm_dmp.dmp import jit
 from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.dmp.primitive import load as load_dmp
 from egm_dmp.egm.codec import RobotDecoder, RobotMessage, SensorEncoder
@@ -130,6 +131,8 @@ _MIN_PERIOD_NS = 1_000_000
 _MAX_PERIOD_NS = 100_000_000
 _TIMER_SLACK_NS = 1_000
 _REJECT_LOG_INTERVAL = 1.0
+#: How often an arm that hears no robot says so [s].
+_SILENCE_REPORT_INTERVAL = 10.0
 
 #: Makes one arm's channel from its name and configuration.
 TransportFactory = Callable[[str, ArmChannelConfig], Transport]
@@ -194,6 +197,7 @@ class _Recorder(Protocol):
 # Event levels and kinds (numbers of egm_dmp.record.recorder.Level / EventKind).
 _INFO, _WARNING = 2, 3
 _KIND_CONTACT, _KIND_MODE, _KIND_REJECTION, _KIND_WATCHDOG, _KIND_SESSION = 0, 1, 2, 3, 4
+_KIND_KERNELS = 7
 _LOG_LEVELS = {_INFO: logging.INFO, _WARNING: logging.WARNING}
 _KIND_NAMES = {
     _KIND_CONTACT: "contact",
@@ -201,6 +205,7 @@ _KIND_NAMES = {
     _KIND_REJECTION: "rejection",
     _KIND_WATCHDOG: "watchdog",
     _KIND_SESSION: "session",
+    _KIND_KERNELS: "kernels",
 }
 
 
@@ -208,6 +213,10 @@ class _ControlKey:
     """Selector data of the command channel's socket."""
 
     __slots__ = ()
+
+
+class _KernelKey:
+    """Selector data of the compiler process's output pipe."""
 
 
 class _SensorKey:
@@ -280,6 +289,7 @@ class ArmRuntime:
     contact_log_time: dict[str, float] = field(default_factory=dict)
     commands: ArmCommandState = field(default_factory=ArmCommandState)
     period_ns: int = 0
+    silence_reported: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -300,6 +310,7 @@ class DaemonSummary:
     gc_pause_max_ms: float
     contact: dict[str, dict[str, Any]] = field(default_factory=dict)
     control: dict[str, Any] = field(default_factory=dict)
+    kernels: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> str:
         """The summary as JSON."""
@@ -348,6 +359,7 @@ class Daemon:
         library: Mapping[str, Mapping[str, DmpParameters]] | None = None,
         command_channel: bool = True,
         control_socket: ControlServer | None = None,
+        background_kernels: bool = False,
     ) -> None:
         self.config = config
         self.recorder: _Recorder | None = recorder
@@ -367,12 +379,10 @@ class Daemon:
         self._in_cycle = False
         self._deferred: list[tuple[Any, ...]] = []
         log_dmps: Mapping[str, DmpParameters | None] | None = {} if hold_only else dmps
-        # Every compiled kernel is compiled (or loaded from its cache) now: no cycle
-        # waits for the compiler.
-        t_warm = time.perf_counter()
-        warm_up_kernels()
-        #: How long compiling or loading the kernels took at start-up [s].
-        self.warm_up_seconds = time.perf_counter() - t_warm
+        #: The path the cycles run (compiled or reference) and the compiler process.
+        self.kernels = KernelLoader(background=background_kernels)
+        self.kernels.select()
+        self._kernel_line = ""
         source = config.wrench.source if config.wrench is not None else "none"
         self._source = source
         try:
@@ -447,6 +457,12 @@ class Daemon:
                     control_address=None if bound is None else bound.local_address,
                 )
                 self.recorder = self._owned_log
+            # The sockets are bound: no cycle waits for the compiler from here on (a warm
+            # cache is loaded now, a cold one is filled by another process).
+            self._kernel_line = self.kernels.begin()
+            fd = self.kernels.fileno()
+            if fd is not None:
+                self._selector.register(fd, selectors.EVENT_READ, _KernelKey())
         except BaseException:
             self.close()
             raise
@@ -522,6 +538,7 @@ class Daemon:
             arm.channel.close()
             if arm.sensor is not None:
                 arm.sensor.close()
+        self.kernels.close()
         if self.control_server is not None:
             self.control_server.close()
         self._selector.close()
@@ -584,6 +601,9 @@ class Daemon:
             _LOG.warning("real-time request not granted: %s", refusal, extra={"kind": "realtime"})
         for arm in self.arms:
             self._event(arm.index, _INFO, self._contact_line(arm), _KIND_CONTACT)
+        if self._kernel_line:
+            self._event(-1, _INFO, self._kernel_line, _KIND_KERNELS)
+            self._kernel_line = ""
         start = time.monotonic()
         deadline = start + duration if duration > 0 else math.inf
         next_status = start + cfg.status_interval
@@ -625,6 +645,9 @@ class Daemon:
                     if self._stop_done(now):
                         break
                 self._check_watchdog(now)
+                if self.kernels.pending:
+                    self._load_kernels_if_idle()
+                self._report_silence(now)
                 if now >= next_status:
                     self._status(now - status_from)
                     status_from = now
@@ -677,6 +700,9 @@ class Daemon:
             if isinstance(data, _ControlKey):
                 commands = True
                 continue
+            if isinstance(data, _KernelKey):
+                self._kernel_output()
+                continue
             self._serve(data)
             ready = True
         for arm in self._polled:
@@ -699,7 +725,53 @@ class Daemon:
         server, handler = self.control_server, self.commands
         assert server is not None and handler is not None
         for incoming in server.receive():
-            server.respond(incoming, handler.handle(incoming.request))
+            response = handler.handle(incoming.request)
+            if response.arms:  # a status: the kernels too
+                k = self.kernels.summary()
+                response.kernels.path = k["path"]
+                response.kernels.cycles_compiled = k["cycles_compiled"]
+                response.kernels.cycles_reference = k["cycles_reference"]
+                response.kernels.fallbacks = k["fallbacks"]
+                if k["compile_seconds"] is not None:
+                    response.kernels.compile_seconds = k["compile_seconds"]
+            server.respond(incoming, response)
+
+    def _kernel_output(self) -> None:
+        """The compiler process wrote or ended; unregister its pipe at its end."""
+        fd = self.kernels.fileno()
+        line = self.kernels.on_readable()
+        if self.kernels.fileno() is None and fd is not None:
+            self._selector.unregister(fd)
+        if line:
+            self._event(-1, _INFO, line, _KIND_KERNELS)
+
+    def _load_kernels_if_idle(self) -> None:
+        """Load the compiled kernels while no arm has a session (no reply can wait)."""
+        idle = not self._stop_requested and all(a.mode is Mode.WAITING for a in self.arms)
+        line = self.kernels.load_if_idle(idle)
+        if line:
+            self._event(-1, _INFO, line, _KIND_KERNELS)
+
+    def _report_silence(self, now: float) -> None:
+        """Every so often, say which arm hears no robot, naming its address."""
+        for arm in self.arms:
+            if arm.mode is not Mode.WAITING:
+                arm.silence_reported = now
+                continue
+            if not arm.silence_reported:
+                arm.silence_reported = now
+            elif now - arm.silence_reported >= _SILENCE_REPORT_INTERVAL:
+                arm.silence_reported = now
+                host, port = arm.channel.local_address
+                last = arm.session.last_receive
+                since = "yet" if last is None else f"for {now - last:.0f} s"
+                self._event(
+                    arm.index,
+                    _WARNING,
+                    f"{arm.name}: no robot heard on {host}:{port} {since} (is the robot's "
+                    "EGM program running and sending to this address?)",
+                    _KIND_WATCHDOG,
+                )
 
     def _stop_done(self, now: float) -> bool:
         need = self.config.daemon.stop_hold_cycles
@@ -809,6 +881,10 @@ class Daemon:
             result = control.cycle(feedback, arm.mode)
             arm.last_result = result
             arm.cycles += 1
+            if jit.use_compiled:
+                self.kernels.cycles_compiled += 1
+            else:
+                self.kernels.cycles_reference += 1
             if self._share_tau():
                 self._update_shared_tau()
         else:
@@ -906,6 +982,8 @@ class Daemon:
         buf[lay.index("rejected_count")] = sum(arm.rejections.values())
         buf[lay.index("late_count")] = arm.missed + arm.stale
         buf[lay.index("watchdog_count")] = arm.watchdogs
+        buf[lay.index("kernels_compiled")] = 1.0 if jit.use_compiled else 0.0
+        buf[lay.index("kernel_fallbacks")] = jit.FALLBACKS.total
         log_ns = time.monotonic_ns()
         seq_index = lay.index("seqno")
         computed_seqno = buf[seq_index]
@@ -1030,6 +1108,10 @@ class Daemon:
                 f"contact {arm.control.contact.describe()}"
             )
             arm.n_latencies = 0
+        k = self.kernels
+        state = "compiling" if k.compiling else ("loading" if k.pending else k.path)
+        fallbacks = jit.FALLBACKS.total
+        parts.append(f"kernels {state}" + (f" fallbacks {fallbacks}" if fallbacks else ""))
         _STATUS_LOG.info("  ".join(parts), extra={"kind": "status"})
 
     def _summary(self) -> DaemonSummary:
@@ -1048,6 +1130,7 @@ class Daemon:
             gc_pause_max_ms=self._gc.pause_ns_max * 1e-6,
             contact={a.name: self._contact_summary(a) for a in self.arms},
             control=self._control_summary(),
+            kernels=self.kernels.summary(),
         )
 
     def _control_summary(self) -> dict[str, Any]:

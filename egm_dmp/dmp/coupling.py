@@ -360,16 +360,15 @@ def _compiled_step(
     dmp, nodes = compiled.constants_of(c)
     ll = c.log_linear
     buf = np.empty(compiled.OUT_SIZE)
-    try:
-        ok = compiled.TICK.fn(
-            dmp, nodes, state.x, state.y_c, state.z, state.e_p, state.e_o,
-            state.eta if ll else state.omega_z, state.eps_c if ll else state.q_c, state.q_c,
-            measured.y_a, measured.q_a, measured.v_a, measured.w_a,
-            gains.k_c, gains.k_c_o, gains.alpha_e, tau_extra, tau_extra_rate,
-            gains.k_p, gains.k_v, gains.k_p_o, gains.k_v_o,
-            dt, substeps, integrator == "rk4", robot_model == "hold", buf,
-        )  # fmt: skip
-    except TypeError:
+    ok = compiled.TICK.call(
+        dmp, nodes, state.x, state.y_c, state.z, state.e_p, state.e_o,
+        state.eta if ll else state.omega_z, state.eps_c if ll else state.q_c, state.q_c,
+        measured.y_a, measured.q_a, measured.v_a, measured.w_a,
+        gains.k_c, gains.k_c_o, gains.alpha_e, tau_extra, tau_extra_rate,
+        gains.k_p, gains.k_v, gains.k_p_o, gains.k_v_o,
+        dt, substeps, integrator == "rk4", robot_model == "hold", buf,
+    )  # fmt: skip
+    if ok is jit.FALLBACK:
         return None
     if not ok:
         raise ValueError("a state or measured vector has the wrong length")

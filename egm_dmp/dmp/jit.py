@@ -33,25 +33,61 @@ agree to the last bit or two).
   library's read-only mappings: nothing is lost, a page needed later is read back in).
 * **The reference path.** ``EGM_DMP_KERNELS=reference`` in the environment of the
   process makes every caller use the Python/NumPy reference instead of the kernels
-  (for debugging; it is read once, at import). So does a missing numba.
+  (for debugging; it is read once, at import). So does a missing numba
+  (:func:`reference_reason` says which). :data:`use_compiled` is the switch the callers
+  read at each call: the daemon starts on the reference and sets it once the kernels
+  are loaded (``egm_dmp.daemon.kernels``).
+* **Fallbacks are bugs.** A caller runs a kernel through :meth:`Kernel.call`; when the
+  compiled call raises ``TypeError`` (arguments it was not compiled for), the caller
+  takes the reference code for that call, and the fallback is counted
+  (:data:`FALLBACKS`) and logged once per kernel with its cause.
+  ``EGM_DMP_KERNEL_FALLBACK=raise`` makes it raise
+  :class:`~egm_dmp.errors.KernelFallbackError` instead (the test suite sets it, so that
+  a kernel that stops being called fails the tests).
+* **Knowing the cache is warm without numba.** :func:`compile_into_cache` (the
+  daemon's compiler process and ``egm-dmp warm-up``) writes a marker that names the
+  cache's index files under a fingerprint of the sources, numba and Python;
+  :func:`cache_is_warm` checks it without importing numba, so that a daemon loads the
+  kernels at start only when that costs a load, never a compilation.
 """
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
+import json
+import logging
 import os
 import re
+import sys
+import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
+
+from egm_dmp.errors import KernelFallbackError
 
 __all__ = [
     "ENV_VAR",
+    "FALLBACK",
+    "FALLBACKS",
+    "FALLBACK_ENV_VAR",
+    "CacheReport",
+    "FallbackCounter",
     "Kernel",
     "assemble",
+    "cache_is_warm",
+    "cache_marker",
     "compile_all",
+    "compile_into_cache",
+    "kernels",
+    "reference_reason",
     "release_compiler_pages",
     "use_compiled",
 ]
+
+_LOG = logging.getLogger(__name__)
 
 #: The environment variable that selects ``compiled`` (default) or ``reference``.
 ENV_VAR = "EGM_DMP_KERNELS"
@@ -64,9 +100,72 @@ def _choice() -> bool:
     return value != "reference"
 
 
-#: Whether the callers use the compiled kernels: ``EGM_DMP_KERNELS`` is not ``reference``
-#: and numba is installed (without it, the Python code runs, as with ``reference``).
-use_compiled: bool = _choice() and importlib.util.find_spec("numba") is not None
+_NUMBA_FOUND = importlib.util.find_spec("numba") is not None
+_SELECTED = _choice()
+
+
+def reference_reason() -> str | None:
+    """Why this process cannot use the compiled kernels at all, or None if it can."""
+    if not _SELECTED:
+        return f"{ENV_VAR}=reference"
+    if not _NUMBA_FOUND:
+        return "numba is not installed"
+    return None
+
+
+#: Whether the callers use the compiled kernels now: ``EGM_DMP_KERNELS`` is not
+#: ``reference`` and numba is installed (without it, the Python code runs, as with
+#: ``reference``). Read by the callers at each call; the daemon sets it False while its
+#: kernels are being compiled in another process, and True once they are loaded.
+use_compiled: bool = _SELECTED and _NUMBA_FOUND
+
+#: Whether a kernel not yet loaded may be compiled (or loaded) on its first call. The
+#: daemon sets it False: in its process a kernel is loaded only at a moment it chooses,
+#: and a first call elsewhere is a fallback (a bug), never a stall of the loop.
+inline_compile: bool = True
+
+#: The environment variable that makes a fallback raise (``raise``) or count (default).
+FALLBACK_ENV_VAR = "EGM_DMP_KERNEL_FALLBACK"
+
+#: What :meth:`Kernel.call` returns when the compiled call fell back.
+FALLBACK: Any = object()
+
+
+@dataclass
+class FallbackCounter:
+    """Calls that fell back to the reference although the compiled kernel was selected.
+
+    Attributes:
+        total: All fallbacks so far, in this process.
+        by_kernel: The same per kernel name.
+        causes: The first cause seen per kernel (``repr`` of the exception).
+    """
+
+    total: int = 0
+    by_kernel: dict[str, int] = field(default_factory=dict)
+    causes: dict[str, str] = field(default_factory=dict)
+
+    def note(self, kernel: str, exc: BaseException) -> None:
+        """Count one fallback of ``kernel``; log the first one of each kernel; raise
+        :class:`~egm_dmp.errors.KernelFallbackError` where fallbacks are fatal."""
+        self.total += 1
+        count = self.by_kernel.get(kernel, 0) + 1
+        self.by_kernel[kernel] = count
+        if count == 1:
+            self.causes[kernel] = repr(exc)
+            _LOG.warning(
+                "compiled kernel %s fell back to the Python reference (a bug; counted, "
+                "logged once): %r",
+                kernel,
+                exc,
+                extra={"kind": "kernels"},
+            )
+        if os.environ.get(FALLBACK_ENV_VAR, "").strip().lower() == "raise":
+            raise KernelFallbackError(kernel, exc) from exc
+
+
+#: The fallbacks of this process.
+FALLBACKS = FallbackCounter()
 
 
 class Kernel:
@@ -105,7 +204,40 @@ class Kernel:
         return self.fn != self._first_call
 
     def _first_call(self, *args: Any) -> Any:
+        if not inline_compile:
+            raise TypeError(f"kernel {self.name} is not loaded in this process")
         return self.compile()(*args)
+
+    def call(self, *args: Any) -> Any:
+        """The compiled kernel's result, or :data:`FALLBACK` when it refused the
+        arguments (``TypeError``); the caller then runs the reference code. A fallback
+        is a bug: counted in :data:`FALLBACKS`, logged once, fatal under
+        ``EGM_DMP_KERNEL_FALLBACK=raise``."""
+        try:
+            return self.fn(*args)
+        except TypeError as exc:
+            FALLBACKS.note(self.name, exc)
+            return FALLBACK
+
+    @property
+    def source_file(self) -> str:
+        """The file that defines the kernel."""
+        return str(self._py_func.__code__.co_filename)
+
+    def index_file(self) -> str | None:
+        """The path of numba's cache index of the compiled kernel; None before
+        :meth:`compile` or when it could not be cached."""
+        if not self.compiled:
+            return None
+        cache = getattr(self.fn, "_cache", None)
+        path = getattr(getattr(cache, "_cache_file", None), "_index_path", None)
+        return None if path is None else str(path)
+
+    def cache_hits(self) -> int:
+        """How many of the kernel's signatures numba loaded from its cache."""
+        stats = getattr(self.fn, "stats", None) if self.compiled else None
+        hits = getattr(stats, "cache_hits", None)
+        return int(sum(hits.values())) if hits else 0
 
     def compile(self) -> Callable[..., Any]:
         """Compile or load the kernel from the cache (once); returns the dispatcher."""
@@ -182,6 +314,102 @@ def compile_all() -> int:
     for kernel in list(_REGISTRY):
         kernel.compile()
     return len(_REGISTRY)
+
+
+def kernels() -> tuple[Kernel, ...]:
+    """Every kernel created so far (the modules that define them are imported)."""
+    return tuple(_REGISTRY)
+
+
+@dataclass(frozen=True)
+class CacheReport:
+    """What :func:`compile_into_cache` did.
+
+    Attributes:
+        kernels: How many kernels were compiled or loaded.
+        loaded: How many of them came from the cache (the rest were compiled).
+        seconds: How long it took [s].
+        cached: Whether every kernel is in numba's on-disk cache now (False: no
+            writable cache directory, the kernels exist in this process only).
+        marker: The marker file written (None when not cached).
+    """
+
+    kernels: int
+    loaded: int
+    seconds: float
+    cached: bool
+    marker: str | None
+
+
+def cache_marker() -> Path:
+    """The marker file for this installation (module docstring): in ``NUMBA_CACHE_DIR``
+    when that is set, else in the user's cache directory; its name holds the fingerprint
+    of the kernels' sources, numba and Python."""
+    root = os.environ.get("NUMBA_CACHE_DIR", "").strip()
+    if root:
+        base = Path(root)
+    else:
+        xdg = os.environ.get("XDG_CACHE_HOME", "").strip()
+        base = (Path(xdg) if xdg else Path.home() / ".cache") / "egm-dmp"
+    return base / f"egm-dmp-kernels-{_fingerprint()}.json"
+
+
+def _fingerprint() -> str:
+    """A hash of what decides whether numba's cache holds today's machine code."""
+    from importlib import metadata
+
+    try:
+        numba_version = metadata.version("numba")
+    except metadata.PackageNotFoundError:
+        numba_version = "none"
+    parts = [sys.version, numba_version, os.environ.get("NUMBA_CACHE_DIR", "")]
+    for kernel in sorted(_REGISTRY, key=lambda k: (k.source_file, k.name)):
+        try:
+            st = os.stat(kernel.source_file)
+            stamp = f"{st.st_mtime_ns}:{st.st_size}"
+        except OSError:
+            stamp = "missing"
+        parts.append(f"{kernel.source_file}:{kernel.name}:{kernel._signature}:{stamp}")
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
+
+
+def cache_is_warm() -> bool:
+    """Whether numba's cache holds every kernel's machine code for today's sources, as
+    recorded by :func:`compile_into_cache` (no numba import: a few file checks)."""
+    if not _REGISTRY:
+        return False
+    try:
+        marker = json.loads(cache_marker().read_text(encoding="utf-8"))
+        files = marker["index_files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    if not isinstance(files, list) or len(files) != len(_REGISTRY):
+        return False
+    return all(isinstance(f, str) and os.path.isfile(f) for f in files)
+
+
+def compile_into_cache() -> CacheReport:
+    """Compile (or load) every kernel created so far; when all are in numba's on-disk
+    cache, write the marker of :func:`cache_is_warm`."""
+    t0 = time.perf_counter()
+    compile_all()
+    seconds = time.perf_counter() - t0
+    registry = list(_REGISTRY)
+    files = [k.index_file() for k in registry]
+    loaded = sum(1 for k in registry if k.cache_hits() > 0)
+    cached = all(f is not None and os.path.isfile(f) for f in files)
+    marker: str | None = None
+    if cached:
+        path = cache_marker()
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps({"index_files": files}), encoding="utf-8")
+            os.replace(tmp, path)
+            marker = str(path)
+        except OSError:
+            cached = False
+    return CacheReport(len(registry), loaded, seconds, cached, marker)
 
 
 _OPTIONS: dict[str, Any] = {"nogil": True, "fastmath": False, "error_model": "numpy"}

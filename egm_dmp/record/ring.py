@@ -130,6 +130,7 @@ class EventKind(IntEnum):
     SESSION = 4
     SAFETY = 5
     RECORDER = 6
+    KERNELS = 7
 
 
 def _round_up(n: int, k: int) -> int:

@@ -35,6 +35,7 @@ __all__ = [
     "WaitTimeout",
     "arm_status_dict",
     "dmp_info_dict",
+    "kernels_dict",
 ]
 
 #: The keys of one arm's status dict, in display order.
@@ -140,6 +141,21 @@ def dmp_info_dict(info: control_pb2.DmpInfo) -> dict[str, Any]:
         "start_orientation": list(info.start_orientation),
         "goal_position": list(info.goal_position),
         "goal_orientation": list(info.goal_orientation),
+    }
+
+
+def kernels_dict(response: control_pb2.Response) -> dict[str, Any]:
+    """The ``"kernels"`` object of a status answer (the run summary's names); empty
+    when the daemon did not send one."""
+    if not response.HasField("kernels"):
+        return {}
+    k = response.kernels
+    return {
+        "path": k.path,
+        "cycles_compiled": k.cycles_compiled,
+        "cycles_reference": k.cycles_reference,
+        "fallbacks": k.fallbacks,
+        "compile_seconds": k.compile_seconds if k.HasField("compile_seconds") else None,
     }
 
 
@@ -276,12 +292,19 @@ class Client:
         """The state of one or both arms.
 
         Returns:
-            ``{"arms": {"right": {...}, "left": {...}}, "counters": {...}}``; each arm's
-            dict has the keys :data:`STATUS_KEYS`; ``counters`` are the channel's.
+            ``{"arms": {"right": {...}, "left": {...}}, "counters": {...}, "kernels":
+            {...}}``; each arm's dict has the keys :data:`STATUS_KEYS`; ``counters`` are
+            the channel's; ``kernels`` says which path the cycles run (``path``,
+            ``cycles_compiled``, ``cycles_reference``, ``fallbacks``,
+            ``compile_seconds``), as in the run summary.
         """
         response = self._call(arm, status=control_pb2.Status())
         answer = _answer_dict(response)
-        return {"arms": answer["arms"], "counters": answer["counters"]}
+        return {
+            "arms": answer["arms"],
+            "counters": answer["counters"],
+            "kernels": kernels_dict(response),
+        }
 
     def list(self) -> list[dict[str, Any]]:
         """The DMPs the daemon can run: name, arm, tau, start and goal poses (one entry

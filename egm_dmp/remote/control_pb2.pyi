@@ -152,7 +152,7 @@ class DmpInfo(_message.Message):
     def __init__(self, name: _Optional[str] = ..., tau: _Optional[float] = ..., start_position: _Optional[_Iterable[float]] = ..., start_orientation: _Optional[_Iterable[float]] = ..., goal_position: _Optional[_Iterable[float]] = ..., goal_orientation: _Optional[_Iterable[float]] = ..., arm: _Optional[str] = ...) -> None: ...
 
 class Response(_message.Message):
-    __slots__ = ("id", "ok", "reason", "detail", "arms", "library", "done", "counters")
+    __slots__ = ("id", "ok", "reason", "detail", "arms", "library", "done", "counters", "kernels")
     class CountersEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -168,6 +168,7 @@ class Response(_message.Message):
     LIBRARY_FIELD_NUMBER: _ClassVar[int]
     DONE_FIELD_NUMBER: _ClassVar[int]
     COUNTERS_FIELD_NUMBER: _ClassVar[int]
+    KERNELS_FIELD_NUMBER: _ClassVar[int]
     id: int
     ok: bool
     reason: str
@@ -176,4 +177,19 @@ class Response(_message.Message):
     library: _containers.RepeatedCompositeFieldContainer[DmpInfo]
     done: bool
     counters: _containers.ScalarMap[str, int]
-    def __init__(self, id: _Optional[int] = ..., ok: _Optional[bool] = ..., reason: _Optional[str] = ..., detail: _Optional[str] = ..., arms: _Optional[_Iterable[_Union[ArmStatus, _Mapping]]] = ..., library: _Optional[_Iterable[_Union[DmpInfo, _Mapping]]] = ..., done: _Optional[bool] = ..., counters: _Optional[_Mapping[str, int]] = ...) -> None: ...
+    kernels: Kernels
+    def __init__(self, id: _Optional[int] = ..., ok: _Optional[bool] = ..., reason: _Optional[str] = ..., detail: _Optional[str] = ..., arms: _Optional[_Iterable[_Union[ArmStatus, _Mapping]]] = ..., library: _Optional[_Iterable[_Union[DmpInfo, _Mapping]]] = ..., done: _Optional[bool] = ..., counters: _Optional[_Mapping[str, int]] = ..., kernels: _Optional[_Union[Kernels, _Mapping]] = ...) -> None: ...
+
+class Kernels(_message.Message):
+    __slots__ = ("path", "cycles_compiled", "cycles_reference", "fallbacks", "compile_seconds")
+    PATH_FIELD_NUMBER: _ClassVar[int]
+    CYCLES_COMPILED_FIELD_NUMBER: _ClassVar[int]
+    CYCLES_REFERENCE_FIELD_NUMBER: _ClassVar[int]
+    FALLBACKS_FIELD_NUMBER: _ClassVar[int]
+    COMPILE_SECONDS_FIELD_NUMBER: _ClassVar[int]
+    path: str
+    cycles_compiled: int
+    cycles_reference: int
+    fallbacks: int
+    compile_seconds: float
+    def __init__(self, path: _Optional[str] = ..., cycles_compiled: _Optional[int] = ..., cycles_reference: _Optional[int] = ..., fallbacks: _Optional[int] = ..., compile_seconds: _Optional[float] = ...) -> None: ...

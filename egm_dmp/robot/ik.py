@@ -292,20 +292,19 @@ def _compiled_ik_step(
     reference code takes it)."""
     out = np.empty(compiled.IK_OUT_SIZE)
     joints, settings = _ik_constants(model, config)
-    try:
-        status = compiled.IK.fn(
-            jac,
-            drift,
-            np.asarray(xdd_r, dtype=np.float64),
-            q,
-            qd,
-            np.asarray(q_pref, dtype=np.float64),
-            joints,
-            settings,
-            dt,
-            out,
-        )
-    except TypeError:
+    status = compiled.IK.call(
+        jac,
+        drift,
+        np.asarray(xdd_r, dtype=np.float64),
+        q,
+        qd,
+        np.asarray(q_pref, dtype=np.float64),
+        joints,
+        settings,
+        dt,
+        out,
+    )
+    if status is jit.FALLBACK:
         return None
     if status == compiled.IK_NOT_FINITE:
         raise SafetyLimitExceeded("ik.qdd", float("nan"), math.inf)

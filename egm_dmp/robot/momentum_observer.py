@@ -139,12 +139,11 @@ class MomentumObserver:
         coriolis = model.coriolis_matrix(q, qd)
         gravity = model.gravity(q)
         mass = model.mass_matrix(q)
-        try:
-            ok = compiled.OBSERVER.fn(
-                mass, coriolis, gravity, qd, tau, dt, self._gains, self._momentum_prev,
-                self._residual,
-            )  # fmt: skip
-        except TypeError:
+        ok = compiled.OBSERVER.call(
+            mass, coriolis, gravity, qd, tau, dt, self._gains, self._momentum_prev,
+            self._residual,
+        )  # fmt: skip
+        if ok is jit.FALLBACK:
             return False
         if not ok:
             raise ValueError("q, qd and tau must be (7,) vectors")

@@ -794,14 +794,14 @@ class ContactEstimator:
         st = self._stages
         wrench = np.empty(6)
         out = np.empty(19)
-        try:
-            fit, above, below, in_contact, saturated = compiled.CONTACT.fn(
-                jac, residual, self._joint_deadzone, self._has_joint_deadzone,
-                self._damping_sq, self._tau_ext, wrench, dt, st._kernel_config,
-                st._wrench_lowpass, st._above, st._below, st._in_contact, out,
-            )  # fmt: skip
-        except TypeError:
+        result = compiled.CONTACT.call(
+            jac, residual, self._joint_deadzone, self._has_joint_deadzone,
+            self._damping_sq, self._tau_ext, wrench, dt, st._kernel_config,
+            st._wrench_lowpass, st._above, st._below, st._in_contact, out,
+        )  # fmt: skip
+        if result is jit.FALLBACK:
             return None
+        fit, above, below, in_contact, saturated = result
         if fit < 0.0:
             return None
         return st._estimate(wrench, out, above, below, in_contact, saturated, fit)

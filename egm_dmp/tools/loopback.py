@@ -30,7 +30,7 @@ from types import TracebackType
 from typing import Any
 
 from egm_dmp.dmp import primitive as dmp
-from egm_dmp.tools.processes import LOOPBACK, free_udp_port, wait_for_bind
+from egm_dmp.tools.processes import LOOPBACK, free_udp_port, wait_for_ready
 
 __all__ = ["LoopbackSession"]
 
@@ -74,6 +74,7 @@ class LoopbackSession:
         self.log = self.out_dir / "session.mcap"
         self.summary: dict[str, Any] | None = None
         self.daemon_stderr = ""
+        self._early = ""
         self.sim_stderr = ""
         self._library = library
         self._config = config
@@ -109,8 +110,7 @@ class LoopbackSession:
         self.daemon = subprocess.Popen(
             argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
         )
-        control_port = int(self.control.rsplit(":", 1)[1])
-        wait_for_bind(self.daemon, [*self.ports.values(), control_port], timeout=60.0)
+        self._early = wait_for_ready(self.daemon)
         if self._start_sim:
             sim = [sys.executable, "-m", "sim_server"]
             for arm, port in self.ports.items():
@@ -131,7 +131,8 @@ class LoopbackSession:
             if daemon is not None and daemon.poll() is None:
                 daemon.send_signal(signal.SIGINT)
             if daemon is not None:
-                out, self.daemon_stderr = daemon.communicate(timeout=timeout)
+                out, rest = daemon.communicate(timeout=timeout)
+                self.daemon_stderr = self._early + rest
                 try:
                     self.summary = json.loads(out) if out.strip() else None
                 except json.JSONDecodeError:

@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from egm_dmp.tools.processes import free_udp_port, wait_for_bind
+from egm_dmp.tools.processes import free_udp_port, wait_for_bind, wait_for_ready
 
 __all__ = [
     "BenchReport",
@@ -551,6 +551,9 @@ def _telemetry(log: Path) -> tuple[LatencySummary, LatencySummary, float, dict[s
 def _daemon_phase(
     settings: BenchSettings, plan: _Plan, *, client: bool = False, name: str = "daemon"
 ) -> PhaseResult:
+    from egm_dmp.daemon.kernels import compile_report
+
+    compile_report()  # the daemon measured runs compiled from its first cycle
     ports = {arm: free_udp_port() for arm in settings.arms}
     log = plan.workdir / f"{'session' if name == 'daemon' else name}.mcap"
     gc_log = plan.workdir / "gc.json"
@@ -563,7 +566,7 @@ def _daemon_phase(
     with _cpu_load(settings.load):
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
-            wait_for_bind(proc, list(ports.values()), _STARTUP_TIMEOUT)
+            early = wait_for_ready(proc, timeout=_STARTUP_TIMEOUT)
             helper_pids = _descendants(proc.pid)
             if client and live_port is not None:
                 probe = _live_client(live_port)
@@ -581,6 +584,7 @@ def _daemon_phase(
                 probe.close()
             out, err = _stop(proc)
     if proc.returncode != 0:
+        err = early + err
         raise RuntimeError(f"daemon failed ({proc.returncode}): {err.strip()[-2000:]}")
     summary: dict[str, Any] | None
     try:

@@ -6,13 +6,25 @@ the daemon, egm-sim or the echo server as child processes talking UDP over loopb
 
 from __future__ import annotations
 
+import os
+import selectors
 import shlex
 import socket
 import subprocess
+import sys
 import time
 from collections.abc import Sequence
 
-__all__ = ["LOOPBACK", "StartupError", "free_udp_port", "wait_for_bind"]
+from egm_dmp.system.notify import READY_PREFIX
+
+__all__ = [
+    "LOOPBACK",
+    "READY_PREFIX",
+    "StartupError",
+    "free_udp_port",
+    "wait_for_bind",
+    "wait_for_ready",
+]
 
 #: The only address these helpers use.
 LOOPBACK = "127.0.0.1"
@@ -78,3 +90,71 @@ def wait_for_bind(
         if time.monotonic() > deadline:
             raise StartupError(f"{_name(proc)} did not bind UDP port(s) {pending} in {timeout:g} s")
         time.sleep(poll)
+
+
+def wait_for_ready(
+    proc: subprocess.Popen[str],
+    *,
+    timeout: float = 120.0,
+    echo: bool = False,
+    log: str | None = None,
+) -> str:
+    """Wait for an ``egm-dmp`` process's readiness line (``egm-dmp: ready: ...``).
+
+    The process must have been started with ``stderr=subprocess.PIPE`` and
+    ``text=True``. Its stderr is read up to and including that line, which a daemon
+    prints once its sockets are bound and it answers (within about a second; the
+    kernels are compiled aside). ``timeout`` only guards against a hung process.
+
+    Args:
+        proc: The process.
+        timeout: The longest wait [s].
+        echo: Copy what is read to this process's stderr.
+        log: Where the caller keeps the process's output, named in the error.
+
+    Returns:
+        What the process wrote on stderr so far, the readiness line included (the
+        caller reads the rest later, e.g. with ``communicate``).
+
+    Raises:
+        StartupError: the process exited first, or was not ready within ``timeout``:
+            one line naming the process, its exit code and its last line of output.
+    """
+    assert proc.stderr is not None, "start the process with stderr=subprocess.PIPE"
+    fd = proc.stderr.fileno()
+    seen = b""
+    deadline = time.monotonic() + timeout
+    where = f"; its output is in {log}" if log else ""
+    with selectors.DefaultSelector() as selector:
+        selector.register(fd, selectors.EVENT_READ)
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise StartupError(
+                    f"{_name(proc)} was not ready within {timeout:g} s{_last_line(seen)}{where}"
+                )
+            if not selector.select(min(remaining, 0.5)):
+                continue
+            chunk = os.read(fd, 65536)
+            if chunk:
+                if echo:
+                    sys.stderr.write(chunk.decode("utf-8", "replace"))
+                    sys.stderr.flush()
+                seen += chunk
+                lines = seen.split(b"\n")
+                if any(line.startswith(READY_PREFIX.encode()) for line in lines[:-1]):
+                    return seen.decode("utf-8", "replace")
+                continue
+            try:  # end of its stderr: it has exited
+                code = proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                code = None
+            raise StartupError(
+                f"{_name(proc)} exited with code {code} before it was ready"
+                f"{_last_line(seen)}{where}"
+            )
+
+
+def _last_line(seen: bytes) -> str:
+    lines = [line for line in seen.decode("utf-8", "replace").splitlines() if line.strip()]
+    return f": {lines[-1].strip()[:300]}" if lines else ""

@@ -21,7 +21,7 @@ from test_kernel_reference import SETTINGS, assert_close, learn, random_case
 from egm_dmp.dmp import compiled as dmp_compiled
 from egm_dmp.dmp import jit
 from egm_dmp.dmp.coupling import LoopState, StepOutput, step
-from egm_dmp.errors import SafetyLimitExceeded
+from egm_dmp.errors import KernelFallbackError, SafetyLimitExceeded
 from egm_dmp.robot import compiled
 from egm_dmp.robot.ik import IkConfig, IkResult, JointReference, ik_step
 from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
@@ -286,9 +286,14 @@ def test_the_kernels_run_after_the_compiler_pages_are_released(arm: ArmModel) ->
     assert_close("q", fast.ref.q, slow.ref.q)
 
 
-def test_integer_vectors_take_the_python_path(arm: ArmModel) -> None:
-    """Vectors that are not float64 (which the kernels' signatures refuse) still work:
-    the Python code takes them, with the same result as float input."""
+def test_integer_vectors_fall_back_counted_with_the_same_result(
+    arm: ArmModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Vectors that are not float64 (which the kernels' signatures refuse) still work: the
+    Python code takes them, with the same result as float input; each such call is a
+    fallback, counted per kernel (the suite otherwise makes a fallback raise)."""
+    monkeypatch.setenv(jit.FALLBACK_ENV_VAR, "count")
+    monkeypatch.setattr(jit, "FALLBACKS", jit.FallbackCounter())
     params = learn("paper")
     state, robot, gains, _, _ = random_case(np.random.default_rng(6), params)
     zero = np.zeros(3, dtype=np.int64)
@@ -298,6 +303,7 @@ def test_integer_vectors_take_the_python_path(arm: ArmModel) -> None:
             params, gains, state, type(robot)(robot.y_a, robot.q_a, zero * 0.0, zero * 0.0), 0.004
         )
     assert_close("ydd_r", a.ydd_r, b.ydd_r)
+    assert jit.FALLBACKS.by_kernel == {"_tick": 1}
     q = np.array(HOME_CONFIGURATION["right"])
     with kernels(True):
         fast = ik_step(
@@ -306,6 +312,24 @@ def test_integer_vectors_take_the_python_path(arm: ArmModel) -> None:
     with kernels(False):
         slow = ik_step(arm, IkConfig(), JointReference.at_rest(q), np.ones(6), 0.004, q)
     assert_close("q", fast.ref.q, slow.ref.q)
+    assert jit.FALLBACKS.by_kernel == {"_tick": 1, "_ik": 1}
+    assert jit.FALLBACKS.total == 2
+    assert "No matching definition" in jit.FALLBACKS.causes["_ik"]
+
+
+def test_a_fallback_raises_where_fallbacks_are_fatal(
+    arm: ArmModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Under ``EGM_DMP_KERNEL_FALLBACK=raise`` (the suite's setting) the same call raises
+    KernelFallbackError, which no bad-input handler catches, naming the kernel."""
+    monkeypatch.setenv(jit.FALLBACK_ENV_VAR, "raise")
+    monkeypatch.setattr(jit, "FALLBACKS", jit.FallbackCounter())
+    q = np.array(HOME_CONFIGURATION["right"])
+    with kernels(True), pytest.raises(KernelFallbackError, match="_ik"):
+        ik_step(
+            arm, IkConfig(), JointReference(q, np.zeros(7, dtype=np.int64)), np.ones(6), 0.004, q
+        )
+    assert jit.FALLBACKS.total == 1
 
 
 def test_a_singular_jacobian_without_damping_takes_the_numpy_solve(arm: ArmModel) -> None:

@@ -91,7 +91,8 @@ def _drain_until(server: ControlServer, rejected: int, limit: float = 5.0) -> li
 def test_status_of_both_arms_has_the_documented_keys(keyed: Responder) -> None:
     with Client(keyed.address, KEY) as client:
         status = client.status()
-    assert set(status) == {"arms", "counters"}
+    assert set(status) == {"arms", "counters", "kernels"}
+    assert status["kernels"] == {}  # this stand-in daemon sends none
     assert set(status["arms"]) == {"right", "left"}
     for arm in ("right", "left"):
         assert set(status["arms"][arm]) == set(STATUS_KEYS)

@@ -78,6 +78,14 @@ FIELDS: dict[str, list[tuple[int, str, str, str]]] = {
         (6, REP, "DmpInfo", "library"),
         (7, ONE, B, "done"),
         (8, REP, COUNTERS, "counters"),
+        (9, ONE, "Kernels", "kernels"),
+    ],
+    "Kernels": [
+        (1, ONE, S, "path"),
+        (2, ONE, U64, "cycles_compiled"),
+        (3, ONE, U64, "cycles_reference"),
+        (4, ONE, U64, "fallbacks"),
+        (5, ONE, D, "compile_seconds"),
     ],
 }
 
@@ -119,6 +127,14 @@ def test_file_identity() -> None:
 def test_fields(message: str) -> None:
     descriptor = control_pb2.DESCRIPTOR.message_types_by_name[message]
     assert sorted(_describe(f) for f in descriptor.fields) == sorted(FIELDS[message])
+
+
+def test_compile_seconds_has_presence() -> None:
+    """``compile_seconds`` is absent (not 0) when the kernels were not compiled."""
+    kernels = control_pb2.Kernels(path="reference")
+    assert not kernels.HasField("compile_seconds")
+    kernels.compile_seconds = 0.0
+    assert kernels.HasField("compile_seconds")
 
 
 def test_commands_are_one_oneof() -> None:
