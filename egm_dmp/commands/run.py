@@ -330,7 +330,8 @@ def ready_line(daemon: Any) -> str:
     if server is not None:
         parts.append("control {}:{}".format(*server.local_address))
     kernels = daemon.kernels
-    parts.append(f"kernels {kernels.path}" + (" (compiling)" if kernels.compiling else ""))
+    state = " (compiling)" if kernels.compiling else " (loading)" if kernels.pending else ""
+    parts.append(f"kernels {kernels.path}{state}")
     return READY_PREFIX + ", ".join(parts)
 
 

@@ -37,11 +37,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report.__dict__, indent=2))
     else:
-        what = (
-            "loaded from the cache"
-            if report.loaded == report.kernels
-            else f"compiled ({report.kernels - report.loaded} of them)"
-        )
+        if report.loaded == report.kernels:
+            what = "loaded from the cache"
+        elif report.loaded == 0:
+            what = "compiled"
+        else:
+            what = f"compiled ({report.kernels - report.loaded}; the rest from the cache)"
         print(f"egm-dmp warm-up: {report.kernels} kernels {what} in {report.seconds:.1f} s")
     if not report.cached:
         print(

@@ -6,7 +6,8 @@ without an answer for that long. So the daemon never compiles in its own process
 
 * **Warm cache** (:func:`egm_dmp.dmp.jit.cache_is_warm`: the marker of the last
   compilation names every kernel's cache index for today's sources): the kernels are
-  loaded at start, after the sockets are bound, in about half a second.
+  loaded in about half a second as soon as the loop runs, unless the robot already
+  streams (then at the end of that session, as below).
 * **Cold cache**: the daemon answers on the Python/NumPy reference path (the same
   numbers, about twice the CPU of the compiled cycle, far inside the 4 ms period) and
   starts a compiler process at the lowest priority (``nice`` 19 and ``SCHED_IDLE``)
@@ -68,7 +69,6 @@ class KernelLoader:
         self._output = b""
         self._pending = False
         self._started = 0.0
-        self._warm = False
 
     # -- state ---------------------------------------------------------------------------
 
@@ -106,15 +106,14 @@ class KernelLoader:
 
     def select(self) -> None:
         """Decide the path before the cycles are built (they read it at construction):
-        the reference unless the kernels are loaded in this process or can be loaded
-        from a warm cache; no kernel is ever compiled inside this process."""
-        self._warm = False
+        in the background mode the reference, until the kernels are loaded at a moment
+        without a session; no kernel is ever compiled inside this process."""
         if jit.reference_reason() is not None:
             jit.use_compiled = False
         elif self._background:
-            self._warm = jit.cache_is_warm()
-            jit.use_compiled = self._warm
+            jit.use_compiled = False
             jit.inline_compile = False
+            self._pending = jit.cache_is_warm()
 
     def begin(self) -> str:
         """Start what :meth:`select` chose, once the sockets are bound (module
@@ -127,9 +126,11 @@ class KernelLoader:
             _warm_up()
             self.compile_seconds = self.load_seconds = time.perf_counter() - t0
             return f"kernels: compiled, ready in {self.load_seconds:.2f} s"
-        if self._warm:
-            self._load()
-            return f"kernels: compiled, loaded from the cache in {self.load_seconds:.2f} s"
+        if self._pending:
+            return (
+                "kernels: in the cache; loading them before the robot's first message "
+                "(until then, and for a session already under way, the Python reference)"
+            )
         self._started = time.monotonic()
         try:
             self._worker = subprocess.Popen(
