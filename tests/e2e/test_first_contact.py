@@ -61,14 +61,8 @@ def test_an_empty_cache_is_answered_at_once_on_the_reference_then_compiled(
         # The robot is silent now: the session ends, and the compiled kernels are taken
         # as soon as the compiler is done (polled, with a bound for a hung compiler only).
         with Client(f"127.0.0.1:{control}", timeout=1.0, retries=3) as client:
-            deadline = time.monotonic() + 240.0
-            kernels = client.status()["kernels"]
-            assert kernels["path"] == "reference"  # still compiling, or just done
-            while kernels["path"] != "compiled":
-                assert time.monotonic() < deadline, kernels
-                time.sleep(0.5)
-                kernels = client.status()["kernels"]
-            assert kernels["compile_seconds"] > 0.0
+            assert client.status()["kernels"]["path"] == "reference"  # compiling, or done
+        assert _wait_compiled(control)["compile_seconds"] > 0.0
         robot = StandInRobot(port)
         again = FirstContact()
         try:
@@ -95,12 +89,20 @@ def test_an_empty_cache_is_answered_at_once_on_the_reference_then_compiled(
     assert sum("kernels: compiled, loaded in" in line for line in err.splitlines()) == 1
 
 
-def _wait_compiled(control: int) -> dict[str, Any]:
+def _wait_compiled(control: int, *, compiled: bool = True, bound: float = 240.0) -> dict[str, Any]:
+    """Poll the daemon's status until its cycles run compiled (or, with ``compiled``
+    False, until its compiler has ended); ``bound`` only guards against a hung compiler."""
+
+    def done(kernels: dict[str, Any]) -> bool:
+        if compiled:
+            return bool(kernels["path"] == "compiled")
+        return kernels["compile_seconds"] is not None
+
     with Client(f"127.0.0.1:{control}", timeout=1.0, retries=3) as client:
-        deadline = time.monotonic() + 60.0
-        while (kernels := client.status()["kernels"])["path"] != "compiled":
+        deadline = time.monotonic() + bound
+        while not done(kernels := client.status()["kernels"]):
             assert time.monotonic() < deadline, kernels
-            time.sleep(0.1)
+            time.sleep(0.2)
     return kernels
 
 
@@ -226,3 +228,63 @@ def test_a_daemon_that_dies_before_it_is_ready_is_one_line(tmp_path: Path) -> No
     assert "\n" not in text
     assert "exited with code 2 before it was ready" in text
     assert "egm-dmp run:" in text and "daemon.log" in text
+
+
+def _read_only(paths: list[Path], argv: list[str]) -> list[str]:
+    """``argv`` in a private mount namespace where ``paths`` are read-only bind mounts."""
+    mounts = " && ".join(
+        f"mount --bind {p} {p} && mount -o remount,bind,ro {p}" for p in map(str, paths)
+    )
+    return ["unshare", "-m", "--", "sh", "-c", f'{mounts} && exec "$@"', "sh", *argv]
+
+
+def _can_mount_read_only(tmp_path: Path) -> bool:
+    probe = tmp_path / "probe"
+    probe.mkdir()
+    try:
+        done = subprocess.run(
+            _read_only([probe], ["sh", "-c", f"! touch {probe}/x 2>/dev/null"]),
+            capture_output=True,
+            timeout=30,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return done.returncode == 0
+
+
+@pytest.mark.parametrize("user_cache_writable", [True, False], ids=["user-cache", "no-cache"])
+def test_a_read_only_installation_still_answers(tmp_path: Path, user_cache_writable: bool) -> None:
+    """The package directory is read-only (numba cannot cache beside the sources): with a
+    writable user cache the kernels go there and the daemon runs compiled from its next
+    session; with none the daemon stays on the reference and says so once."""
+    if not _can_mount_read_only(tmp_path):
+        pytest.skip("needs unshare and mount (root in a mount namespace) for a read-only bind")
+    import egm_dmp
+
+    package = Path(egm_dmp.__file__).resolve().parent
+    xdg = tmp_path / "xdg"
+    xdg.mkdir()
+    read_only = [package] if user_cache_writable else [package, xdg]
+    env = {k: v for k, v in _env(XDG_CACHE_HOME=str(xdg)).items() if k != "NUMBA_CACHE_DIR"}
+    port, control = free_udp_port(), free_udp_port()
+    argv = _read_only(read_only, _run_argv(port, f"127.0.0.1:{control}"))
+    first, proc = measure_first_contact(argv, port, seconds=3.0, env=env)
+    try:
+        assert first.first_reply is not None and first.first_reply < FIRST_REPLY_BOUND
+        assert first.unanswered == 0
+        kernels = _wait_compiled(control, compiled=user_cache_writable)
+        assert kernels["compile_seconds"] > 0.0
+        summary, err = _stop(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    k = summary["kernels"]
+    assert k["fallbacks"] == 0 and k["cycles_reference"] >= 150
+    if user_cache_writable:
+        assert k["path"] == "compiled"
+        assert list((xdg / "numba").rglob("*.nbi"))  # the kernels were cached there
+    else:
+        assert k["path"] == "reference"
+        notes = [line for line in err.splitlines() if "no writable cache directory" in line]
+        assert len(notes) == 1
