@@ -13,7 +13,9 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-__all__ = ["COMMANDS", "main"]
+from egm_dmp.system.command_line import ArgumentParser, quiet_broken_pipe
+
+__all__ = ["COMMANDS", "build_parser", "main"]
 
 #: sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -33,8 +35,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def _build_parser(selected: str | None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="egm-dmp", description=__doc__.splitlines()[0])
+def build_parser(selected: str | None) -> argparse.ArgumentParser:
+    """The ``egm-dmp`` parser, with the arguments of the sub-command ``selected`` only."""
+    parser = ArgumentParser(prog="egm-dmp", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module_name, help_text) in COMMANDS.items():
         cmd = sub.add_parser(name, help=help_text, description=help_text)
@@ -45,13 +48,21 @@ def _build_parser(selected: str | None) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``egm-dmp`` console script. Returns the exit code."""
+    """Entry point of the ``egm-dmp`` console script. Returns the exit code.
+
+    A value may start with a minus sign (``--position -0.1,0.2,0.3``); output piped
+    into a reader that stops early (``| head``) ends the command quietly.
+    """
     args_list = list(sys.argv[1:] if argv is None else argv)
-    parser = _build_parser(args_list[0] if args_list else None)
+    parser = build_parser(args_list[0] if args_list else None)
     args = parser.parse_args(args_list)
     module = importlib.import_module(args._module)
-    code: int = module.run(args)
-    return code
+
+    def execute() -> int:
+        code: int = module.run(args)
+        return code
+
+    return quiet_broken_pipe(execute)
 
 
 if __name__ == "__main__":

@@ -42,8 +42,9 @@ feedback streams, every reply is read, counted and ignored; ``--lead-through CSV
 ``--obstacle-until`` and ``--lead-through-start`` are simulated seconds since the start.
 ``--seconds`` is wall time in real-time mode and simulated time with ``--lockstep``;
 without it the simulator runs until SIGINT/SIGTERM. One start-up line goes to stdout,
-session events to stderr, the summary to stdout at the end. Exit status 0, or 2 for a
-bad argument.
+session events to stderr, the summary to stdout at the end. A value may start with a
+minus sign (``--home -0.5,-1.2,...``, ``--epoch -1e3``). Exit status 0, or 2 for a bad
+argument.
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ from types import FrameType
 
 from egm_dmp.config import parse_address as config_address
 from egm_dmp.errors import ConfigError
+from egm_dmp.system.command_line import ArgumentParser, quiet_broken_pipe
 
 from .config import (
     DEFAULT_SENSOR_PORTS,
@@ -155,7 +157,7 @@ def build_scenario(args: argparse.Namespace) -> Scenario:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="egm-sim",
         description="Simulated ABB YuMi EGM controller: streams EgmRobot over UDP and "
         "follows EgmSensor joint references.",
@@ -529,9 +531,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv: Arguments without the program name (``None``: ``sys.argv[1:]``).
 
     Returns:
-        The exit status.
+        The exit status (:data:`~egm_dmp.system.command_line.BROKEN_PIPE_EXIT` when the
+        reader of standard output went away).
     """
     args = parse_args(argv)
+    return quiet_broken_pipe(lambda: _main(args))
+
+
+def _main(args: argparse.Namespace) -> int:
     if args.list_scenarios:
         for scenario in SCENARIOS.values():
             print(f"{scenario.name:14s} {scenario.description}")

@@ -14,10 +14,11 @@
 
 ``--arm`` is ``right`` (the default, except for ``status``), ``left`` or ``both``.
 Positions are in metres, orientations unit quaternions (w, x, y, z), of tool0 in the
-arm's base frame; write a vector that starts with a minus sign as
-``--position=-0.1,0.2,0.3``. Exit codes: 0 done (``wait``: the arm converged), 1 the
-daemon refused the command or ``wait`` timed out (the reason on stderr), 2 a usage
-error, an unreadable key file or no answer from the daemon.
+arm's base frame, comma separated; a vector may start with a minus sign, as in
+``--position -0.1,0.2,0.3`` (or ``--position=-0.1,0.2,0.3``). Exit codes: 0 done
+(``wait``: the arm converged), 1 the daemon refused the command or ``wait`` timed out
+(the reason on stderr), 2 a usage error, an unreadable key file or no answer from the
+daemon.
 """
 
 from __future__ import annotations
@@ -91,13 +92,16 @@ def register(parser: argparse.ArgumentParser) -> None:
     start.add_argument("name", help="DMP name (see `list`)")
     arm_option(start)
     start.add_argument(
-        "--goal-position", type=_vector(3), metavar="X,Y,Z", help="another goal position [m]"
+        "--goal-position",
+        type=_vector(3),
+        metavar="X,Y,Z",
+        help="another goal position [m], e.g. -0.1,0.3,0.2",
     )
     start.add_argument(
         "--goal-orientation",
         type=_vector(4),
         metavar="W,X,Y,Z",
-        help="another goal orientation (unit quaternion)",
+        help="another goal orientation (unit quaternion), e.g. -0.5,0.5,0.5,0.5",
     )
     start.add_argument(
         "--duration", type=_seconds, default=None, metavar="S", help="another duration tau [s]"
@@ -105,9 +109,14 @@ def register(parser: argparse.ArgumentParser) -> None:
 
     goal = sub.add_parser("goal", help="move the running DMP's goal")
     arm_option(goal)
-    goal.add_argument("--position", type=_vector(3), metavar="X,Y,Z", help="goal position [m]")
     goal.add_argument(
-        "--orientation", type=_vector(4), metavar="W,X,Y,Z", help="goal orientation (w, x, y, z)"
+        "--position", type=_vector(3), metavar="X,Y,Z", help="goal position [m], e.g. -0.1,0.3,0.2"
+    )
+    goal.add_argument(
+        "--orientation",
+        type=_vector(4),
+        metavar="W,X,Y,Z",
+        help="goal orientation (w, x, y, z), e.g. -0.5,0.5,0.5,0.5",
     )
 
     stop = sub.add_parser("stop", help="stop and hold; clears the queue")

@@ -97,6 +97,18 @@ def test_start_sends_goal_and_duration(daemon: Responder, key_file: Path) -> Non
     assert "right: running reach" in proc.stdout and "left: running reach" in proc.stdout
 
 
+def test_vectors_with_a_minus_sign_need_no_equals_sign(daemon: Responder, key_file: Path) -> None:
+    common = ("--daemon", daemon.address, "--key", str(key_file))
+    goal = ctl(*common, "goal", "--orientation", "-0.5,0.5,0.5,0.5", "--position", "-0.1,0.2,0.3")
+    start = ctl(*common, "start", "reach", "--goal-position", "-0.2,-0.1,0.3")
+    assert [goal.returncode, start.returncode] == [0, 0], goal.stderr + start.stderr
+    assert goal.stderr == start.stderr == ""
+    first, second = daemon.handled
+    assert list(first.goal.orientation) == [-0.5, 0.5, 0.5, 0.5]
+    assert list(first.goal.position) == pytest.approx([-0.1, 0.2, 0.3])
+    assert list(second.start.goal_position) == pytest.approx([-0.2, -0.1, 0.3])
+
+
 def test_goal_queue_stop_and_wait(daemon: Responder, key_file: Path) -> None:
     common = ("--daemon", daemon.address, "--key", str(key_file))
     runs = [
