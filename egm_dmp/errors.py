@@ -7,9 +7,11 @@ late, duplicated or reordered packet) are counted and recorded, never raised.
 
 from __future__ import annotations
 
+import errno as _errno
 from typing import Any
 
 __all__ = [
+    "AddressError",
     "ConfigError",
     "DemonstrationError",
     "DmpFileError",
@@ -19,6 +21,7 @@ __all__ = [
     "ProtocolError",
     "SafetyLimitExceeded",
     "SessionLogError",
+    "bind_error",
 ]
 
 
@@ -40,6 +43,68 @@ class ConfigError(EgmDmpError, ValueError):
         self.value = value
         self.reason = reason
         super().__init__(f"{field} = {value!r}: {reason}")
+
+
+class AddressError(ConfigError, OSError):
+    """A configured address cannot be used: this machine cannot bind it, or a host name
+    does not resolve.
+
+    A :class:`ConfigError` whose ``field`` names the setting to change, and an
+    :class:`OSError` with the system's ``errno``, so that code that catches ``OSError``
+    for a port that cannot be bound keeps working. :func:`bind_error` makes one from a
+    failed ``bind``.
+
+    Attributes:
+        field: Dotted name of the setting, e.g. ``"arms.right.bind"``.
+        value: Its value.
+        reason: What went wrong, e.g. ``"cannot bind 10.0.0.5:6512: Cannot assign
+            requested address (not an address of this machine)"``.
+        errno: The system's error number (None if there was none).
+    """
+
+    def __init__(self, field: str, value: Any, reason: str, errno: int | None = None) -> None:
+        super().__init__(field, value, reason)
+        self.errno = errno
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.field, self.value, self.reason, self.errno))
+
+
+_BIND_HINTS: dict[int, tuple[bool, str]] = {
+    # errno -> (the port is to blame, hint)
+    _errno.EADDRNOTAVAIL: (False, "not an address of this machine"),
+    _errno.EADDRINUSE: (True, "another program has this port"),
+    _errno.EACCES: (True, "a port below 1024 needs privileges"),
+}
+
+
+def bind_error(
+    error: OSError,
+    host: str,
+    port: int,
+    *,
+    host_field: tuple[str, Any],
+    port_field: tuple[str, Any] | None = None,
+) -> AddressError:
+    """The :class:`AddressError` of ``bind((host, port))`` failing with ``error``.
+
+    Args:
+        error: What ``bind`` raised.
+        host, port: The address that was bound.
+        host_field: ``(field, value)`` of the setting that gives the host; the error
+            names it unless the port is to blame.
+        port_field: ``(field, value)`` of the setting that gives the port, named for a
+            port in use or reserved (default ``host_field``).
+    """
+    to_blame, hint = _BIND_HINTS.get(error.errno or 0, (False, ""))
+    field, value = (port_field or host_field) if to_blame else host_field
+    reason = f"cannot bind {host}:{port}: {error.strerror or error}" + (
+        f" ({hint})" if hint else ""
+    )
+    return AddressError(field, value, reason, error.errno)
 
 
 class DemonstrationError(EgmDmpError, ValueError):

@@ -46,6 +46,8 @@ from numpy.typing import NDArray
 
 from egm_dmp.dmp.quaternion import as_quaternion, to_matrix
 from egm_dmp.egm import egm_pb2
+from egm_dmp.errors import AddressError, bind_error
+from egm_dmp.system.udp import open_udp
 
 from .config import ArmConfig, SimConfig
 from .contact import wrench_at
@@ -243,10 +245,22 @@ class ArmChannel:
             faults if faults.applies_to("in") else None, np.random.default_rng(in_seed)
         )
         self._noise = np.random.default_rng(noise_seed)
-        self.sensor_address = _resolve(*arm_config.sensor)
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind((arm_config.local_host, arm_config.local_port))
-        self._sock.setblocking(False)
+        host, port = arm_config.sensor
+        try:
+            self.sensor_address = _resolve(host, port)
+        except OSError as exc:
+            reason = f"does not resolve: {exc.strerror or exc}"
+            raise AddressError(f"{self.arm}.sensor", f"{host}:{port}", reason, exc.errno) from None
+        local = (arm_config.local_host, arm_config.local_port)
+        try:
+            self._sock = open_udp(*local)
+        except OSError as exc:
+            raise bind_error(
+                exc,
+                *local,
+                host_field=(f"{self.arm}.local_host", local[0]),
+                port_field=(f"{self.arm}.local_port", local[1]),
+            ) from None
         self._counts = _Counts()
         self._probe: ReplyLatency | None = None
         self._lock = threading.Lock()

@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from egm_dmp.dmp.quaternion import as_quaternion, to_matrix
-from egm_dmp.errors import ConfigError
+from egm_dmp.errors import ConfigError, bind_error
 from egm_dmp.sensors.rdt import (
     CMD_SET_BIAS,
     CMD_START_STREAMING,
@@ -157,7 +157,7 @@ class SimNetFt:
 
     Raises:
         ConfigError: an argument out of range.
-        OSError: the socket cannot be bound.
+        AddressError: (an :class:`OSError`) the socket cannot be bound (field ``netft``).
     """
 
     def __init__(
@@ -212,7 +212,10 @@ class SimNetFt:
             "send_errors": 0,
             "ignored_while_muted": 0,
         }
-        self._sock = open_udp(host, port)
+        try:
+            self._sock = open_udp(host, port)
+        except OSError as exc:
+            raise bind_error(exc, host, port, host_field=("netft", f"{host}:{port}")) from None
 
     @property
     def address(self) -> tuple[str, int]:

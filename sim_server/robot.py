@@ -82,6 +82,8 @@ class SimRobot:
         seeds = root.spawn(2)
         self._channels: dict[str, ArmChannel] = {}
         self._netft: SimNetFt | None = None
+        self._stop = threading.Event()  # before anything can fail: close() sets it
+        self._thread: threading.Thread | None = None
         try:
             for arm_cfg in config.arms:
                 self._channels[arm_cfg.arm] = ArmChannel(
@@ -112,8 +114,6 @@ class SimRobot:
         self._k = 0
         self._started = False
         self._awaiting: list[ArmChannel] = []
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._clock_stats = ClockStats(0, 0, 0, 0.0)
         self._error: BaseException | None = None
 

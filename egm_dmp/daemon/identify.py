@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 from egm_dmp.config import Config
 from egm_dmp.control.excitation import Excitation, ExcitationConfig, plan_excitation
 from egm_dmp.daemon.feedback import robot_ready
+from egm_dmp.daemon.loop import udp_transport
 from egm_dmp.egm.codec import RobotDecoder, RobotMessage, SensorEncoder
 from egm_dmp.egm.session import SessionState, observe
 from egm_dmp.egm.transport import UdpChannel
@@ -333,15 +334,7 @@ class _Run:
 def _open_channel(config: Config, arm: str) -> UdpChannel:
     if arm not in config.arms:
         raise ConfigError("arm", arm, f"not configured (arms: {sorted(config.arms)})")
-    channel_config = config.arms[arm]
-    return UdpChannel(
-        arm,
-        channel_config.bind,
-        channel_config.port,
-        robot_host=channel_config.robot_host,
-        robot_port=channel_config.robot_port,
-        max_datagram=channel_config.max_datagram,
-    )
+    return udp_transport(arm, config.arms[arm])
 
 
 def record_excitation(

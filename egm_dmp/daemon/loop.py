@@ -100,8 +100,8 @@ from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.dmp.primitive import load as load_dmp
 from egm_dmp.egm.codec import RobotDecoder, RobotMessage, SensorEncoder
 from egm_dmp.egm.session import SessionStart, SessionState, is_silent, observe
-from egm_dmp.egm.transport import Datagram, Transport, UdpChannel
-from egm_dmp.errors import ConfigError, ProtocolError
+from egm_dmp.egm.transport import Datagram, Transport, UdpChannel, resolve_host
+from egm_dmp.errors import AddressError, ConfigError, ProtocolError, bind_error
 from egm_dmp.remote.server import ControlServer
 from egm_dmp.robot.kinematics import ArmModel
 from egm_dmp.sensors.netft import NetFtClient, RejectionEvent
@@ -145,10 +145,14 @@ def control_server(config: Config) -> ControlServer:
 
     Raises:
         ConfigError: a non-loopback address without a key.
-        OSError: the port cannot be bound.
+        AddressError: the address cannot be bound (an :class:`OSError`), naming
+            ``control.address``.
     """
     c = config.control
-    return ControlServer(c.host, c.port, key=c.key, allow=c.allow)
+    try:
+        return ControlServer(c.host, c.port, key=c.key, allow=c.allow)
+    except OSError as exc:
+        raise bind_error(exc, c.host, c.port, host_field=("control.address", c.address)) from None
 
 
 def _session_index(arm: Any) -> int:
@@ -159,16 +163,32 @@ def udp_transport(name: str, arm: ArmChannelConfig) -> UdpChannel:
     """The default transport: a bound :class:`UdpChannel` for ``arms.<name>``.
 
     Raises:
-        OSError: when the port cannot be bound or the robot host is unknown.
+        AddressError: (an :class:`OSError`) when the port cannot be bound, naming
+            ``arms.<name>.bind`` or ``arms.<name>.port``, or the robot host does not
+            resolve, naming ``arms.<name>.robot``.
     """
-    return UdpChannel(
-        name,
-        arm.bind,
-        arm.port,
-        robot_host=arm.robot_host,
-        robot_port=arm.robot_port,
-        max_datagram=arm.max_datagram,
-    )
+    try:
+        robot_ip = resolve_host(arm.robot_host)
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise AddressError(f"arms.{name}.robot", arm.robot, reason, exc.errno) from None
+    try:
+        return UdpChannel(
+            name,
+            arm.bind,
+            arm.port,
+            robot_host=robot_ip,
+            robot_port=arm.robot_port,
+            max_datagram=arm.max_datagram,
+        )
+    except OSError as exc:
+        raise bind_error(
+            exc,
+            arm.bind,
+            arm.port,
+            host_field=(f"arms.{name}.bind", arm.bind),
+            port_field=(f"arms.{name}.port", arm.port),
+        ) from None
 
 
 class _Recorder(Protocol):
@@ -224,7 +244,8 @@ def netft_client(config: Config) -> NetFtClient:
 
     Raises:
         ConfigError: the sensor's host does not resolve.
-        OSError: the local socket cannot be bound.
+        AddressError: (an :class:`OSError`) the local socket cannot be bound, naming
+            ``wrench.netft.bind`` or ``wrench.netft.local_port``.
     """
     wrench = config.wrench
     net, sensor = wrench.netft, wrench.sensor
@@ -243,7 +264,17 @@ def netft_client(config: Config) -> NetFtClient:
             restart_after=net.restart_after,
         )
     except ConfigError as exc:
+        if exc.field == "host":  # the host of wrench.netft.address
+            raise ConfigError("wrench.netft.address", net.address, exc.reason) from None
         raise ConfigError(f"wrench.netft.{exc.field}", exc.value, exc.reason) from None
+    except OSError as exc:
+        raise bind_error(
+            exc,
+            net.bind,
+            net.local_port,
+            host_field=("wrench.netft.bind", net.bind),
+            port_field=("wrench.netft.local_port", net.local_port),
+        ) from None
 
 
 @dataclass

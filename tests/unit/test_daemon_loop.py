@@ -377,3 +377,31 @@ def test_an_unknown_name_is_an_attribute_error() -> None:
 
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         egm_dmp.nope  # noqa: B018
+
+
+def test_an_address_that_cannot_be_bound_names_its_setting_and_stays_an_oserror() -> None:
+    import errno
+    import socket
+
+    from egm_dmp.config import ArmChannelConfig, Config, ControlConfig
+    from egm_dmp.daemon.loop import control_server, udp_transport
+    from egm_dmp.errors import AddressError
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        busy = taken.getsockname()[1]
+        with pytest.raises(AddressError) as arm_error:
+            udp_transport("left", ArmChannelConfig(port=busy))
+        with pytest.raises(OSError) as control_error:
+            control_server(Config(control=ControlConfig(address=f"127.0.0.1:{busy}")))
+    assert arm_error.value.field == "arms.left.port" and arm_error.value.value == busy
+    assert arm_error.value.errno == errno.EADDRINUSE
+    assert str(arm_error.value) == (
+        f"arms.left.port = {busy}: cannot bind 127.0.0.1:{busy}: Address already in use "
+        "(another program has this port)"
+    )
+    assert isinstance(control_error.value, AddressError)
+    assert control_error.value.field == "control.address"
+    with pytest.raises(AddressError, match=r"^arms\.right\.bind = '192\.0\.2\.1': ") as foreign:
+        udp_transport("right", ArmChannelConfig(port=0, bind="192.0.2.1"))
+    assert foreign.value.errno == errno.EADDRNOTAVAIL
