@@ -15,8 +15,9 @@ that ``import egm_dmp`` costs neither NumPy nor Pinocchio:
 * on a robot: :func:`load_config`, :class:`Config`, :class:`Daemon`;
 * session logs: :func:`read_session`;
 * commands to a running daemon: :class:`Client` (raises :class:`CommandRefused`,
-  :class:`NoAnswer`);
-* errors: :class:`EgmDmpError` and its subclasses.
+  :class:`NoAnswer`, and from :meth:`Client.wait` :class:`WaitTimeout`);
+* errors: :class:`EgmDmpError` and its subclasses (:class:`AddressError`: an address
+  of the configuration that cannot be bound or resolved, also an :class:`OSError`).
 
 The daemon logs through :mod:`logging` (logger ``egm_dmp.daemon``, status line
 ``egm_dmp.daemon.status``); the package logger has a ``NullHandler``, so nothing
@@ -37,6 +38,7 @@ if TYPE_CHECKING:
     from egm_dmp.dmp.primitive import save as save_dmp
     from egm_dmp.dmp.trajectory_io import read_demo_csv
     from egm_dmp.errors import (
+        AddressError,
         ConfigError,
         DemonstrationError,
         DmpFileError,
@@ -48,7 +50,7 @@ if TYPE_CHECKING:
     from egm_dmp.offline.setups import get_setup
     from egm_dmp.offline.simulator import simulate
     from egm_dmp.record.reader import read_session
-    from egm_dmp.remote.client import Client, CommandRefused, NoAnswer
+    from egm_dmp.remote.client import Client, CommandRefused, NoAnswer, WaitTimeout
     from egm_dmp.robot.kinematics import ArmModel
 
 __version__ = "0.1.0"
@@ -72,7 +74,9 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "Client": ("egm_dmp.remote.client", "Client"),
     "CommandRefused": ("egm_dmp.remote.client", "CommandRefused"),
     "NoAnswer": ("egm_dmp.remote.client", "NoAnswer"),
+    "WaitTimeout": ("egm_dmp.remote.client", "WaitTimeout"),
     "EgmDmpError": ("egm_dmp.errors", "EgmDmpError"),
+    "AddressError": ("egm_dmp.errors", "AddressError"),
     "ConfigError": ("egm_dmp.errors", "ConfigError"),
     "DemonstrationError": ("egm_dmp.errors", "DemonstrationError"),
     "DmpFileError": ("egm_dmp.errors", "DmpFileError"),
@@ -82,6 +86,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
 }
 
 __all__ = [
+    "AddressError",
     "ArmModel",
     "Client",
     "CommandRefused",
@@ -96,6 +101,7 @@ __all__ = [
     "NoAnswer",
     "ProtocolError",
     "SessionLogError",
+    "WaitTimeout",
     "__version__",
     "get_setup",
     "learn",

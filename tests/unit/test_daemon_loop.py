@@ -365,6 +365,10 @@ def test_import_is_cheap_and_every_public_name_resolves() -> None:
         "assert not missing, missing\n"
         "assert egm_dmp.load_dmp.__module__ == 'egm_dmp.dmp.primitive'\n"
         "assert issubclass(egm_dmp.ConfigError, egm_dmp.EgmDmpError)\n"
+        "from egm_dmp.remote.client import WaitTimeout\n"
+        "assert egm_dmp.WaitTimeout is WaitTimeout and 'WaitTimeout' in egm_dmp.__all__\n"
+        "assert issubclass(egm_dmp.AddressError, egm_dmp.ConfigError)\n"
+        "assert issubclass(egm_dmp.AddressError, OSError)\n"
         "print(egm_dmp.Daemon.__name__)\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
