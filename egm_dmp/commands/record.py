@@ -90,6 +90,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = record_config(args)
         return serve(config, hold_only=True)
+    except BrokenPipeError:
+        raise  # the reader of the output went away: egm_dmp.cli ends quietly
     except (EgmDmpError, OSError) as exc:
         print(f"egm-dmp record: {exc}", file=sys.stderr)
         return 2

@@ -14,7 +14,10 @@ is the file stem) for the command channel (``egm-dmp ctl``); ``--dmp`` adds one 
 runs it at once. ``--control`` sets the command channel's address (default
 ``control.address``, ``127.0.0.1:6600``; ``off`` disables it; port 0 picks a free
 port, printed in the start-up lines). Exit codes: 0 after a graceful stop (SIGINT, SIGTERM or
-``--seconds``), 2 for a configuration, DMP or port error (one line on stderr).
+``--seconds``), 2 for a configuration, DMP or port error (one line on stderr that names the
+setting: ``arms.right.bind`` for an address that is not this machine's, ``arms.right.port``
+or ``control.address`` for a port in use, ``--log`` for a log whose directory does not
+exist). A daemon that fails to start leaves no session log behind.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import argparse
 import contextlib
 import dataclasses
 import logging
+import os
 import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -35,6 +39,7 @@ from egm_dmp.errors import ConfigError, EgmDmpError
 __all__ = [
     "add_common_arguments",
     "build_config",
+    "check_log_path",
     "command_line_logging",
     "open_recorder",
     "register",
@@ -135,6 +140,8 @@ def build_config(args: argparse.Namespace) -> Config:
         daemon = dataclasses.replace(daemon, **daemon_changes)
     except ConfigError as exc:
         raise ConfigError(f"daemon.{exc.field}", exc.value, exc.reason) from None
+    if daemon.log:
+        check_log_path(daemon.log, "--log" if log_flag is not None else "daemon.log")
     control = config.control
     control_flag = getattr(args, "control", None)
     if control_flag is not None:
@@ -143,6 +150,23 @@ def build_config(args: argparse.Namespace) -> Config:
         except ConfigError as exc:
             raise ConfigError(f"--control ({exc.field})", exc.value, exc.reason) from None
     return dataclasses.replace(config, arms=arms, daemon=daemon, control=control)
+
+
+def check_log_path(path: str, field: str) -> None:
+    """Refuse a session log that cannot be written, before anything starts.
+
+    Raises:
+        ConfigError: ``field`` names a directory, or a file in a directory that does
+            not exist or is not writable.
+    """
+    target = Path(path)
+    parent = target.parent
+    if target.is_dir():
+        raise ConfigError(field, path, "is a directory")
+    if not parent.is_dir():
+        raise ConfigError(field, path, "its directory does not exist")
+    if not os.access(parent, os.W_OK):
+        raise ConfigError(field, path, "its directory is not writable")
 
 
 def load_library(directory: Path | None, arms: Iterable[str] = ARM_NAMES) -> dict[str, Any]:
@@ -263,10 +287,11 @@ def _serve(config: Config, *, hold_only: bool, library: dict[str, Any] | None = 
         )
     except BaseException:
         if recorder is not None:
-            recorder.close()
+            _discard_log(recorder)
         if command_socket is not None:
             command_socket.close()
         raise
+    served = False
     try:
         daemon.install_signal_handlers()
         for runtime in daemon.arms:
@@ -300,8 +325,14 @@ def _serve(config: Config, *, hold_only: bool, library: dict[str, Any] | None = 
                 flush=True,
             )
         summary = daemon.run()
+        served = True
     finally:
         daemon.close()
+        # A run that raised before serving a cycle did not start (e.g. a refused real-time
+        # request under realtime.policy = "enforce"): its log would hold nothing.
+        if recorder is not None and not served and not any(a.cycles for a in daemon.arms):
+            _discard_log(recorder)
+            recorder = None
         stats = recorder.close() if recorder is not None else None
     print(summary.to_json(), flush=True)
     if stats is not None:
@@ -315,12 +346,21 @@ def _serve(config: Config, *, hold_only: bool, library: dict[str, Any] | None = 
     return 0
 
 
+def _discard_log(recorder: Any) -> None:
+    """Close the session log of a daemon that did not start, and delete the file."""
+    recorder.close()
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(recorder.path)
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``egm-dmp run``; returns the exit code."""
     try:
         config = build_config(args)
         library = load_library(args.library)
         return serve(config, hold_only=False, library=library)
+    except BrokenPipeError:
+        raise  # the reader of the output went away: egm_dmp.cli ends quietly
     except (EgmDmpError, OSError) as exc:
         print(f"egm-dmp run: {exc}", file=sys.stderr)
         return 2
