@@ -13,8 +13,8 @@ Runs egm-sim in real time against a bare echo server, then against ``egm-dmp run
 configuration (the echo server gets the same affinity and priority). Prints the
 latency table, the daemon's compute time, GC pauses and RSS, and whether each target
 listed in ``docs/benchmarks.md`` is met; ``--json`` prints the whole report as JSON
-instead, ``--json-out FILE`` writes it to a file as well. ``--keep DIR`` keeps the DMP,
-configs, MCAP log and raw latencies there.
+instead, ``--json-out FILE`` writes it to a file as well (its directory is created).
+``--keep DIR`` keeps the DMP, configs, MCAP log and raw latencies there.
 
 ``--live`` serves the live Foxglove view from the daemon's writer process and runs the
 daemon phase a second time with one WebSocket client subscribed to every channel: the
@@ -75,6 +75,14 @@ def run(args: argparse.Namespace) -> int:
     if not args.seconds > 0 or args.fifo < 0 or args.sim_fifo < 0:
         print("egm-dmp bench-loop: error: need --seconds > 0 and priorities >= 0", file=sys.stderr)
         return 2
+    if args.json_out is not None:  # refused now, not after the whole run
+        try:
+            if args.json_out.is_dir():
+                raise IsADirectoryError(f"{args.json_out} is a directory")
+            args.json_out.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            print(f"egm-dmp bench-loop: error: --json-out: {exc}", file=sys.stderr)
+            return 2
     settings = BenchSettings(
         seconds=args.seconds,
         load=args.load,
@@ -104,7 +112,11 @@ def run(args: argparse.Namespace) -> int:
         return 2
     text = json.dumps(report.to_dict(), indent=2, allow_nan=False)
     if args.json_out is not None:
-        args.json_out.write_text(text + "\n", encoding="utf-8")
+        try:
+            args.json_out.write_text(text + "\n", encoding="utf-8")
+        except OSError as exc:
+            print(f"egm-dmp bench-loop: error: --json-out: {exc}", file=sys.stderr)
+            return 2
     if args.json:
         print(text)
     else:

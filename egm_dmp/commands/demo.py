@@ -29,7 +29,7 @@ session log:
 * ``DIR/daemon.toml`` is the daemon's configuration, ``DIR/session.mcap`` its log;
   figures go to ``DIR`` via ``egm-dmp plot``; the summary is printed and the exit code
   is 0 only if the goal was reached (final pose error ≤ 1 mm and 0.01 rad) and every
-  state converged.
+  state converged, 1 otherwise, 2 for bad arguments (an ``--out`` that cannot be made).
 
 ``--lockstep`` runs the simulator as fast as the daemon answers (simulated time);
 the default is real time at 250 Hz.
@@ -292,6 +292,11 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``egm-dmp demo``; returns the exit code."""
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"egm-dmp demo: --out {args.out}: cannot create ({exc.strerror})", file=sys.stderr)
+        return 2
     if args.setup == "bimanual":
         from egm_dmp.commands import demo_bimanual
 

@@ -75,6 +75,8 @@ def identify_config(args: argparse.Namespace) -> tuple[Config, str, ExcitationCo
         ConfigError: naming the offending field or flag.
     """
     output: Path = args.output
+    if output.is_dir():
+        raise ConfigError("-o", str(output), "is a directory")
     if not output.parent.is_dir():
         raise ConfigError("-o", str(output), "its directory does not exist")
     flags = argparse.Namespace(

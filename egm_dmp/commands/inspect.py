@@ -32,6 +32,9 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Print the summary. Exit code 0, or 2 for a missing or corrupt file."""
+    if args.events < 0:
+        print(f"egm-dmp inspect: --events must be >= 0, got {args.events}", file=sys.stderr)
+        return 2
     try:
         session = read_session(args.session)
     except SessionLogError as exc:

@@ -5,8 +5,9 @@ the file suffix through :data:`READERS`. Each entry names a function
 ``reader(path) -> (t, positions, quaternions)`` as ``"module:function"``, imported
 only when used; another format (e.g. MCAP) plugs in by adding an entry.
 
-Exit codes: 0 on success; 2 with one line on stderr for a bad demonstration
-(missing file, bad header, NaN, too few rows...) or an unwritable output.
+The output's directory is created if it does not exist. Exit codes: 0 on success; 2
+with one line on stderr for a bad demonstration (missing file, bad header, NaN, too few
+rows...) or an unwritable output.
 """
 
 from __future__ import annotations
@@ -63,7 +64,9 @@ def read_demonstration(path: str | Path) -> tuple[FloatArray, FloatArray, FloatA
 def register(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``egm-dmp learn``."""
     parser.add_argument("demo", type=Path, help="demonstration (CSV: t,x,y,z,qw,qx,qy,qz)")
-    parser.add_argument("-o", "--output", type=Path, required=True, help="DMP JSON to write")
+    parser.add_argument(
+        "-o", "--output", type=Path, required=True, help="DMP JSON to write (directories created)"
+    )
     parser.add_argument("--basis", type=int, default=50, help="basis functions (default 50)")
     parser.add_argument(
         "--method", choices=("ridge", "lwr"), default="ridge", help="weight fit (default ridge)"
@@ -115,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
     except EgmDmpError as exc:
         return _fail(str(exc))
     try:
+        args.output.parent.mkdir(parents=True, exist_ok=True)
         dmp.save(params, args.output)
     except (OSError, DmpFileError) as exc:
         return _fail(f"{args.output}: cannot write ({exc})")

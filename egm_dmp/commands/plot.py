@@ -42,7 +42,8 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Write the figures. Exit code 0, or 2 for a missing/corrupt file or no telemetry."""
+    """Write the figures. Exit code 0, or 2 for a missing/corrupt file, no telemetry or an
+    output directory that cannot be created."""
     from egm_dmp.offline import figures
     from egm_dmp.record.reader import figure_series, read_session
 
@@ -58,6 +59,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"egm-dmp plot: {args.session}: no telemetry to plot{reason}", file=sys.stderr)
         return 2
     out = Path(args.output)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(
+            f"egm-dmp plot: -o {out}: cannot create the directory ({exc.strerror})", file=sys.stderr
+        )
+        return 2
     for arm in arms:
         series = figure_series(session.telemetry[arm], from_first_run=not args.all_cycles)
         written = [

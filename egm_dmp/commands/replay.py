@@ -80,8 +80,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"egm-dmp replay: {args.log}: {exc.strerror}", file=sys.stderr)
         return 2
     with handle:
-        reader = make_reader(handle)
         try:
+            reader = make_reader(handle)
             summary = reader.get_summary()
             urdf = robot_description.urdf_text()
             for attachment in reader.iter_attachments():
@@ -90,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
             stats = summary.statistics if summary is not None else None
             span = (stats.message_start_time, stats.message_end_time) if stats else None
         except Exception as exc:
-            print(f"egm-dmp replay: {args.log}: cannot read: {exc}", file=sys.stderr)
+            detail = str(exc) or f"{type(exc).__name__} (empty or cut short)"
+            print(f"egm-dmp replay: {args.log}: cannot read: {detail}", file=sys.stderr)
             return 2
         settings = LiveSettings(
             host=live.host, port=live.port, urdf=urdf, name="egm-dmp replay", playback_range=span

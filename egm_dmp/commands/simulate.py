@@ -174,6 +174,10 @@ def run(args: argparse.Namespace) -> int:
     if not (args.dt > 0.0) or (args.duration is not None and not args.duration > 0.0):
         return _fail("--dt and --duration must be positive")
     try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return _fail(f"--out {args.out}: cannot create the directory ({exc.strerror})")
+    try:
         if args.setup == 1:
             return _run_setup1(args)
         demo = None
@@ -203,6 +207,8 @@ def run(args: argparse.Namespace) -> int:
     except offline.SimulationDivergedError as exc:
         print(f"egm-dmp simulate: diverged: {exc}", file=sys.stderr)
         return 1
+    except BrokenPipeError:
+        raise  # the reader of the output went away: egm_dmp.cli ends quietly
     except (EgmDmpError, OSError) as exc:
         return _fail(str(exc))
     summary = _trial_summary(series, args.threshold)
