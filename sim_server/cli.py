@@ -447,6 +447,8 @@ def build_config(args: argparse.Namespace) -> SimConfig:
         sensors[args.arm] = ("127.0.0.1", DEFAULT_SENSOR_PORTS[args.arm])
     if args.scenario not in SCENARIOS:
         raise ConfigError("scenario", args.scenario, f"unknown; known: {', '.join(SCENARIOS)}")
+    if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds >= 0.0):
+        raise ConfigError("seconds", args.seconds, "must be finite and >= 0")
     if args.real_period:
         period = REAL_CONTROLLER_PERIOD
     else:

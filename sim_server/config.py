@@ -373,6 +373,8 @@ class SimConfig:
         if self.robotware not in (6, 7):
             raise ConfigError("robotware", self.robotware, "must be 6 or 7")
         _non_negative("transport_delay", self.transport_delay)
+        if self.epoch is not None:
+            _non_negative("epoch", self.epoch)
         if self.netft is not None and self.netft.arm not in (None, *names):
             raise ConfigError("netft.arm", self.netft.arm, "that arm is not simulated")
         for arm in self.arms:

@@ -103,7 +103,6 @@ def test_egm_sim_vectors_take_a_negative_first_number() -> None:
             "--sensor-noise", "-0,0",
             "--push", "-1,2,-10,0,0,0,0,0",
             "--tool-mass", "-0e0",
-            "--epoch", "-1e3",
         ]
     )  # fmt: skip
     config = build_config(args)
@@ -111,7 +110,6 @@ def test_egm_sim_vectors_take_a_negative_first_number() -> None:
     assert config.sensor.pose == pytest.approx([-0.01, 0, 0.035, 1, 0, 0, 0])
     assert config.sensor.tool_com == pytest.approx([-0.02, 0, 0.04])
     assert config.sensor.bias == pytest.approx([-1.5, 0, 0, -0.1, 0, 0])
-    assert config.epoch == -1e3
     (push,) = build_scenario(args).wrenches
     assert (push.start, push.duration) == (-1.0, 2.0)
     assert push.wrench[0] == -10.0
@@ -124,6 +122,7 @@ def test_egm_sim_vectors_take_a_negative_first_number() -> None:
         "--torque-noise", "--joint-noise", "--max-speed-deviation", "--netft-rate",
         "--counts-per-force", "--counts-per-torque", "--netft-stop-at", "--netft-resume-at",
         "--obstacle-until", "--transport-delay", "--friction-scale", "--lead-through-start",
+        "--epoch",
     ],
 )  # fmt: skip
 def test_egm_sim_numbers_take_a_negative_exponent(option: str) -> None:
