@@ -54,11 +54,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     into a reader that stops early (``| head``) ends the command quietly.
     """
     args_list = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser(args_list[0] if args_list else None)
-    args = parser.parse_args(args_list)
-    module = importlib.import_module(args._module)
 
     def execute() -> int:
+        parser = build_parser(args_list[0] if args_list else None)
+        args = parser.parse_args(args_list)
+        module = importlib.import_module(args._module)
         code: int = module.run(args)
         return code
 

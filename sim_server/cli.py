@@ -536,8 +536,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         The exit status (:data:`~egm_dmp.system.command_line.BROKEN_PIPE_EXIT` when the
         reader of standard output went away).
     """
-    args = parse_args(argv)
-    return quiet_broken_pipe(lambda: _main(args))
+    return quiet_broken_pipe(lambda: _main(parse_args(argv)))
 
 
 def _main(args: argparse.Namespace) -> int:

@@ -49,13 +49,16 @@ class ArgumentParser(argparse.ArgumentParser):
 def quiet_broken_pipe(main: Callable[[], int]) -> int:
     """``main()``'s exit code, or :data:`BROKEN_PIPE_EXIT` if standard output was closed.
 
-    Standard output is flushed before returning, so that a closed pipe shows here and
-    not as an "Exception ignored" message at interpreter exit; after a broken pipe it
-    is pointed at the null device, for the same reason.
+    Standard output is flushed on the way out (a ``SystemExit`` of ``--help`` included),
+    so that a closed pipe shows here and not as an "Exception ignored" message at
+    interpreter exit; after a broken pipe it is pointed at the null device, for the
+    same reason.
     """
     try:
-        code = main()
-        sys.stdout.flush()
+        try:
+            code = main()
+        finally:
+            sys.stdout.flush()
     except BrokenPipeError:
         try:
             devnull = os.open(os.devnull, os.O_WRONLY)
