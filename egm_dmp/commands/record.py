@@ -70,6 +70,8 @@ def record_config(args: argparse.Namespace) -> Config:
     output: Path = args.output
     if output.suffix.lower() != ".mcap":
         raise ConfigError("-o", str(output), "the demonstration must be an .mcap file")
+    if output.is_dir():
+        raise ConfigError("-o", str(output), "is a directory")
     if not output.parent.is_dir():
         raise ConfigError("-o", str(output), "its directory does not exist")
     flags = argparse.Namespace(**vars(args))

@@ -89,6 +89,11 @@ CASES: dict[str, Case] = {
         f"egm-dmp record: arms.right.bind = '{FOREIGN}': cannot bind {FOREIGN}:0: ",
         no_log="{log}",
     ),
+    "record-output-is-a-directory": Case(
+        ("record", "--port", "0", "-o", "{tmp}/directory.mcap"),
+        2,
+        "egm-dmp record: -o = '{tmp}/directory.mcap': is a directory",
+    ),
     "identify-bind-not-here": Case(
         ("identify", "--port", "0", "--bind", FOREIGN, "-o", "{tmp}/f.toml", "--quiet"),
         2,
@@ -207,6 +212,7 @@ def _fields(tmp: Path, session: Path, busy: int) -> dict[str, str]:
     )
     (tmp / "a_file").write_text("not a directory, not a session log\n")
     (tmp / "empty.mcap").write_bytes(b"")
+    (tmp / "directory.mcap").mkdir()
     return {
         "tmp": str(tmp),
         "busy": str(busy),
