@@ -50,7 +50,7 @@ def test_status_json_has_both_arms_and_the_documented_keys(
     proc = ctl("--daemon", daemon.address, "--key", str(key_file), "status", "--json")
     assert proc.returncode == 0, proc.stderr
     status = json.loads(proc.stdout)
-    assert set(status) == {"arms", "counters"}
+    assert set(status) == {"arms", "counters", "kernels"}
     assert set(status["arms"]) == {"right", "left"}
     assert set(status["arms"]["right"]) == set(STATUS_KEYS)
     assert status["counters"]["requests"] == 1
