@@ -11,7 +11,7 @@ Runs egm-sim in real time against a bare echo server, then against ``egm-dmp run
 (Setup 2's DMP, then holding at the goal), with identical simulator settings; see
 :mod:`egm_dmp.tools.loopbench`. The real-time options set the daemon's ``[realtime]``
 configuration (the echo server gets the same affinity and priority). Prints the
-latency table, the daemon's compute time, GC pauses and RSS, and whether each target
+latency table, the daemon's compute time, GC pauses, RSS and peak RSS, and whether each target
 listed in ``docs/benchmarks.md`` is met; ``--json`` prints the whole report as JSON
 instead, ``--json-out FILE`` writes it to a file as well. ``--keep DIR`` keeps the DMP,
 configs, MCAP log and raw latencies there.

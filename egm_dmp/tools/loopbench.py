@@ -23,11 +23,14 @@ its own receive-to-send latency from the MCAP telemetry (cycles in RUNNING or
 CONVERGED); garbage-collector pauses through ``gc.callbacks``, installed by a thin
 wrapper that then runs the ``egm-dmp`` program unchanged in the same process
 (``python -m egm_dmp.tools.loopbench --gc-log FILE run ...`` runs ``python -m egm_dmp.cli
-run ...``); and its resident set size (``VmRSS`` in ``/proc/PID/status``) at the end of
-the phase, before it is stopped.
+run ...``); and its resident set size at the end of the phase, before it is stopped
+(``VmRSS`` in ``/proc/PID/status``), and its peak over the process's whole life
+(``VmHWM``, which includes the start-up: importing and warming up the compiled
+kernels), read at the same moment.
 
 Targets: daemon p99 within 0.3 ms of the echo's p99, max ≤ 4 ms, 0 missed replies,
-compute median ≤ 150 µs, RSS ≤ 200 MB (:func:`evaluate_targets`).
+compute median ≤ 150 µs, peak RSS ≤ 200 MB (:func:`evaluate_targets`): the memory the
+machine must have for the daemon is its peak, not what it holds at the end.
 """
 
 from __future__ import annotations
@@ -192,8 +195,10 @@ class PhaseResult:
         gc_pauses: Collections during the measured window.
         gc_pause_max: Longest of them [s].
         rss_bytes: ``VmRSS`` of the server process at the end.
-        rss_peak_bytes: ``VmHWM`` of the server process.
+        rss_peak_bytes: ``VmHWM`` of the server process (its peak RSS, start-up
+            included), read at the end of the phase; the RSS target is checked on it.
         helper_rss_bytes: ``VmRSS`` of its child processes (the MCAP writer).
+        helper_rss_peak_bytes: The sum of their ``VmHWM``.
         recorder: Recorder counters from the log (written, dropped, lost), if any.
         daemon_summary: The daemon's own JSON summary, if any.
         cpu_percent: CPU time of the server process (utime + stime) while the simulator
@@ -216,6 +221,7 @@ class PhaseResult:
     rss_bytes: int = 0
     rss_peak_bytes: int = 0
     helper_rss_bytes: int = 0
+    helper_rss_peak_bytes: int = 0
     recorder: dict[str, Any] | None = None
     daemon_summary: dict[str, Any] | None = None
     cpu_percent: float | None = None
@@ -291,8 +297,10 @@ def evaluate_targets(echo: PhaseResult, daemon: PhaseResult) -> tuple[TargetChec
                 bool(med <= _COMPUTE_MEDIAN),
             )
         )
-    rss = daemon.rss_bytes / 2**20
-    checks.append(TargetCheck("RSS [MB]", rss, _RSS_LIMIT / 2**20, daemon.rss_bytes <= _RSS_LIMIT))
+    peak = daemon.rss_peak_bytes
+    checks.append(
+        TargetCheck("peak RSS [MB]", peak / 2**20, _RSS_LIMIT / 2**20, peak <= _RSS_LIMIT)
+    )
     return tuple(checks)
 
 
@@ -574,7 +582,9 @@ def _daemon_phase(
             cpu = 100.0 * (_cpu_ticks(proc.pid) - ticks0) / hz / wall
             helper_cpu = 100.0 * (sum(_cpu_ticks(p) for p in helper_pids) - helper0) / hz / wall
             status = _proc_status(proc.pid)
-            helpers = sum(_proc_status(pid)["VmRSS"] for pid in _descendants(proc.pid))
+            helper_status = [_proc_status(pid) for pid in _descendants(proc.pid)]
+            helpers = sum(h["VmRSS"] for h in helper_status)
+            helpers_peak = sum(h["VmHWM"] for h in helper_status)
             live_messages = sum(probe.counts.values()) if probe is not None else None
         finally:
             if probe is not None:
@@ -610,6 +620,7 @@ def _daemon_phase(
         rss_bytes=status["VmRSS"],
         rss_peak_bytes=status["VmHWM"],
         helper_rss_bytes=helpers,
+        helper_rss_peak_bytes=helpers_peak,
         recorder=recorder,
         daemon_summary=summary,
         cpu_percent=cpu,
@@ -731,7 +742,8 @@ def format_report(report: BenchReport) -> str:
     lines.append(
         f"daemon GC pauses in the loop: {d.gc_pauses} (max {_ms(d.gc_pause_max)} ms); "
         f"RSS {d.rss_bytes / 2**20:.1f} MB (peak {d.rss_peak_bytes / 2**20:.1f} MB), "
-        f"recorder process {d.helper_rss_bytes / 2**20:.1f} MB"
+        f"recorder process {d.helper_rss_bytes / 2**20:.1f} MB "
+        f"(peak {d.helper_rss_peak_bytes / 2**20:.1f} MB)"
     )
     if d.recorder:
         lines.append(

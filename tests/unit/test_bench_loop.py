@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bench_report import check_targets
 
 from egm_dmp.tools.loopbench import (
     DEADLINE,
@@ -29,11 +30,21 @@ _SECONDS = 3.0
 _LATENCY_KEYS = {"count", "p50", "p99", "p999", "max", "over_deadline"}
 
 
-def _phase(name: str, p99: float, mx: float, unanswered: int = 0) -> PhaseResult:
+def _phase(
+    name: str, p99: float, mx: float, unanswered: int = 0, peak_mb: float = 150.0
+) -> PhaseResult:
     lat = LatencySummary(1000, p99 / 3, p99, mx, mx, int(mx > DEADLINE))
     compute = LatencySummary(1000, 100e-6, 200e-6, 300e-6, 400e-6, 0)
     return PhaseResult(
-        name, lat, 1000, unanswered, unanswered == 0, {}, compute=compute, rss_bytes=100 * 2**20
+        name,
+        lat,
+        1000,
+        unanswered,
+        unanswered == 0,
+        {},
+        compute=compute,
+        rss_bytes=100 * 2**20,
+        rss_peak_bytes=int(peak_mb * 2**20),
     )
 
 
@@ -60,7 +71,17 @@ def test_targets_flag_a_p99_gap_a_late_reply_and_a_missed_reply() -> None:
     assert not names["max latency [ms]"].passed
     assert not names["missed replies"].passed
     assert names["compute median [us]"].passed
-    assert names["RSS [MB]"].passed
+    assert names["peak RSS [MB]"].passed
+
+
+def test_the_rss_target_is_checked_on_the_peak_not_on_the_final_rss() -> None:
+    echo = _phase("echo", 0.6e-3, 1.0e-3)
+    # 100 MB at the end of the phase, but 232 MB at its peak (the kernels' warm-up).
+    daemon = _phase("daemon", 0.8e-3, 2.0e-3, peak_mb=232.0)
+    rss = {t.name: t for t in evaluate_targets(echo, daemon)}["peak RSS [MB]"]
+    assert not rss.passed
+    assert rss.value == pytest.approx(232.0)
+    assert rss.limit == 200.0
 
 
 @pytest.mark.timeout(90)
@@ -78,8 +99,9 @@ def test_short_run_answers_every_message_in_both_phases(
         timeout=85,
         check=False,
     )
-    assert proc.returncode in (0, 1), proc.stderr  # 1: a timing target missed (shared CI)
+    assert proc.returncode in (0, 1), proc.stderr
     report = json.loads(proc.stdout)
+    check_targets(report, proc.returncode)
     assert report["command"].startswith("egm-dmp bench-loop --seconds 3")
     for name in ("echo", "daemon"):
         phase = report[name]
@@ -96,13 +118,9 @@ def test_short_run_answers_every_message_in_both_phases(
     assert daemon["compute"]["count"] > 0
     assert 0.0 < daemon["compute"]["p50"] < 0.004
     assert daemon["recorder"]["lost"] == 0
-    assert 10 * 2**20 < daemon["rss_bytes"] < 1024 * 2**20
+    assert 10 * 2**20 < daemon["rss_bytes"] <= daemon["rss_peak_bytes"] < 2048 * 2**20
+    # The MCAP writer process: a Python interpreter with the protobuf and MCAP modules.
+    assert 10 * 2**20 < daemon["helper_rss_bytes"] <= daemon["helper_rss_peak_bytes"]
+    assert daemon["helper_rss_peak_bytes"] < 2048 * 2**20
     assert daemon["gc_pauses"] is not None
-    assert {t["name"] for t in report["targets"]} == {
-        "p99 gap to echo [ms]",
-        "max latency [ms]",
-        "missed replies",
-        "compute median [us]",
-        "RSS [MB]",
-    }
     assert (tmp_path / "session.mcap").exists()
