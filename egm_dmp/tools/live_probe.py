@@ -4,7 +4,8 @@ and the tests.
 It speaks the Foxglove WebSocket protocol (subprotocols ``foxglove.sdk.v1`` and
 ``foxglove.websocket.v1``, offered as the Foxglove app offers them), reads the
 server info and channel advertisements, subscribes, and counts the message-data
-frames per topic. Needs the ``websockets`` package (test extra).
+frames per topic; for the topics it is asked to keep, it also keeps every message with
+its log time. Needs the ``websockets`` package (test extra).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import json
 import struct
 import threading
 import time
+from collections.abc import Collection
 from typing import Any
 
 __all__ = ["SUBPROTOCOLS", "LiveProbe"]
@@ -32,9 +34,18 @@ class LiveProbe:
         read: Read frames in a thread (False: a client that never reads; its socket
             and the server's queue for it fill up).
         timeout: Connect timeout [s].
+        keep: Topics whose messages are kept in :attr:`received`, each as ``(log time
+            [ns], payload)`` in arrival order (the others are only counted).
     """
 
-    def __init__(self, url: str, *, read: bool = True, timeout: float = 10.0) -> None:
+    def __init__(
+        self,
+        url: str,
+        *,
+        read: bool = True,
+        timeout: float = 10.0,
+        keep: Collection[str] = (),
+    ) -> None:
         from websockets.sync.client import connect
 
         # Entered as a context manager (closed in close()): newer websockets
@@ -54,6 +65,8 @@ class LiveProbe:
         self.counts: dict[str, int] = {}
         self.first: dict[str, bytes] = {}
         self.last: dict[str, bytes] = {}
+        self.keep = frozenset(keep)
+        self.received: dict[str, list[tuple[int, bytes]]] = {topic: [] for topic in self.keep}
         self.assets: dict[int, tuple[int, bytes]] = {}
         self.answers: dict[int, bytes] = {}
         self._subscriptions: dict[int, str] = {}
@@ -88,11 +101,15 @@ class LiveProbe:
                 return
             opcode = frame[0]
             if opcode == _MESSAGE_DATA:
-                (subscription,) = struct.unpack_from("<I", frame, 1)
+                # Opcode, subscription id (uint32), log time (uint64, ns), payload.
+                subscription, log_time = struct.unpack_from("<IQ", frame, 1)
                 topic = self._subscriptions.get(subscription, "?")
+                payload = bytes(frame[13:])
                 self.counts[topic] = self.counts.get(topic, 0) + 1
-                self.first.setdefault(topic, bytes(frame[13:]))
-                self.last[topic] = bytes(frame[13:])
+                self.first.setdefault(topic, payload)
+                self.last[topic] = payload
+                if topic in self.keep:
+                    self.received[topic].append((log_time, payload))
             elif opcode == _SERVICE_RESPONSE:
                 _service, call_id, n = struct.unpack_from("<III", frame, 1)
                 self.answers[call_id] = bytes(frame[13 + n :])
