@@ -26,9 +26,10 @@ TOP = (
 )
 
 #: A repository path, in a code block or in prose: a top-level folder, then path characters
-#: (globs and a pytest node id's ``::`` included). Not inside a longer word or path, nor a URL's
+#: (globs and a pytest node id's ``::`` included; a single colon separates paths, as in
+#: ``PYTHONPATH=tests/unit:tests/support``). Not inside a longer word or path, nor a URL's
 #: path (``https://docs.foxglove.dev/docs/...``).
-_PATH = re.compile(rf"(?<![\w/.:-])(?:{'|'.join(TOP)})/[\w./*?\[\]:-]*")
+_PATH = re.compile(rf"(?<![\w/.-])(?:{'|'.join(TOP)})/(?:[\w./*?\[\]-]|::)*")
 #: A relative link target of a Markdown link: ``[text](target)``.
 _LINK = re.compile(r"\]\((?!https?:|mailto:|#)([^)\s]+)\)")
 #: ``python -m MODULE``.
@@ -114,13 +115,15 @@ def test_the_checks_find_what_they_look_for() -> None:
     """The patterns on text that has every case: a stale path, a test id, a glob, a URL's
     path (not a repository path), counts and numbers that are not counts."""
     text = (
-        "See `tests/test_daemon_e2e.py` and"
+        "See `tests/test_daemon_e2e.py`, PYTHONPATH=tests/unit:tests/support and"
         " tests/unit/test_docs.py::test_no_doc_states_a_test_count, `tests/unit/test_d*.py`,"
         " https://docs.foxglove.dev/docs/visualization, and "
         "(`scripts/bench_cycle.py --json`). 1140 tests, 1 007 passed, 3 unit tests."
     )
     assert _named_paths(text) == [
         "tests/test_daemon_e2e.py",
+        "tests/unit",
+        "tests/support",
         "tests/unit/test_docs.py::test_no_doc_states_a_test_count",
         "tests/unit/test_d*.py",
         "scripts/bench_cycle.py",
