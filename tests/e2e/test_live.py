@@ -466,7 +466,8 @@ def test_the_streamed_poses_and_transforms_are_the_logged_ones(live_run: _LiveRu
                 assert np.allclose(_vec(msg.pose.position), row[pose[0]], rtol=0, atol=1e-12)
                 assert np.allclose(_quat(msg.pose.orientation), row[pose[1]], rtol=0, atol=1e-12)
     streamed = live_run.received["/tf"]
-    assert 0.1 * 2.0 * RATE < len(streamed) < 0.2 * 4.0 * RATE  # /tf at 25 Hz
+    # /tf at 25 Hz: one message per ten cycles of the 250 Hz poses.
+    assert 0.05 < len(streamed) / len(live_run.received["/right/tcp_pose"]) < 0.2
     for stamp, data in streamed:
         assert stamp in logged["/tf"], stamp
         row = telemetry[stamp]
