@@ -345,12 +345,18 @@ class ControlCycle:
         return brake
 
     def cancel(self) -> None:
-        """Drop the movement at once (an arm that is not moving: holding or waiting)."""
+        """Drop the movement at once (an arm that is not moving: holding or waiting).
+
+        A goal still on its way through the filter goes with the movement: only a
+        running cycle steps the filter, so a filter left moving would stay so for good
+        (and the arm would never count as idle).
+        """
         self.params = None
         self._state = None
         self._run_params = None
         self._brake = None
         self._trace = None
+        self._goal.settle()
 
     def _brake_step(self, q: FloatArray, dt: float) -> CycleResult:
         assert self._brake is not None

@@ -120,6 +120,13 @@ class GoalFilter:
         self._q, self._qt = q, list(q)
         self._moving = False
 
+    def settle(self) -> None:
+        """Put the filtered goal on the target at once (not moving): the movement it
+        served is gone, so nothing is left to filter toward."""
+        self._p = list(self._pt)
+        self._q = list(self._qt)
+        self._moving = False
+
     def set_target(self, position: ArrayLike | None, orientation: ArrayLike | None) -> None:
         """A new target; ``None`` keeps that part of the current target.
 

@@ -12,12 +12,14 @@ status     mode, DMP, phase, τ_a/τ, measured tool0 pose, goal, contact wrench,
 list       the DMP library
 start      a DMP from the measured pose (its start re-anchored there) to its own goal or
            the given one, optionally with another duration (τ); refused while a
-           movement runs or brakes (``busy``: use ``goal``, ``queue`` or ``stop``)
+           movement runs or brakes, or movements are queued (``busy``: use ``goal``,
+           ``queue`` or ``stop``; a start never drops the queue)
 goal       moves the goal of the running movement (filtered, ``control.goal_time_constant``);
            converged or holding, runs the arm's last DMP again to the new goal
 stop       decelerates the joint reference to rest within the speed and acceleration
            limits, then holds; the queue is cleared
-queue      movements that start, in order, each when the one before has converged
+queue      movements that start, in order, each when the one before has converged (at
+           once for an arm that holds with no movement)
 wait       answers ``done`` once the arm has converged or holds with nothing queued
 =========  ===========================================================================
 
@@ -119,9 +121,13 @@ class CommandHandler:
         return False
 
     def after_cycle(self, arm: CommandedArm) -> None:
-        """Start the next queued movement once the arm has converged."""
+        """Start the next queued movement once the arm has converged, or at once when it
+        holds with no movement (a queue taken while a stop braked)."""
         cmd = arm.commands
-        if cmd.queue and arm.mode is Mode.CONVERGED and not cmd.new_motion:
+        if not cmd.queue or cmd.new_motion or arm.control.braking:
+            return
+        resting = arm.mode is Mode.HOLDING and arm.control.params is None
+        if arm.mode is Mode.CONVERGED or resting:
             name = cmd.queue.pop(0)
             self._begin(arm, self.library[arm.name][name], name)
 
@@ -220,6 +226,11 @@ class CommandHandler:
             self._ready(arm)
             if self._busy(arm):
                 raise Refusal(wire.BUSY, f"{arm.name}: a movement is running (goal, queue or stop)")
+            if arm.commands.queue:  # a start would drop them: the user clears them by stop
+                queued = ", ".join(arm.commands.queue)
+                raise Refusal(
+                    wire.BUSY, f"{arm.name}: movements are queued ({queued}); stop clears the queue"
+                )
             if position is not None or orientation is not None:
                 params = params.with_goal(position, orientation)
             if duration is not None:
@@ -227,7 +238,6 @@ class CommandHandler:
             self._check_goal(arm, params.goal_position, params.goal_orientation)
             planned.append((arm, params))
         for arm, params in planned:
-            arm.commands.queue.clear()
             self._begin(arm, params, start.name)
 
     def _goal(self, arms: list[CommandedArm], goal: pb.Goal) -> None:

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 import pytest
-from hostile_robot import chain_from_sensor, robot_bytes
+from hostile_robot import chain_from_sensor, robot_bytes, robot_message
 from numpy.typing import NDArray
 from test_daemon_loop import DT, FakeTransport
 
@@ -23,6 +23,7 @@ from egm_dmp.control.telemetry import LAYOUT, Mode
 from egm_dmp.daemon.loop import Daemon
 from egm_dmp.dmp import primitive as dmp
 from egm_dmp.dmp import quaternion as quat
+from egm_dmp.egm import egm_pb2
 from egm_dmp.offline.setups import bimanual_demo, bimanual_setup, mirror_demo
 from egm_dmp.remote import control_pb2 as pb
 from egm_dmp.remote import wire
@@ -396,3 +397,72 @@ def test_a_start_for_both_arms_that_one_arm_cannot_do_starts_neither() -> None:
             assert np.array_equal(bench.q[arm], HOME[arm])
     finally:
         bench.close()
+
+
+def test_a_stop_right_after_a_goal_leaves_the_arm_idle_and_free_for_a_queue(
+    bench: Bench,
+) -> None:
+    """``ctl goal`` then ``ctl stop``: once the brake has ended, ``wait`` is done and a
+    ``queue`` runs, though the moved goal never reached the end of its filter."""
+    bench.cycle(10)
+    assert bench.ask(start=pb.Start(name="reach")).ok
+    bench.cycle(200)
+    target = SETUP.params["right"].goal_position + np.array([-0.03, 0.0, 0.04])
+    assert bench.ask(goal=pb.Goal(position=target.tolist())).ok
+    bench.cycle(2)  # the filter has only begun to move the goal
+    assert bench.ask(stop=pb.Stop()).ok
+    bench.until(lambda: bench.mode() is Mode.HOLDING, limit=500)
+    bench.cycle(5)
+    assert bench.ask(wait=pb.Wait()).done
+    answer = bench.ask(queue=pb.Queue(names=["back"]))
+    assert answer.ok, answer
+    assert _status(answer).dmp == "back" and list(_status(answer).queue) == []
+    bench.cycle(5)
+    assert bench.mode() is Mode.RUNNING and bench.arm().commands.started == 2
+    bench.until(lambda: bench.mode() is Mode.CONVERGED)
+    assert bench.ask(wait=pb.Wait()).done
+
+
+def test_a_queue_sent_while_a_stop_brakes_runs_once_the_arm_is_at_rest(bench: Bench) -> None:
+    bench.cycle(10)
+    assert bench.ask(start=pb.Start(name="reach")).ok
+    bench.cycle(200)
+    assert _status(bench.ask(stop=pb.Stop())).mode == "braking"
+    queued = bench.ask(queue=pb.Queue(names=["back"]))
+    assert queued.ok and list(_status(queued).queue) == ["back"]
+    arm = bench.arm()
+    bench.until(lambda: arm.commands.started == 2, limit=500)
+    assert arm.commands.dmp == "back" and arm.commands.queue == []
+    bench.until(lambda: bench.mode() is Mode.CONVERGED)
+
+
+def _not_ready_cycles(bench: Bench, n: int) -> None:
+    """``n`` cycles of a robot whose motors are off: the daemon holds it."""
+    for _ in range(n):
+        msg = robot_message(bench.seqno, bench.q["right"], DT * bench.seqno)
+        msg.motorState.state = egm_pb2.EgmMotorState.MOTORS_OFF
+        bench.fakes["right"].queue(msg.SerializeToString())
+        bench.daemon.poll_once()
+        bench.q["right"] = chain_from_sensor(bench.fakes["right"].sent[-1][0])
+        bench.seqno += 1
+
+
+def test_a_start_while_movements_are_queued_is_refused_and_keeps_the_queue(
+    bench: Bench,
+) -> None:
+    bench.cycle(10)
+    assert bench.ask(start=pb.Start(name="reach")).ok
+    bench.cycle(50)
+    assert bench.ask(queue=pb.Queue(names=["back"])).ok
+    _not_ready_cycles(bench, 5)  # the movement pauses: a start is no longer busy by motion
+    assert bench.mode() is Mode.HOLDING and bench.arm().control.params is not None
+    refused = bench.ask(start=pb.Start(name="back"))
+    assert not refused.ok and refused.reason == wire.BUSY
+    assert "queued" in refused.detail and "back" in refused.detail and "stop" in refused.detail
+    status = _status(bench.ask(status=pb.Status()))
+    assert list(status.queue) == ["back"] and status.dmp == "reach"
+    assert dict(status.counters)["movements"] == 1
+    # After a stop (which clears the queue) the start is taken.
+    assert bench.ask(stop=pb.Stop()).ok
+    bench.cycle(5)
+    assert bench.ask(start=pb.Start(name="back")).ok
