@@ -1,6 +1,11 @@
 """``egm-dmp demo --setup 1|2|3|bimanual [--contact SOURCE] [--out DIR]``: a paper setup
 (or both arms, :mod:`egm_dmp.commands.demo_bimanual`) on the bundled simulator.
 
+``--contact`` defaults to ``torque`` for the paper setups and to ``egm_force`` for
+``bimanual``, which takes ``torque`` too (one friction identification on the right arm
+serves both: egm-sim's arms have the same joint friction) but not ``netft`` (egm-sim
+serves one Net F/T sensor, for one arm): that is refused with exit code 2.
+
 Starts ``egm-sim`` (package ``sim_server``) and ``egm-dmp run`` as two separate
 processes talking EGM over loopback UDP, with egm-sim's scenario of the setup
 (``setup1``…``setup3``: the operator's pushes as TCP wrenches), then checks the
@@ -134,13 +139,14 @@ def check_session(log: Path, params: dmp.DmpParameters, tolerance: float = 1e-3)
 
 
 def identify_friction(
-    setup: DaemonSetup,
+    setup: DaemonSetup | None,
     out_dir: Path,
     *,
     sim_extra: tuple[str, ...] = (),
     timeout: float = 120.0,
 ) -> Path:
-    """``egm-dmp identify`` against egm-sim (lock-step) at the setup's start pose.
+    """``egm-dmp identify`` against egm-sim (lock-step) at the setup's start pose (the
+    right arm; ``setup`` None: at egm-sim's default start configuration).
 
     Returns:
         ``out_dir/friction.toml``, the identified ``[wrench]`` table.
@@ -158,7 +164,12 @@ def identify_friction(
     try:
         wait_for_bind(ident, [port], timeout=30.0)
         sim = subprocess.Popen(
-            sim_command(port, q_start=setup.q_start, lockstep=True, extra=sim_extra),
+            sim_command(
+                port,
+                q_start=None if setup is None else setup.q_start,
+                lockstep=True,
+                extra=sim_extra,
+            ),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -272,9 +283,10 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--contact",
         choices=CONTACT_SOURCES,
-        default="torque",
+        default=None,
         help="contact wrench from EGM torqueRef (RobotWare 7), EGM measuredForce or a "
-        "Net F/T sensor (both on a simulated RobotWare 6)",
+        "Net F/T sensor (both on a simulated RobotWare 6); default torque for the paper "
+        "setups, egm_force for bimanual (which takes torque or egm_force)",
     )
     parser.add_argument(
         "--friction",
@@ -293,30 +305,22 @@ def register(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Execute ``egm-dmp demo``; returns the exit code."""
     if args.setup == "bimanual":
-        from egm_dmp.commands import demo_bimanual
-
-        if args.contact != "torque" or args.friction is not None:
-            print(
-                "egm-dmp demo: --setup bimanual takes its contact from egm_force; "
-                "--contact and --friction do not apply",
-                file=sys.stderr,
-            )
-            return 2
-        return demo_bimanual.run(args.out, lockstep=args.lockstep, plots=not args.no_plots)
+        return _run_bimanual(args)
+    contact = args.contact or "torque"
     setup = daemon_setup(int(args.setup))
     print(
-        f"egm-dmp demo: {setup.title}; contact from {args.contact}; {setup.duration:.1f} s "
+        f"egm-dmp demo: {setup.title}; contact from {contact}; {setup.duration:.1f} s "
         f"{'simulated (lock-step)' if args.lockstep else 'real time'}",
         flush=True,
     )
-    if args.contact == "torque" and args.friction is None:
+    if contact == "torque" and args.friction is None:
         print("egm-dmp demo: identifying the joint friction (egm-dmp identify)", flush=True)
     try:
         log, sim_rc, daemon_rc = run_setup(
             setup,
             args.out,
             lockstep=args.lockstep,
-            contact=args.contact,
+            contact=contact,
             friction=args.friction,
             live=args.live,
         )
@@ -333,3 +337,45 @@ def run(args: argparse.Namespace) -> int:
     ok = check.converged and sim_rc == 0 and daemon_rc == 0
     print(f"egm-dmp demo: {'goal reached, every state converged' if ok else 'FAILED'}")
     return 0 if ok else 1
+
+
+def _run_bimanual(args: argparse.Namespace) -> int:
+    """``egm-dmp demo --setup bimanual``: the contact source checked, the friction identified
+    for ``torque``, then :func:`egm_dmp.commands.demo_bimanual.run`."""
+    from egm_dmp.commands import demo_bimanual
+
+    contact = args.contact or demo_bimanual.DEFAULT_CONTACT
+    if contact not in demo_bimanual.CONTACTS:
+        print(
+            f"egm-dmp demo: --setup bimanual cannot take --contact {contact}: egm-sim serves "
+            f"one Net F/T sensor, for one arm (use {' or '.join(demo_bimanual.CONTACTS)})",
+            file=sys.stderr,
+        )
+        return 2
+    if args.friction is not None and contact != "torque":
+        print(
+            "egm-dmp demo: --setup bimanual: --friction applies to --contact torque, "
+            f"not {contact}",
+            file=sys.stderr,
+        )
+        return 2
+    friction = None
+    if contact == "torque":
+        try:
+            if args.friction is None:
+                print("egm-dmp demo: identifying the joint friction (egm-dmp identify)", flush=True)
+                args.out.mkdir(parents=True, exist_ok=True)
+                friction = read_friction(identify_friction(None, args.out))
+            else:
+                friction = read_friction(args.friction)
+        except DemoFailed as exc:
+            print(f"egm-dmp demo: FAILED: {exc}", file=sys.stderr)
+            return 1
+    return demo_bimanual.run(
+        args.out,
+        lockstep=args.lockstep,
+        plots=not args.no_plots,
+        live=args.live,
+        contact=contact,
+        friction=friction,
+    )

@@ -6,9 +6,16 @@ and a library holding the movement :data:`~egm_dmp.offline.setups.BIMANUAL_NAME`
 each arm (``DIR/library/right/``, ``DIR/library/left/``). The demo is a client of the
 daemon's command channel, as a user's program would be: it waits for both arms to
 hold, starts the movement with ``--arm both`` (both arms start on the same cycle) and
-waits for both to converge. The contact wrench comes from each arm's force/torque
-sensor in EGM ``measuredForce`` (egm-sim as RobotWare 6, ``--egm-force``), so no
-friction identification is needed.
+waits for both to converge. The contact wrench comes, for each arm, from
+:data:`CONTACTS`:
+
+* ``egm_force`` (the default): the arm's force/torque sensor in EGM ``measuredForce``
+  (egm-sim as RobotWare 6, ``--egm-force``); no friction identification is needed;
+* ``torque``: EGM ``torqueRef`` (egm-sim as RobotWare 7) with the joint friction that
+  ``egm-dmp demo`` identified on the right arm (egm-sim's arms share their friction,
+  so one table in ``[wrench]`` serves both).
+
+``netft`` is not offered: egm-sim serves one Net F/T sensor, for one arm.
 
 Verdict (exit 0 only if all hold): both arms reached their goals (≤ 1 mm, 0.01 rad)
 with every ξ component converged; the left arm's τ_a rose under the push and, through
@@ -23,6 +30,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -34,10 +42,14 @@ from egm_dmp.offline.setups import BimanualSetup, bimanual_setup
 from egm_dmp.tools.processes import free_udp_port, wait_for_bind
 from egm_dmp.tools.sim_session import daemon_config_text, judge_arm, sim_command
 
-__all__ = ["ArmCheck", "check_bimanual", "run", "run_bimanual"]
+__all__ = ["CONTACTS", "DEFAULT_CONTACT", "ArmCheck", "check_bimanual", "run", "run_bimanual"]
 
 #: The smallest τ_a/τ that counts as "slowed down" for the verdict.
 TAU_RISE = 1.02
+#: The contact sources the two-arm demo runs with (``wrench.source``).
+CONTACTS = ("egm_force", "torque")
+#: The one it runs with when none is asked for.
+DEFAULT_CONTACT = "egm_force"
 
 
 @dataclass(frozen=True)
@@ -100,12 +112,19 @@ def check_bimanual(log: Path, params: dict[str, dmp.DmpParameters]) -> dict[str,
     return out
 
 
-def _write_inputs(setup: BimanualSetup, out_dir: Path, ports: dict[str, int], control: int) -> Path:
+def _write_inputs(
+    setup: BimanualSetup,
+    out_dir: Path,
+    ports: dict[str, int],
+    control: int,
+    contact: str,
+    friction: Mapping[str, Any] | None,
+) -> Path:
     for arm, params in setup.params.items():
         folder = out_dir / "library" / arm
         folder.mkdir(parents=True, exist_ok=True)
         dmp.save(params, folder / f"{setup.name}.json")
-    text = daemon_config_text(2, contact="egm_force").replace(
+    text = daemon_config_text(2, contact=contact, friction=friction).replace(
         "[daemon]\n", "[daemon]\nshared_tau = true\n", 1
     )
     text += "[control]\n" + f'address = "127.0.0.1:{control}"\n'
@@ -122,15 +141,26 @@ def run_bimanual(
     lockstep: bool = False,
     timeout: float = 120.0,
     live: str | None = None,
+    contact: str = DEFAULT_CONTACT,
+    friction: Mapping[str, Any] | None = None,
 ) -> tuple[Path, dict[str, ArmCheck], int, int]:
-    """Run the two-arm demo; returns ``(log, verdict per arm, sim exit, daemon exit)``."""
+    """Run the two-arm demo; returns ``(log, verdict per arm, sim exit, daemon exit)``.
+
+    ``contact`` is one of :data:`CONTACTS`; ``friction`` the ``[wrench]`` friction keys
+    of an ``egm-dmp identify`` file (``torque``).
+
+    Raises:
+        ValueError: a contact source the demo does not run with.
+    """
     from egm_dmp.remote.client import Client
 
+    if contact not in CONTACTS:
+        raise ValueError(f"the two-arm demo runs with {' or '.join(CONTACTS)}, not {contact!r}")
     setup = bimanual_setup()
     out_dir.mkdir(parents=True, exist_ok=True)
     ports = {"right": free_udp_port(), "left": free_udp_port()}
     control = free_udp_port()
-    config = _write_inputs(setup, out_dir, ports, control)
+    config = _write_inputs(setup, out_dir, ports, control, contact, friction)
     log = out_dir / "session.mcap"
     argv = [sys.executable, "-m", "egm_dmp.cli", "run", "--config", str(config)]
     argv += ["--library", str(out_dir / "library"), "--log", str(log), "--quiet"]
@@ -148,7 +178,7 @@ def run_bimanual(
             scenario=setup.scenario,
             seconds=setup.duration,
             lockstep=lockstep,
-            contact="egm_force",
+            contact=contact,
         )
         sim_argv += ["--sensor-left", f"127.0.0.1:{ports['left']}"]
         sim = subprocess.Popen(
@@ -181,18 +211,28 @@ def run_bimanual(
                 proc.wait()
 
 
-def run(out_dir: Path, *, lockstep: bool, plots: bool, live: str | None = None) -> int:
+def run(
+    out_dir: Path,
+    *,
+    lockstep: bool,
+    plots: bool,
+    live: str | None = None,
+    contact: str = DEFAULT_CONTACT,
+    friction: Mapping[str, Any] | None = None,
+) -> int:
     """``egm-dmp demo --setup bimanual``; returns the exit code."""
     from egm_dmp.errors import EgmDmpError
 
     print(
         "egm-dmp demo: both arms, one movement started on the command channel with --arm "
-        "both, shared tau_a, a push on the left arm only; contact from egm_force; "
+        f"both, shared tau_a, a push on the left arm only; contact from {contact}; "
         f"{'simulated (lock-step)' if lockstep else 'real time'}",
         flush=True,
     )
     try:
-        log, checks, sim_rc, daemon_rc = run_bimanual(out_dir, lockstep=lockstep, live=live)
+        log, checks, sim_rc, daemon_rc = run_bimanual(
+            out_dir, lockstep=lockstep, live=live, contact=contact, friction=friction
+        )
     except (EgmDmpError, RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
         print(f"egm-dmp demo: FAILED: {exc}", file=sys.stderr)
         return 1

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -33,3 +34,20 @@ def test_a_push_on_the_left_arm_slows_both_arms_and_both_converge(tmp_path: Path
     assert left["max_own_error"] > 10 * right["max_own_error"]
     assert (tmp_path / "library" / "right" / "reach.json").is_file()
     assert (tmp_path / "library" / "left" / "reach.json").is_file()
+
+
+def test_the_torque_contact_identifies_the_friction_and_runs_both_arms(tmp_path: Path) -> None:
+    """``--contact torque`` is used, not ignored: the daemon estimates both arms' contact
+    from torqueRef with the identified friction, and the push still slows both arms."""
+    argv = [sys.executable, "-m", "egm_dmp.cli", "demo", "--setup", "bimanual", "--lockstep"]
+    argv += ["--contact", "torque", "--no-plots", "--out", str(tmp_path)]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=280)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "contact from torque" in proc.stdout
+    wrench = tomllib.loads((tmp_path / "daemon.toml").read_text(encoding="utf-8"))["wrench"]
+    assert wrench["source"] == "torque" and len(wrench["friction_coulomb"]) == 7
+    report = json.loads(proc.stdout[proc.stdout.index("{") : proc.stdout.rindex("}") + 1])
+    for arm in (report["right"], report["left"]):
+        assert arm["converged"] and arm["final_position_error"] < 1e-3
+        assert arm["max_tau_ratio"] > 1.5
+    assert report["left"]["max_own_error"] > 10 * report["right"]["max_own_error"]

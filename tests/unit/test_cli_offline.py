@@ -175,3 +175,23 @@ def test_console_script_entry_point(demo_csv: Path, tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "d.json").is_file()
     assert "learned" in proc.stdout
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (["--contact", "netft"], "--contact netft"),
+        (["--contact", "egm_force", "--friction", "friction.toml"], "--friction"),
+    ],
+)
+def test_the_bimanual_demo_refuses_what_it_cannot_use_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list[str], needle: str
+) -> None:
+    from egm_dmp.cli import main
+
+    code = main(["demo", "--setup", "bimanual", "--out", str(tmp_path / "out"), *extra])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1
+    assert needle in err and "--setup bimanual" in err
+    assert not (tmp_path / "out").exists()  # nothing was started
