@@ -6,7 +6,9 @@ Per tick (:meth:`ArmChannel.tick`), in the order a controller would do it:
 2. take the inbound datagrams that are due, parse each with the generated EgmSensor
    class, count and ignore malformed or stale ones, keep the newest by ``seqno``;
 3. supervise: no valid EgmSensor for ``comm_timeout`` ends the session (mciState
-   STOPPED; one last EgmRobot says so, then streaming stops);
+   STOPPED; one last EgmRobot says so, then streaming stops); with
+   ``SessionConfig.retry_after`` a new session (seqno 0) starts that long after, and
+   so on while nobody answers, as a RAPID program that retries ``EGMRunJoint``;
 4. move: reference handling (servo.py) and the plant (plant.py) over the tick; while the
    motors are off, RAPID is stopped or no session runs, references are ignored and the
    arm holds (the last reference is held anyway when replies merely stop);
@@ -261,6 +263,8 @@ class ArmChannel:
         self._seqno = 0
         self._session = 0
         self._t_session: float | None = None
+        #: When the RAPID program's retry opens the next session (after a comm timeout).
+        self._retry_at: float | None = None
         self._last_rx = 0.0
         self._last_ref_seqno: int | None = None
         self._ref_q = q0.copy()
@@ -476,6 +480,8 @@ class ArmChannel:
         """Steps 1-5 of a cycle (module docstring): everything up to the message."""
         self._apply_requests(t)
         self._run_events(t)
+        if self._retry_at is not None and not self._streaming and t >= self._retry_at - 1e-9:
+            self._begin_session(t)
         for data in self._in.release(t):
             self._handle(data, t)
         if (
@@ -572,6 +578,7 @@ class ArmChannel:
         self._notify(t, f"RAPID {'running' if running else 'stopped'}")
 
     def _begin_session(self, t: float) -> None:
+        self._retry_at = None
         self._session += 1
         self._counts.sessions_started += 1
         self._streaming = True
@@ -600,7 +607,12 @@ class ArmChannel:
         self._ending = reason
         self._mci = _MCI.MCI_STOPPED
         self._counts.session_ends.append((t, reason))
-        self._notify(t, f"session {self._session} ended: {reason}")
+        retry = self._session_cfg.retry_after
+        if reason == "comm_timeout" and retry is not None:
+            self._retry_at = t + retry
+            self._notify(t, f"session {self._session} ended: {reason}; next in {retry:g} s")
+        else:
+            self._notify(t, f"session {self._session} ended: {reason}")
 
     def _notify(self, t: float, text: str) -> None:
         if self._on_event is not None:

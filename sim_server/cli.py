@@ -6,7 +6,7 @@ Contract (later tools rely on it)::
             [--sensor-left HOST:PORT] [--sensor-right HOST:PORT]
             [--rate HZ | --real-period] [--lockstep] [--reply-timeout S]
             [--scenario NAME] [--ideal] [--seconds S] [--seed N] [--truth-log PATH]
-            [--faults SPEC] [--comm-timeout S] [--cond-time S]
+            [--faults SPEC] [--comm-timeout S] [--session-retry S|off] [--cond-time S]
             [--torque-noise STD] [--joint-noise STD] [--list-scenarios]
             [--home Q1,...,Q7] [--max-speed-deviation DEG_S] [--epoch S]
             [--push START,DURATION,FX,FY,FZ,MX,MY,MZ[,RAMP]]...
@@ -41,9 +41,11 @@ feedback streams, every reply is read, counted and ignored; ``--lead-through CSV
 (:mod:`sim_server.leadthrough`). Times of ``--netft-stop-at``, ``--netft-resume-at``,
 ``--obstacle-until`` and ``--lead-through-start`` are simulated seconds since the start.
 ``--seconds`` is wall time in real-time mode and simulated time with ``--lockstep``;
-without it the simulator runs until SIGINT/SIGTERM. One start-up line goes to stdout,
-session events to stderr, the summary to stdout at the end. Exit status 0, or 2 for a
-bad argument.
+without it the simulator runs until SIGINT/SIGTERM. A session that ends on
+``--comm-timeout`` is followed by a new one (seqno 0) ``--session-retry`` seconds later
+(1), again and again until a sensor answers, so egm-sim may be started before the daemon.
+One start-up line goes to stdout, session events to stderr, the summary to stdout at the
+end. Exit status 0, or 2 for a bad argument.
 """
 
 from __future__ import annotations
@@ -181,6 +183,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--truth-log", help="write the ground truth as JSON lines here")
     p.add_argument("--faults", default="", help="e.g. drop=0.05,duplicate=0.01,silence=2-3")
     p.add_argument("--comm-timeout", type=float, default=1.0, help="CommTimeout [s]")
+    p.add_argument(
+        "--session-retry",
+        default="1",
+        metavar="S|off",
+        help="after a session ended on CommTimeout, open a new one (seqno 0) S seconds "
+        "later, and again while nobody answers, as a RAPID program that retries "
+        "EGMRunJoint does (1); off: the first CommTimeout ends streaming for good",
+    )
     p.add_argument("--cond-time", type=float, default=1.0, help="CondTime [s]")
     p.add_argument("--torque-noise", type=float, default=0.0, help="torque noise std [N·m]")
     p.add_argument("--joint-noise", type=float, default=0.0, help="joint noise std [rad]")
@@ -401,6 +411,19 @@ def _plant_config(args: argparse.Namespace) -> PlantConfig:
     )
 
 
+def _session_retry(text: str) -> float | None:
+    """``--session-retry``: seconds >= 0, or ``off`` (None)."""
+    if text.strip().lower() == "off":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise ConfigError("session_retry", text, "expected seconds >= 0 or off") from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ConfigError("session_retry", text, "expected seconds >= 0 or off")
+    return value
+
+
 def _lead_through(
     args: argparse.Namespace, order: Sequence[str], home: tuple[float, ...] | None
 ) -> dict[str, JointPath]:
@@ -471,7 +494,11 @@ def build_config(args: argparse.Namespace) -> SimConfig:
         scenario=args.scenario,
         faults=parse_fault_spec(args.faults),
         truth_log=args.truth_log,
-        session=SessionConfig(comm_timeout=args.comm_timeout, cond_time=args.cond_time),
+        session=SessionConfig(
+            comm_timeout=args.comm_timeout,
+            cond_time=args.cond_time,
+            retry_after=_session_retry(args.session_retry),
+        ),
         servo=ServoConfig(max_speed_deviation_deg_s=args.max_speed_deviation),
         epoch=args.epoch,
         plant=_plant_config(args),
@@ -500,6 +527,9 @@ def _startup_line(sim: SimRobot) -> str:
         f"scenario {sim.scenario.name}; seed {cfg.seed}; faults {faults}; "
         f"comm timeout {cfg.session.comm_timeout:g} s"
     )
+    retry = cfg.session.retry_after
+    if not cfg.stream_only:
+        line += f" (then a new session {retry:g} s later)" if retry is not None else " (final)"
     if sim.netft is not None:
         host, port = sim.netft.address
         line += f"; netft {cfg.netft_arm} {host}:{port}"

@@ -74,6 +74,12 @@ class SessionConfig:
         stop_on_convergence: End the session when convergence is met, like EGMRunJoint
             returning. Off by default: streaming users give huge CondTime values.
         auto_start: Start a session on every arm when the simulation starts.
+        retry_after: A session ended by ``comm_timeout`` is followed by a new one this
+            long after it ended [s], again and again while nobody answers, as a RAPID
+            program that retries ``EGMRunJoint`` from its ``ERR_UDPUC_COMM`` handler
+            (``RETRY``) does. Each new session starts from seqno 0. ``None`` (the
+            default here; egm-sim's ``--session-retry`` sets 1 s): the program ends
+            there, as ``examples/EGM_DMP.mod`` does, and no session follows.
     """
 
     comm_timeout: float = 1.0
@@ -82,9 +88,12 @@ class SessionConfig:
     ramp_in_time: float = 0.05
     stop_on_convergence: bool = False
     auto_start: bool = True
+    retry_after: float | None = None
 
     def __post_init__(self) -> None:
         _positive("session.comm_timeout", self.comm_timeout)
+        if self.retry_after is not None:
+            _non_negative("session.retry_after", self.retry_after)
         _non_negative("session.cond_time", self.cond_time)
         _positive("session.convergence_window_deg", self.convergence_window_deg)
         _non_negative("session.ramp_in_time", self.ramp_in_time)

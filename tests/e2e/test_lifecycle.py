@@ -163,3 +163,35 @@ def test_seconds_stops_by_itself_with_a_status_line(dmp_file: Path, tmp_path: Pa
     data = read_session(log)
     assert data.complete
     assert Mode.RUNNING in set(data.telemetry["right"].series("mode"))
+
+
+def test_egm_sim_started_first_serves_a_daemon_started_seconds_later(
+    dmp_file: Path, tmp_path: Path
+) -> None:
+    """The order of examples/sim.toml's header: egm-sim first, the daemon 2+ s later. The
+    simulator's first session ends on its CommTimeout before anybody listens; it opens
+    new ones until the daemon answers, and the daemon then moves the arm."""
+    port = free_udp_port()
+    log, truth_log = tmp_path / "session.mcap", tmp_path / "truth.jsonl"
+    sim_argv = egm_sim("--sensor", f"127.0.0.1:{port}", "--seconds", "20")
+    with running([*sim_argv, "--truth-log", str(truth_log)]) as sim:
+        sim.wait_for_stderr("session 1 ended: comm_timeout")
+        time.sleep(1.2)  # the daemon starts more than 2 s after the simulator
+        with running([*_daemon_argv(port, dmp_file, log), "--seconds", "8", "--quiet"]) as daemon:
+            daemon.wait_for_stderr("session 1 started", timeout=30.0)
+            assert daemon.finish(timeout=30.0) == 0, daemon.stderr_lines
+        sim.signal(signal.SIGINT)
+        assert sim.finish() == 0, sim.stderr_lines
+    started = [line for line in sim.stderr_lines if "started (seqno 0)" in line]
+    assert len(started) >= 2, sim.stderr_lines
+    data = read_session(log)
+    assert data.complete
+    arm = data.telemetry["right"]
+    assert Mode.RUNNING in set(arm.series("mode"))
+    goal = dmp.load(dmp_file).goal_position
+    y_a = arm.series("y_a")
+    start = y_a[0]
+    # The simulated arm itself made the 8 cm reach.
+    truth = _truth(truth_log)
+    assert np.linalg.norm(truth["position"][-1] - goal) < 3e-3
+    assert np.linalg.norm(truth["position"][0] - start) < 1e-3

@@ -58,3 +58,21 @@ def test_bad_arguments_exit_with_status_2(capsys: pytest.CaptureFixture[str]) ->
     assert "error" in capsys.readouterr().err
     assert main(["--list-scenarios"]) == 0
     assert "push-twice" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("flag", "retry"),
+    [([], 1.0), (["--session-retry", "0.25"], 0.25), (["--session-retry", "off"], None)],
+)
+def test_session_retry_is_on_by_default_and_can_be_turned_off(
+    flag: list[str], retry: float | None
+) -> None:
+    from sim_server.cli import build_config, parse_args
+
+    assert build_config(parse_args(flag)).session.retry_after == retry
+
+
+@pytest.mark.parametrize("value", ["-1", "soon", "nan"])
+def test_a_bad_session_retry_exits_2(value: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--session-retry", value, "--seconds", "0"]) == 2
+    assert "session_retry" in capsys.readouterr().err

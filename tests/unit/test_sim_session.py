@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import socket
 
@@ -162,3 +163,60 @@ def test_scenario_restart_starts_a_second_session() -> None:
     assert msgs[restart - 1].mciState.state == STOPPED
     assert msgs[restart].header.tm == round(2.0 / T) * 4
     assert stats.session_ends[0][1] == "scenario"
+
+
+def test_with_retry_a_new_session_follows_each_comm_timeout_until_the_sensor_answers() -> None:
+    """A controller started before its sensor: like a RAPID program that retries
+    EGMRunJoint, it opens a new session (seqno 0) after each CommTimeout, and the first
+    one the sensor answers goes on."""
+    peer = EgmPeer()
+    cfg = SimConfig(
+        arms=(ArmConfig("right", peer.address, local_host="127.0.0.1"),),
+        lockstep=True,
+        reply_timeout=0.005,
+        session=SessionConfig(comm_timeout=0.2, retry_after=0.1),
+    )
+    with SimRobot(cfg) as sim:
+        ch = sim.channel("right")
+        sim.start_background(lockstep_ticks=400)
+        unanswered = peer.serve(lambda m: None, count=120)  # nobody listens yet
+        answered = peer.serve(chain_joints, count=100)  # the sensor is up: hold the arm
+        sim.stop()
+        stats = ch.stats()
+    peer.close()
+    assert sim.error is None
+    sessions: list[list[egm_pb2.EgmRobot]] = []
+    for msg in unanswered + answered:
+        if msg.header.seqno == 0:
+            sessions.append([])
+        sessions[-1].append(msg)
+    assert len(sessions) == 3
+    for ended in sessions[:2]:  # 0.2 s of ticks, then one last message saying STOPPED
+        assert [m.header.seqno for m in ended] == list(range(51))
+        assert ended[-1].mciState.state == STOPPED
+    for before, after in itertools.pairwise(sessions):
+        gap = (after[0].header.tm - before[-1].header.tm) / 1000.0
+        assert gap == pytest.approx(0.1, abs=1e-3)  # the retry's delay after the end
+        assert after[0].mciState.state == RUNNING
+    assert [m.header.seqno for m in sessions[2]] == list(range(len(sessions[2])))
+    assert all(m.mciState.state == RUNNING for m in sessions[2])
+    assert [reason for _, reason in stats.session_ends] == ["comm_timeout"] * 2
+    assert stats.sessions_started == 3 and stats.applied > 0
+
+
+def test_without_retry_a_comm_timeout_ends_streaming_for_good() -> None:
+    peer = EgmPeer()
+    cfg = SimConfig(
+        arms=(ArmConfig("right", peer.address, local_host="127.0.0.1"),),
+        lockstep=True,
+        reply_timeout=0.005,
+        session=SessionConfig(comm_timeout=0.2),
+    )
+    with SimRobot(cfg) as sim:
+        sim.start_background(lockstep_ticks=200)
+        got = peer.serve(lambda m: None, timeout=0.5)
+        sim.stop()
+        stats = sim.channel("right").stats()
+    peer.close()
+    assert [m.header.seqno for m in got] == list(range(51))
+    assert stats.sessions_started == 1
