@@ -5,8 +5,10 @@ Every message of the log goes out on its topic with its schema at its recorded p
 (``--speed`` times real time), and the 3D channels of :mod:`egm_dmp.record.live` (URDF,
 link transforms, goal frame, wrench arrows) are rebuilt from the telemetry, so that
 the Foxglove layout of a live session shows a recorded one the same way. The URDF is
-the one attached to the log (the bundled one if it has none). No services: there is no
-daemon behind a file. Ends after the last message; Ctrl-C stops earlier.
+the one attached to the log (the bundled one if it has none). The pace and the playback
+range start at the first record (the recorder's ``/recorder/stats`` do not count, so an
+older log whose first statistics carry log time 0 does not make it wait). No services:
+there is no daemon behind a file. Ends after the last message; Ctrl-C stops earlier.
 
 Exit codes: 0 at the end of the file or on Ctrl-C, 2 for a file that cannot be read or
 an address that cannot be served.
@@ -87,8 +89,7 @@ def run(args: argparse.Namespace) -> int:
             for attachment in reader.iter_attachments():
                 if attachment.name.endswith(".urdf"):
                     urdf = attachment.data.decode("utf-8", "replace")
-            stats = summary.statistics if summary is not None else None
-            span = (stats.message_start_time, stats.message_end_time) if stats else None
+            span = _record_span(reader, summary)
         except Exception as exc:
             print(f"egm-dmp replay: {args.log}: cannot read: {exc}", file=sys.stderr)
             return 2
@@ -108,12 +109,47 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
-        return _play(reader, server, args.speed, CycleTelemetry, LAYOUT)
+        start = None if span is None else span[0]
+        return _play(reader, server, args.speed, CycleTelemetry, LAYOUT, start)
 
 
-def _play(reader: Any, server: Any, speed: float, telemetry_cls: Any, layout: Any) -> int:
+def _record_span(reader: Any, summary: Any) -> tuple[int, int] | None:
+    """``(first, last)`` log time [ns] of the log's records (every message but the
+    recorder's ``/recorder/stats``, :func:`egm_dmp.record.reader.is_record`), or None for
+    a log without records or without a summary."""
+    from egm_dmp.record.reader import is_record
+
+    if summary is None:
+        return None
+    topics = sorted(
+        {
+            channel.topic
+            for channel in summary.channels.values()
+            if is_record(getattr(summary.schemas.get(channel.schema_id), "name", ""))
+        }
+    )
+    if not topics:
+        return None
+    ends = []
+    for reverse in (False, True):
+        for _schema, _channel, message in reader.iter_messages(topics=topics, reverse=reverse):
+            ends.append(int(message.log_time))
+            break
+    return (ends[0], ends[1]) if len(ends) == 2 else None
+
+
+def _play(
+    reader: Any,
+    server: Any,
+    speed: float,
+    telemetry_cls: Any,
+    layout: Any,
+    start: int | None = None,
+) -> int:
+    """Serve every message at its pace from ``start``, the first record's log time (a
+    message stamped earlier goes out at once); None: from the first message."""
     start_wall = time.monotonic()
-    first: int | None = None
+    first = start
     sent = 0
     try:
         for schema, channel, message in reader.iter_messages(log_time_order=True):

@@ -40,6 +40,7 @@ __all__ = [
     "RecoverReport",
     "SessionData",
     "figure_series",
+    "is_record",
     "iter_cycles",
     "metadata_json",
     "read_session",
@@ -48,6 +49,7 @@ __all__ = [
 
 _MAGIC = b"\x89MCAP0\r\n"
 _TELEMETRY_SCHEMA = "egm_dmp.log.CycleTelemetry"
+_STATS_SCHEMA = "egm_dmp.log.RecorderStats"
 
 
 @dataclass(frozen=True)
@@ -120,8 +122,9 @@ class SessionData:
         topic_counts: Topic -> number of messages read.
         topic_schemas: Topic -> schema name.
         recorder_stats: The last ``/recorder/stats`` message as a dict (None if none).
-        start_ns: Smallest message log time [ns] (0 without messages).
-        end_ns: Largest message log time [ns].
+        start_ns: Smallest log time of the session's records [ns]: every message but
+            the recorder's own ``/recorder/stats`` (:func:`is_record`); 0 without records.
+        end_ns: Largest log time of the records [ns] (0 without records).
     """
 
     path: str
@@ -139,7 +142,7 @@ class SessionData:
 
     @property
     def duration(self) -> float:
-        """Span of the message log times [s]."""
+        """Span of the records' log times [s]."""
         return (self.end_ns - self.start_ns) * 1e-9
 
     @property
@@ -230,6 +233,14 @@ class _TelemetryDecoder:
         return row
 
 
+def is_record(schema_name: str) -> bool:
+    """Whether a message of this schema is one of the session's records (a cycle's or an
+    event's message), whose log times are the session's times. The writer's
+    ``egm_dmp.log.RecorderStats`` are not: older logs stamped their first one 0, and a
+    session's span must not depend on when the writer flushed."""
+    return schema_name != _STATS_SCHEMA
+
+
 def read_session(path: str | os.PathLike[str]) -> SessionData:
     """Read a session log written by :class:`~egm_dmp.record.recorder.SessionRecorder`.
 
@@ -260,8 +271,9 @@ def read_session(path: str | os.PathLike[str]) -> SessionData:
         if isinstance(record, Message):
             topic, schema = channels.get(record.channel_id, ("", ""))
             counts[topic] = counts.get(topic, 0) + 1
-            start_ns = record.log_time if start_ns is None else min(start_ns, record.log_time)
-            end_ns = max(end_ns, record.log_time)
+            if is_record(schema):
+                start_ns = record.log_time if start_ns is None else min(start_ns, record.log_time)
+                end_ns = max(end_ns, record.log_time)
             if schema == _TELEMETRY_SCHEMA and topic.endswith("/telemetry"):
                 arm = topic.strip("/").split("/")[0]
                 rows.setdefault(arm, []).append(decoder.decode(record.data))

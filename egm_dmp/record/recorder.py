@@ -40,7 +40,12 @@ topic                       schema                         rate
 /recorder/stats             egm_dmp.log.RecorderStats      every flush and at the end
 ==========================  =============================  ======================
 
-``log_time`` of every message is the loop's monotonic clock in ns.
+``log_time`` of every message is the loop's monotonic clock in ns. A ``/recorder/stats``
+message carries the log time of the latest record before it (none is written before
+the first record; a log without records gets one at its end), so the session's times
+are its records': :func:`egm_dmp.record.reader.read_session` takes the start and the
+duration from them alone, which also reads older logs right, whose first statistics
+could carry log time 0.
 """
 
 from __future__ import annotations

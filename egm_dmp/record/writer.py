@@ -8,7 +8,9 @@ ring and writes the MCAP file with the low-level ``mcap.writer.Writer``:
   ``abb.egm.*`` from ABB's egm.proto), the telemetry vector becomes an
   ``egm_dmp.log.CycleTelemetry``, and the Foxglove topics (PoseInFrame per
   cycle, FrameTransforms at ``tf_rate``) are built here, off the loop;
-* ``flush()`` every ``flush_interval`` bounds what a crash can lose;
+* ``flush()`` every ``flush_interval`` bounds what a crash can lose; each flush after
+  the first record adds a ``/recorder/stats`` message stamped with the latest record's
+  log time, so that every message of the file lies within its records' span;
 * the file is finished on a stop request, SIGTERM, SIGINT (unless ignored), or
   when the parent process disappears;
 * with ``live`` settings it also serves every message, and the 3D channels built
@@ -306,11 +308,18 @@ class _Writer:
             return
         self.ring.ctrl[LIVE_PORT] = self.live.port
 
-    def flush(self, log_time_ns: int) -> None:
+    def flush(self, log_time_ns: int | None) -> None:
+        """Flush the file; with ``log_time_ns`` (the latest record's log time) a
+        ``/recorder/stats`` message at that time first. Before the first record there is
+        none: the loop's clock has no time of this session yet, and a message stamped
+        earlier than its records would make the log's start (``inspect``, ``replay``,
+        Foxglove) an instant before the session."""
         if self.failed or self.mcap is None:
             return
         try:
-            self.add(STATS_TOPIC, "egm_dmp.log.RecorderStats", log_time_ns, self.stats_bytes())
+            if log_time_ns is not None:
+                stats = self.stats_bytes()
+                self.add(STATS_TOPIC, "egm_dmp.log.RecorderStats", log_time_ns, stats)
             t0 = time.perf_counter_ns()
             self.mcap.flush()  # type: ignore[no-untyped-call]
             self.max_flush_ns = max(self.max_flush_ns, time.perf_counter_ns() - t0)
@@ -342,10 +351,13 @@ class _Writer:
         data: bytes = msg.SerializeToString()
         return data
 
-    def finish(self, log_time_ns: int) -> None:
+    def finish(self, log_time_ns: int | None) -> None:
+        """Write the last ``/recorder/stats`` (at the latest record's log time, or now on
+        the loop's clock for a log without records) and finish the file."""
         if not self.failed and self.mcap is not None:
             try:
-                self.add(STATS_TOPIC, "egm_dmp.log.RecorderStats", log_time_ns, self.stats_bytes())
+                t = time.monotonic_ns() if log_time_ns is None else log_time_ns
+                self.add(STATS_TOPIC, "egm_dmp.log.RecorderStats", t, self.stats_bytes())
                 self.mcap.finish()  # type: ignore[no-untyped-call]
                 assert self.file is not None
                 self.file.close()
@@ -491,7 +503,7 @@ def run_writer(config: WriterConfig) -> None:
     ring = Ring(SharedMemory(name=config.shm_name), config.geometry)
     writer = _Writer(config, ring)
     ctrl = ring.ctrl
-    last_time_ns = 0
+    last_time_ns: int | None = None  # the latest record's log time (None: no record yet)
     try:
         # After the niceness (the server's threads inherit it), before the file's
         # channels (each is declared to the live view as it is registered).

@@ -407,3 +407,43 @@ def test_parent_sigkill_the_orphaned_writer_finishes_the_file(tmp_path: Path) ->
     session = read_session(path)
     assert session.complete  # the writer saw its parent die and finished the file
     np.testing.assert_array_equal(session.telemetry["right"].series("cycle"), np.arange(500))
+
+
+def test_a_logs_times_are_its_records_even_when_the_writer_flushed_before_the_first(
+    tmp_path: Path,
+) -> None:
+    """The writer flushes several times before the loop's first record (the daemon waits
+    for its robot): the log's start and duration are still those of its records, for
+    ``read_session``, ``egm-dmp inspect`` and every message of the file."""
+    from egm_dmp.commands.inspect import summarize
+
+    rng = np.random.default_rng(5)
+    path = tmp_path / "late.mcap"
+    rec = SessionRecorder(path, flush_interval=0.02)
+    deadline = time.monotonic() + 5.0
+    while rec.stats().flushes < 3 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert rec.stats().flushes >= 3  # flushed before there was anything to write
+    t0 = time.monotonic_ns()
+    n, period = 50, 4_000_000
+    for i in range(n):
+        assert rec.record_cycle(t0 + i * period, robot_bytes(i, rng), b"", telemetry(i, 0, rng))
+        time.sleep(0.004)  # let flushes fall between the records too
+    assert rec.record_event(t0 + n * period, Level.INFO, "last")
+    final = rec.close()
+    assert final.finished and final.written == n + 1
+    end = t0 + n * period
+    session = read_session(path)
+    assert (session.start_ns, session.end_ns) == (t0, end)
+    assert session.duration == pytest.approx(n * period * 1e-9)
+    assert session.recorder_stats is not None and session.recorder_stats["recorded"] == n + 1
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_start_time == t0
+        assert summary.statistics.message_end_time == end
+        stats_times = [m.log_time for _, _, m in reader.iter_messages(topics=["/recorder/stats"])]
+    assert stats_times and all(t0 <= t <= end for t in stats_times)
+    duration_line = next(line for line in summarize(session) if line.startswith("duration"))
+    assert duration_line.split()[1] == f"{n * period * 1e-9:.3f}"

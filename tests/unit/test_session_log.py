@@ -199,3 +199,48 @@ def test_recover_cli_prints_the_count(
     assert "truncated" in out and "recovered" in out
     count = read_session(tmp_path / "fixed.mcap").message_count
     assert f"recovered {count} messages" in out
+
+
+def _log_with_early_stats(path: Path, t0: int, n: int, period: int) -> None:
+    """A log as older writers wrote it: ``/recorder/stats`` at log time 0 (a flush before
+    the first record), then ``n`` cycles from ``t0`` (the machine's uptime) and the last
+    statistics at the last cycle."""
+    from mcap.writer import Writer
+    from mcap_protobuf.schema import register_schema
+
+    from egm_dmp.record.logschema.egm_dmp_log_pb2 import CycleTelemetry, RecorderStats
+
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start(profile="protobuf", library="test")
+        telemetry_schema = register_schema(writer, CycleTelemetry)
+        stats_schema = register_schema(writer, RecorderStats)
+        stats = writer.register_channel("/recorder/stats", "protobuf", stats_schema)
+        cycles = writer.register_channel("/right/telemetry", "protobuf", telemetry_schema)
+        writer.add_message(stats, 0, RecorderStats(recorded=0).SerializeToString(), 0)
+        for i in range(n):
+            data = CycleTelemetry(cycle=i, mode=int(Mode.RUNNING)).SerializeToString()
+            writer.add_message(cycles, t0 + i * period, data, t0 + i * period)
+        end = t0 + (n - 1) * period
+        writer.add_message(stats, end, RecorderStats(recorded=n).SerializeToString(), end)
+        writer.finish()
+
+
+def test_an_older_log_with_statistics_at_time_0_takes_its_times_from_its_records(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "older.mcap"
+    t0, n, period = 5_186_000_000_000, 100, 4_000_000  # 86 min of uptime, then 0.4 s
+    _log_with_early_stats(path, t0, n, period)
+    session = read_session(path)
+    assert session.start_ns == t0 and session.end_ns == t0 + (n - 1) * period
+    assert session.duration == pytest.approx((n - 1) * period * 1e-9)
+    assert main(["inspect", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "duration  0.396 s" in out
+    # The replay paces from the first record: it takes the records' 0.4 s at 4x, not
+    # the uptime before them.
+    started = time.monotonic()
+    assert main(["replay", str(path), "--live", "127.0.0.1:0", "--speed", "4"]) == 0
+    assert time.monotonic() - started < 5.0
+    assert "102 messages served" in capsys.readouterr().err  # 100 cycles, 2 statistics
