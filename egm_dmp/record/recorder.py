@@ -50,16 +50,22 @@ could carry log time 0.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing as mp
 import os
+import pickle
 import signal
+import subprocess
+import sys
 import time
 import weakref
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from multiprocessing.context import ForkServerContext, SpawnContext
+from multiprocessing.process import BaseProcess
 from multiprocessing.shared_memory import SharedMemory
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -163,10 +169,13 @@ class SessionRecorder:
         writer_cpus: CPUs to pin the writer process to (None = no pinning).
         writer_nice: Niceness increment of the writer process, so that it yields
             the CPU to a control loop that does not run with a real-time policy.
-        start_method: ``"spawn"`` or ``"forkserver"`` (never fork a threaded process).
-            As for any spawned process, the parent's ``__main__`` is re-imported
-            in the writer: it must be a file (not stdin) with a
-            ``if __name__ == "__main__":`` guard, as the ``egm-dmp`` script is.
+        start_method: ``"subprocess"`` (the default): the writer is an interpreter of
+            its own, ``python -m egm_dmp.record.writer_process`` with this process's
+            ``sys.executable``, which imports nothing of this process, so a script
+            without an ``if __name__ == "__main__":`` guard (or one read from stdin)
+            runs once. ``"spawn"`` or ``"forkserver"``: a ``multiprocessing`` child,
+            as before; Python then re-imports the parent's ``__main__`` in the writer,
+            which must be a file with that guard. Never fork a threaded process.
         start_timeout: How long the constructor waits for the writer to open the file [s].
         live: Serve the session live to Foxglove from the writer process
             (:mod:`egm_dmp.record.live`); None = no live view.
@@ -193,7 +202,7 @@ class SessionRecorder:
         ignore_sigint: bool = True,
         writer_cpus: Sequence[int] | None = None,
         writer_nice: int = 10,
-        start_method: str = "spawn",
+        start_method: str = "subprocess",
         start_timeout: float = 30.0,
         live: LiveSettings | None = None,
     ) -> None:
@@ -210,8 +219,10 @@ class SessionRecorder:
             raise ConfigError("recording.capacity", capacity, "must be >= 2 slots")
         if not tf_rate > 0.0:
             raise ConfigError("recording.tf_rate", tf_rate, "must be > 0 Hz")
-        if start_method not in ("spawn", "forkserver"):
-            raise ConfigError("recording.start_method", start_method, "spawn or forkserver")
+        if start_method not in ("subprocess", "spawn", "forkserver"):
+            raise ConfigError(
+                "recording.start_method", start_method, "subprocess, spawn or forkserver"
+            )
         if max_robot_bytes < 64 or max_sensor_bytes < 64:
             raise ConfigError("recording.max_bytes", (max_robot_bytes, max_sensor_bytes), ">= 64")
 
@@ -242,12 +253,16 @@ class SessionRecorder:
             nice=int(writer_nice),
             live=live,
         )
-        ctx: SpawnContext | ForkServerContext = (
-            mp.get_context("spawn") if start_method == "spawn" else mp.get_context("forkserver")
-        )
-        self._process = ctx.Process(
-            target=_writer_main, args=(config,), name="egm-dmp-recorder", daemon=True
-        )
+        self._process: _WriterProcess | BaseProcess
+        if start_method == "subprocess":
+            self._process = _WriterProcess(config)
+        else:
+            ctx: SpawnContext | ForkServerContext = (
+                mp.get_context("spawn") if start_method == "spawn" else mp.get_context("forkserver")
+            )
+            self._process = ctx.Process(
+                target=_writer_main, args=(config,), name="egm-dmp-recorder", daemon=True
+            )
         self._start_process(ignore_sigint)
 
         # Hot-path state, kept as plain attributes for cheap access.
@@ -514,8 +529,62 @@ def _emergency_close(ring: Ring, process: Any) -> None:
     _unlink(name)
 
 
+class _WriterProcess:
+    """The writer as ``python -m egm_dmp.record.writer_process`` (``start_method``
+    ``"subprocess"``), with the part of ``multiprocessing.Process`` the recorder uses.
+
+    The configuration goes to the child's stdin, pickled. The child finds egm-dmp where
+    this process found it (its folder leads ``PYTHONPATH``), and ``-P`` keeps the
+    working directory, which may hold the user's own modules, off its path.
+    """
+
+    def __init__(self, config: WriterConfig) -> None:
+        self._config = config
+        self._popen: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> None:
+        root = str(Path(__file__).resolve().parents[2])  # the folder holding egm_dmp/
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH", "")) if p)
+        argv = [sys.executable, "-P", "-m", "egm_dmp.record.writer_process"]
+        self._popen = subprocess.Popen(argv, stdin=subprocess.PIPE, env=env, close_fds=True)
+        assert self._popen.stdin is not None
+        try:
+            self._popen.stdin.write(pickle.dumps(self._config))
+            self._popen.stdin.close()
+        except BrokenPipeError:  # it died at once: stats() reports its exit code
+            pass
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._popen is None else self._popen.pid
+
+    @property
+    def exitcode(self) -> int | None:
+        return None if self._popen is None else self._popen.poll()
+
+    def is_alive(self) -> bool:
+        return self._popen is not None and self._popen.poll() is None
+
+    def join(self, timeout: float | None = None) -> None:
+        if self._popen is None:
+            return
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self._popen.wait(timeout)
+
+    def terminate(self) -> None:
+        if self.is_alive():
+            assert self._popen is not None
+            self._popen.terminate()
+
+    def kill(self) -> None:
+        if self.is_alive():
+            assert self._popen is not None
+            self._popen.kill()
+
+
 def _writer_main(config: WriterConfig) -> None:
-    """Entry point of the writer process."""
+    """Entry point of the writer process (``start_method`` spawn or forkserver)."""
     from egm_dmp.record.writer import run_writer
 
     run_writer(config)

@@ -14,11 +14,14 @@ slot out and frees it by storing the next index in :data:`READ_INDEX`. The ring 
 on the store order of x86-64 (total store order): a slot is complete before the index
 that publishes it. The other words are counters and the writer's :data:`STATE`.
 
-The recorder hands the writer process a :class:`WriterConfig` (pickled once at start).
+The recorder hands the writer process a :class:`WriterConfig` (pickled once at start),
+and the writer maps the block by its name (:class:`AttachedBlock`).
 """
 
 from __future__ import annotations
 
+import mmap
+import os
 import struct
 from dataclasses import dataclass
 from enum import IntEnum
@@ -189,7 +192,7 @@ class Ring:
         telemetry: The telemetry vector of every slot, shape (capacity, telemetry_size).
     """
 
-    def __init__(self, shm: SharedMemory, geometry: Geometry) -> None:
+    def __init__(self, shm: SharedMemory | AttachedBlock, geometry: Geometry) -> None:
         self.shm = shm
         self.geometry = geometry
         buf = shm.buf
@@ -225,6 +228,39 @@ class Ring:
         del self.ctrl, self.telemetry
         self.buf.release()
         self.shm.close()
+
+
+class AttachedBlock:
+    """A shared-memory block created by another process, mapped by its name.
+
+    ``SharedMemory(name=...)`` would register the block with a resource tracker of this
+    process's own (the writer runs in an interpreter of its own, not a multiprocessing
+    child), and that tracker would unlink the recorder's block when the writer exits.
+    This maps ``/dev/shm/<name>`` (what POSIX ``shm_open`` opens on Linux) and only
+    unmaps it on :meth:`close`; the creator unlinks it.
+
+    Args:
+        name: The block's name (``SharedMemory.name``).
+
+    Raises:
+        OSError: there is no such block.
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        fd = os.open(os.path.join("/dev/shm", name), os.O_RDWR)
+        try:
+            self._mmap = mmap.mmap(fd, os.fstat(fd).st_size)
+        finally:
+            os.close(fd)
+        self.buf: memoryview | None = memoryview(self._mmap)
+
+    def close(self) -> None:
+        """Unmap the block (views of it must be released first)."""
+        if self.buf is not None:
+            self.buf.release()
+            self.buf = None
+        self._mmap.close()
 
 
 @dataclass(frozen=True)

@@ -69,6 +69,7 @@ from egm_dmp.record.ring import (
     STOP,
     WRITE_INDEX,
     WRITTEN,
+    AttachedBlock,
     EventKind,
     Ring,
     WriterConfig,
@@ -485,8 +486,6 @@ def _unit(q: npt.NDArray[np.float64]) -> bool:
 
 def run_writer(config: WriterConfig) -> None:
     """Writer process main loop (see the module docstring)."""
-    from multiprocessing.shared_memory import SharedMemory
-
     stop = {"signal": False}
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -500,7 +499,7 @@ def run_writer(config: WriterConfig) -> None:
         with contextlib.suppress(OSError):  # an optimisation only
             os.nice(config.nice)
 
-    ring = Ring(SharedMemory(name=config.shm_name), config.geometry)
+    ring = Ring(AttachedBlock(config.shm_name), config.geometry)
     writer = _Writer(config, ring)
     ctrl = ring.ctrl
     last_time_ns: int | None = None  # the latest record's log time (None: no record yet)

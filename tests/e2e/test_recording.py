@@ -447,3 +447,61 @@ def test_a_logs_times_are_its_records_even_when_the_writer_flushed_before_the_fi
     assert stats_times and all(t0 <= t <= end for t in stats_times)
     duration_line = next(line for line in summarize(session) if line.startswith("duration"))
     assert duration_line.split()[1] == f"{n * period * 1e-9:.3f}"
+
+
+#: A user's script with no ``if __name__ == "__main__":`` guard: it notes each run in
+#: ``runs.txt``, records 20 cycles and an event with the live view on, and says what it got.
+UNGUARDED_SCRIPT = textwrap.dedent(
+    """
+    import time
+
+    import robot_description
+    from egm_dmp.control.telemetry import LAYOUT
+    from egm_dmp.record.live import LiveSettings
+    from egm_dmp.record.recorder import Level, SessionRecorder
+
+    with open("runs.txt", "a") as runs:
+        runs.write("ran\\n")
+    print("script ran", flush=True)
+    live = LiveSettings(host="127.0.0.1", port=0, urdf=robot_description.urdf_text())
+    rec = SessionRecorder("session.mcap", live=live)
+    deadline = time.monotonic() + 30.0
+    while rec.live_port is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    t0 = time.monotonic_ns()
+    for i in range(20):
+        v = LAYOUT.new_buffer()
+        v[LAYOUT.index("cycle")] = i
+        rec.record_cycle(t0 + i * 4_000_000, b"", b"", v)
+    rec.record_event(t0 + 80_000_000, Level.INFO, "done")
+    final = rec.close()
+    print(f"live port {rec.live_port}, written {final.written}, finished {final.finished}")
+    """
+)
+
+
+@pytest.mark.parametrize("source", ["file", "stdin"])
+def test_the_writer_never_runs_a_users_unguarded_script_again(tmp_path: Path, source: str) -> None:
+    if source == "file":
+        (tmp_path / "user.py").write_text(UNGUARDED_SCRIPT, encoding="utf-8")
+        proc = subprocess.run(
+            [sys.executable, "user.py"], cwd=tmp_path, capture_output=True, text=True, timeout=60
+        )
+    else:
+        proc = subprocess.run(
+            [sys.executable, "-"],
+            input=UNGUARDED_SCRIPT,
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "runs.txt").read_text() == "ran\n"  # once, not again in the writer
+    assert proc.stdout.count("script ran") == 1, proc.stdout
+    port, written, finished = proc.stdout.splitlines()[-1].split(", ")
+    assert int(port.removeprefix("live port ")) > 0  # the live view ran in the writer
+    assert written == "written 21" and finished == "finished True"
+    session = read_session(tmp_path / "session.mcap")
+    assert session.complete and len(session.telemetry["right"]) == 20
+    assert [e.text for e in session.events] == ["done"]
