@@ -50,7 +50,7 @@ def dmp_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _truth(path: Path) -> dict[str, np.ndarray]:
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
     rows = [r for r in rows if r["arm"] == "right"]
-    return {k: np.array([r[k] for r in rows]) for k in ("t", "q", "q_ref", "position")}
+    return {k: np.array([r[k] for r in rows]) for k in ("t", "q", "q_ref", "position", "session")}
 
 
 def _sensor_replies(log: Path) -> list[tuple[int, np.ndarray, np.ndarray]]:
@@ -132,7 +132,10 @@ def test_signal_stops_gracefully_braking_and_holding_the_arm(
     holding = np.flatnonzero(np.all(np.abs(truth["q_ref"] - held) < 1e-9, axis=1))
     assert holding.size > 0
     first = int(holding[0])
-    assert np.all(np.abs(truth["q_ref"][first:] - held) < 1e-9)  # held until the end
+    # Held until the session ends on egm-sim's CommTimeout (the next one, which egm-sim
+    # opens for a daemon to come, starts from the measured joints).
+    session = truth["session"][first:] == truth["session"][first]
+    assert np.all(np.abs(truth["q_ref"][first:][session] - held) < 1e-9)
     steps = np.linalg.norm(np.diff(truth["position"], axis=0), axis=1)
     assert float(steps.max()) < 1e-3  # < 1 mm per 4 ms tick over the whole run
     drift = np.linalg.norm(truth["position"][first:] - truth["position"][first], axis=1)
