@@ -50,7 +50,7 @@ def dmp_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _truth(path: Path) -> dict[str, np.ndarray]:
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
     rows = [r for r in rows if r["arm"] == "right"]
-    return {k: np.array([r[k] for r in rows]) for k in ("t", "q", "q_ref", "position")}
+    return {k: np.array([r[k] for r in rows]) for k in ("t", "q", "q_ref", "position", "session")}
 
 
 def _sensor_replies(log: Path) -> list[tuple[int, np.ndarray, np.ndarray]]:
@@ -132,7 +132,10 @@ def test_signal_stops_gracefully_braking_and_holding_the_arm(
     holding = np.flatnonzero(np.all(np.abs(truth["q_ref"] - held) < 1e-9, axis=1))
     assert holding.size > 0
     first = int(holding[0])
-    assert np.all(np.abs(truth["q_ref"][first:] - held) < 1e-9)  # held until the end
+    # Held until the session ends on egm-sim's CommTimeout (the next one, which egm-sim
+    # opens for a daemon to come, starts from the measured joints).
+    session = truth["session"][first:] == truth["session"][first]
+    assert np.all(np.abs(truth["q_ref"][first:][session] - held) < 1e-9)
     steps = np.linalg.norm(np.diff(truth["position"], axis=0), axis=1)
     assert float(steps.max()) < 1e-3  # < 1 mm per 4 ms tick over the whole run
     drift = np.linalg.norm(truth["position"][first:] - truth["position"][first], axis=1)
@@ -163,3 +166,35 @@ def test_seconds_stops_by_itself_with_a_status_line(dmp_file: Path, tmp_path: Pa
     data = read_session(log)
     assert data.complete
     assert Mode.RUNNING in set(data.telemetry["right"].series("mode"))
+
+
+def test_egm_sim_started_first_serves_a_daemon_started_seconds_later(
+    dmp_file: Path, tmp_path: Path
+) -> None:
+    """The order of examples/sim.toml's header: egm-sim first, the daemon 2+ s later. The
+    simulator's first session ends on its CommTimeout before anybody listens; it opens
+    new ones until the daemon answers, and the daemon then moves the arm."""
+    port = free_udp_port()
+    log, truth_log = tmp_path / "session.mcap", tmp_path / "truth.jsonl"
+    sim_argv = egm_sim("--sensor", f"127.0.0.1:{port}", "--seconds", "20")
+    with running([*sim_argv, "--truth-log", str(truth_log)]) as sim:
+        sim.wait_for_stderr("session 1 ended: comm_timeout")
+        time.sleep(1.2)  # the daemon starts more than 2 s after the simulator
+        with running([*_daemon_argv(port, dmp_file, log), "--seconds", "8", "--quiet"]) as daemon:
+            daemon.wait_for_stderr("session 1 started", timeout=30.0)
+            assert daemon.finish(timeout=30.0) == 0, daemon.stderr_lines
+        sim.signal(signal.SIGINT)
+        assert sim.finish() == 0, sim.stderr_lines
+    started = [line for line in sim.stderr_lines if "started (seqno 0)" in line]
+    assert len(started) >= 2, sim.stderr_lines
+    data = read_session(log)
+    assert data.complete
+    arm = data.telemetry["right"]
+    assert Mode.RUNNING in set(arm.series("mode"))
+    goal = dmp.load(dmp_file).goal_position
+    y_a = arm.series("y_a")
+    start = y_a[0]
+    # The simulated arm itself made the 8 cm reach.
+    truth = _truth(truth_log)
+    assert np.linalg.norm(truth["position"][-1] - goal) < 3e-3
+    assert np.linalg.norm(truth["position"][0] - start) < 1e-3
