@@ -10,7 +10,7 @@
     goal [--arm A] [--position X,Y,Z] [--orientation W,X,Y,Z]
     stop [--arm A]
     queue NAME... [--arm A]
-    wait [--arm A] [--timeout S]
+    wait [--arm A] [--timeout S] [--ready]   converged (or, --ready, the robot streams)
 
 ``--arm`` is ``right`` (the default, except for ``status``), ``left`` or ``both``.
 Positions are in metres, orientations unit quaternions (w, x, y, z), of tool0 in the
@@ -131,6 +131,12 @@ def register(parser: argparse.ArgumentParser) -> None:
     wait.add_argument(
         "--timeout", type=_seconds, default=30.0, metavar="S", help="give up after S s (30)"
     )
+    wait.add_argument(
+        "--ready",
+        action="store_true",
+        help="instead, wait until the daemon answers and the arm's robot streams "
+        "(a start can be accepted)",
+    )
 
 
 def _numbers(values: Sequence[float], digits: int = 3) -> str:
@@ -219,6 +225,10 @@ def _execute(client: Client, args: argparse.Namespace) -> list[str]:
         answer = client.stop(args.arm)
     elif command == "queue":
         answer = client.queue(args.names, arm=args.arm)
+    elif args.ready:
+        status = client.wait_ready(args.arm, timeout=args.timeout)
+        modes = ", ".join(f"{name} {a['mode']}" for name, a in status["arms"].items())
+        return [f"{args.arm}: ready ({modes})"]
     else:
         client.wait(args.arm, timeout=args.timeout)
         return [f"{args.arm}: done"]

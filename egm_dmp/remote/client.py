@@ -103,11 +103,11 @@ class WaitTimeout(EgmDmpError, TimeoutError):
         last: The last answer as a dict (see :meth:`Client.wait`).
     """
 
-    def __init__(self, arm: str, timeout: float, last: dict[str, Any]) -> None:
+    def __init__(self, arm: str, timeout: float, last: dict[str, Any], what: str = "done") -> None:
         self.arm = arm
         self.timeout = timeout
         self.last = last
-        super().__init__(f"{arm}: not done after {timeout:g} s")
+        super().__init__(f"{arm}: not {what} after {timeout:g} s")
 
 
 def arm_status_dict(status: control_pb2.ArmStatus) -> dict[str, Any]:
@@ -371,6 +371,34 @@ class Client:
                 return answer
             if time.monotonic() >= deadline:
                 raise WaitTimeout(arm, timeout, answer)
+            time.sleep(max(0.0, min(poll, deadline - time.monotonic())))
+
+    def wait_ready(
+        self, arm: str = "right", timeout: float = 30.0, poll: float = 0.05
+    ) -> dict[str, Any]:
+        """Wait until the daemon answers and the arm's robot streams (``both``: both arms):
+        the moment a ``start`` can be accepted. A daemon that does not answer yet (still
+        starting) is asked again until ``timeout``.
+
+        Returns:
+            The status that said ready (as :meth:`status` returns it).
+
+        Raises:
+            WaitTimeout: when the arm has no robot session within ``timeout`` [s].
+        """
+        deadline = time.monotonic() + timeout
+        last: dict[str, Any] = {}
+        while True:
+            try:
+                last = self.status(arm)
+            except NoAnswer:
+                pass
+            else:
+                modes = [a["mode"] for a in last["arms"].values()]
+                if modes and all(m not in ("", "waiting") for m in modes):
+                    return last
+            if time.monotonic() >= deadline:
+                raise WaitTimeout(arm, timeout, last, "ready")
             time.sleep(max(0.0, min(poll, deadline - time.monotonic())))
 
     # -- lifetime ---------------------------------------------------------------------

@@ -142,6 +142,24 @@ def test_wait_that_times_out_exits_1(key_file: Path) -> None:
     assert proc.stderr.startswith("egm-dmp ctl: timed out: right: not done")
 
 
+def test_wait_ready_returns_once_the_arms_have_a_robot(daemon: Responder, key_file: Path) -> None:
+    """The stand-in's arms hold (a robot streams): ready at once, naming each arm's mode."""
+    proc = ctl(
+        "--daemon", daemon.address, "--key", str(key_file), "wait", "--ready", "--arm", "both"
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "both: ready (right holding, left holding)"
+    assert set(daemon.commands()) == {"status"}
+
+
+def test_wait_ready_without_a_daemon_times_out_with_exit_1(key_file: Path) -> None:
+    """Nobody answers (a daemon that never came up): asked again until the timeout."""
+    address = f"127.0.0.1:{free_udp_port()}"
+    proc = ctl("--daemon", address, "--key", str(key_file), "wait", "--ready", "--timeout", "1")
+    assert proc.returncode == 1
+    assert proc.stderr.startswith("egm-dmp ctl: timed out: right: not ready after 1 s")
+
+
 def test_no_answer_exits_2(daemon: Responder, tmp_path: Path) -> None:
     wrong = tmp_path / "wrong.key"
     wrong.write_bytes(b"not the key")
