@@ -47,6 +47,9 @@ def test_the_python_api_section_runs_and_reaches_the_goal(tmp_path: Path) -> Non
         timeout=150,
     )
     assert proc.returncode == 0, proc.stderr
+    # The script has no __main__ guard: it ran once (the log writer never imports it).
+    assert "__main__" not in script
+    assert proc.stdout.count("offline: ") == 1, proc.stdout
     assert "daemon: {'right': 1251}" in proc.stdout, proc.stdout  # 5 s at 250 Hz, each answered
     assert re.search(r"^log: 1251 cycles, ", proc.stdout, flags=re.MULTILINE), proc.stdout
 
