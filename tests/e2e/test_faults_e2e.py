@@ -592,12 +592,14 @@ def test_daemon_killed_mid_motion_new_daemon_completes(harness: Harness) -> None
 # --- log storage fails ----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("where", ["missing-directory", "disk-full"])
-def test_log_storage_failure_does_not_stop_control(harness: Harness, where: str) -> None:
+def test_log_storage_failure_does_not_stop_control(harness: Harness) -> None:
+    """The log's storage fails while the daemon runs (every write to /dev/full fails):
+    control goes on, and every record is counted as lost or dropped. (A log in a
+    directory that does not exist is refused at start: tests/e2e/test_cli_errors.py.)"""
     h = harness
     params = h.setup.params
-    target = h.tmp / "no" / "such" / "dir" / "s.mcap" if where == "missing-directory" else None
-    path = str(target) if target is not None else "/dev/full"
+    where = "disk-full"
+    path = "/dev/full"
     daemon = h.daemon(f"{where}-daemon", path)
     sim = h.sim(where, 8.0, lockstep=True, args=())
     assert sim.popen.wait(60) == 0, sim.stderr
