@@ -173,7 +173,7 @@ class KernelLoader:
             report = json.loads(self._output.decode("utf-8", "replace").strip().splitlines()[-1])
         except (ValueError, IndexError):
             report = {}
-        if code != 0 or not isinstance(report, dict) or "error" in report:
+        if code != 0 or not isinstance(report, dict) or "cached" not in report:
             cause = report.get("error") if isinstance(report, dict) else None
             return (
                 f"kernels: the compiler process failed (exit code {code}"
