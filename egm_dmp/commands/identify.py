@@ -4,8 +4,10 @@
                      [--config FILE] [--bind ADDR] [--amplitude RAD] [--speeds V1,V2,...]
                      [--quiet]
 
-The arm makes a small excitation around the pose it is in (by default every joint sweeps
-±0.15 rad, at 0.15, 0.25 and 0.4 rad/s in both directions, within the position limits
+The arm makes a small excitation around the pose it is in (by default joints 1-4 sweep
+±0.15 rad at 0.15, 0.25 and 0.4 rad/s in both directions, the wrist joints 5-7, ABB axes
+4-6, three times as far at three times those speeds; ``--amplitude`` and ``--speeds``
+set the values of joints 1-4, the wrist keeps its factor; all within the position limits
 minus ``limits.position_margin``, ``limits.joint_speed_scale`` of the speed limits and
 ``limits.joint_accel_limit``) and returns to that pose; the motor torques it reports
 (``torqueRef``) are fitted per joint to ``F_v q̇ + F_c tanh(q̇ / v_s) + offset`` after the
@@ -15,8 +17,10 @@ configuration; torques are paired as ``daemon.torque_alignment`` says.
 
 The output is a TOML file with a ``[wrench]`` table (``friction_viscous``,
 ``friction_coulomb``, ``friction_speed_scale``; chain order, values ≥ 0: a negative fit is
-clamped to 0 and noted) and comments with each joint's offset, residual and uncertainty.
-Merge its ``[wrench]`` table into the daemon's configuration.
+clamped to 0 and noted) and comments with each joint's offset, residual and uncertainty,
+and the values as fitted, before clamping, on two lines that read as TOML once their
+prefix :data:`RAW_FIT_PREFIX` is taken off. Merge its ``[wrench]`` table into the
+daemon's configuration.
 
 Exit codes: 0 when every joint was identified and the file was written; 1 when the
 identification failed (no ``torqueRef``, too noisy, the robot stopped or went silent; no
@@ -43,10 +47,13 @@ from egm_dmp.errors import ConfigError, EgmDmpError, IdentificationError
 if TYPE_CHECKING:
     from egm_dmp.daemon.identify import IdentifyResult
 
-__all__ = ["friction_toml", "identify_config", "register", "run"]
+__all__ = ["RAW_FIT_PREFIX", "friction_toml", "identify_config", "register", "run"]
 
 #: ABB axis number of each chain joint.
 _AXES = (1, 2, 7, 3, 4, 5, 6)
+
+#: Prefix of the comment lines that carry the fit before clamping (module docstring).
+RAW_FIT_PREFIX = "# fit: "
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -60,10 +67,16 @@ def register(parser: argparse.ArgumentParser) -> None:
         "-o", "--output", type=Path, required=True, help="friction TOML file to write"
     )
     parser.add_argument(
-        "--amplitude", type=float, default=None, help="largest joint excursion [rad] (0.15)"
+        "--amplitude",
+        type=float,
+        default=None,
+        help="excursion of joints 1-4 [rad] (0.15; the wrist, joints 5-7, 3 times it)",
     )
     parser.add_argument(
-        "--speeds", default=None, help="cruise speeds [rad/s], comma separated (0.15,0.25,0.4)"
+        "--speeds",
+        default=None,
+        help="cruise speeds of joints 1-4 [rad/s], comma separated (0.15,0.25,0.4; the wrist "
+        "3 times them)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -148,12 +161,17 @@ def friction_toml(result: IdentifyResult, arm: str, when: datetime.datetime | No
     viscous, coulomb, notes = fit.clamped()
     stamp = (when or datetime.datetime.now(datetime.UTC)).strftime("%Y-%m-%d %H:%M:%S UTC")
     speeds = sorted({w.nominal_speed for w in plan.windows})
-    sweep = max(float((plan.high - plan.low).max()) / 2.0, 0.0)
+    sweep = ", ".join(f"{max(float(plan.high[j] - plan.low[j]) / 2.0, 0.0):.3g}" for j in range(7))
+    fastest = ", ".join(
+        f"{max((abs(float(w.speed[j])) for w in plan.windows), default=0.0):.3g}" for j in range(7)
+    )
     lines = [
         f"# egm-dmp identify: joint friction of the {arm} arm, {stamp}.",
         "# Model tau_f = F_v qd + F_c tanh(qd / v_s), chain order (ABB axes 1, 2, 7, 3, 4, 5, 6),",
         f"# fitted on constant-speed windows at {', '.join(f'{v:g}' for v in speeds)} rad/s in",
-        f"# both directions, sweep up to ±{sweep:.3g} rad around the start pose.",
+        "# both directions (nominal; the wrist runs faster and further, see below).",
+        f"# Half sweep per joint [rad]: {sweep}.",
+        f"# Fastest cruise per joint [rad/s]: {fastest}.",
         "# Merge the [wrench] table into the daemon's configuration.",
         "#",
     ]
@@ -164,6 +182,12 @@ def friction_toml(result: IdentifyResult, arm: str, when: datetime.datetime | No
     )
     for note in notes:
         lines.append(f"# clamped to 0 (the estimator needs values >= 0): {note}")
+    lines.append("# As fitted, before any clamping (full precision):")
+    for name, values in (
+        ("friction_viscous", [j.viscous for j in fit.joints]),
+        ("friction_coulomb", [j.coulomb for j in fit.joints]),
+    ):
+        lines.append(f"{RAW_FIT_PREFIX}{name} = [{', '.join(repr(float(v)) for v in values)}]")
     lines += [
         "[wrench]",
         f"friction_viscous = [{', '.join(_number(v) for v in viscous)}]",
@@ -200,7 +224,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(
             f"egm-dmp identify: {arm} arm on {channel.bind}:{channel.port}, robot "
-            f"{channel.robot}; the arm will move up to ±{excitation.amplitude:g} rad per joint",
+            f"{channel.robot}; the arm will move up to ±{excitation.amplitude:g} rad per joint "
+            f"(the wrist up to ±{excitation.amplitude * max(excitation.joint_scale):g} rad)",
             file=sys.stderr,
             flush=True,
         )

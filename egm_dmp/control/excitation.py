@@ -7,9 +7,9 @@ and stops together, accelerates for the same time ``t_r`` and cruises at its own
 constant speed in between):
 
 1. hold ``q0`` for ``hold_time``;
-2. move to the low end of the sweep, ``lo = max(q0 − A, lower + margin)``;
+2. move to the low end of the sweep, ``lo = max(q0 − A_j, lower + margin)``;
 3. for each speed ``v`` in ``speeds``: ``repeats · round(v / v_min)`` pairs of passes
-   ``lo → hi`` and ``hi → lo``, ``hi = min(q0 + A, upper − margin)``; the cruise phase of
+   ``lo → hi`` and ``hi → lo``, ``hi = min(q0 + A_j, upper − margin)``; the cruise phase of
    each pass is a labelled constant-speed :class:`Window`. A pass at a faster speed is
    shorter, so it is run more often: every speed gets about the same cruise time, which
    keeps the spread of the speeds (what separates ``F_v`` from ``F_c``) large;
@@ -19,14 +19,25 @@ constant speed in between):
 With ``simultaneous = True`` all joints sweep together (one set of passes); otherwise the
 joints sweep one after the other, each returning to ``q0`` before the next starts.
 
+Per joint, ``joint_scale`` ``s_j`` stretches the motion: joint ``j`` sweeps
+``A_j = s_j · amplitude`` at ``s_j`` times each nominal speed (and ``move_speed``), with
+``s_j`` times the ramp acceleration, so that with the default factors every joint's
+passes take the same time. The wrist (chain joints 5-7, ABB axes 4-6) has the smallest
+friction, a few hundredths of a N·m, and its rotation moves the tool least (axis 6 not
+at all); at the base speeds the spread of its friction torques across the speeds, which
+is what separates ``F_v`` from ``F_c``, is a few thousandths of a N·m, below a
+``torqueRef`` noise of a few hundredths averaged over the run. Its default factor 4
+widens that spread fourfold at the same run length.
+
 Limits that every sample respects (the tests check them exactly):
 
-* ``|q − q0| ≤ amplitude`` and ``lower + margin ≤ q ≤ upper − margin`` (the sweep of a
+* ``|q − q0| ≤ s_j · amplitude`` and ``lower + margin ≤ q ≤ upper − margin`` (the sweep of a
   joint is clipped to its range; a joint with less than ``min_sweep`` of room is not
   moved and has no window);
-* ``|q̇| ≤ min(v_nominal, joint_speed_scale · velocity_limit)`` per joint;
-* ``|q̈| ≤ min(max_accel, limits.joint_accel_limit)``: the speed is piecewise linear in
-  time, so its difference between samples is bounded by the same number times the period;
+* ``|q̇| ≤ min(s_j · v_nominal, joint_speed_scale · velocity_limit)`` per joint;
+* ``|q̈| ≤ min(s_j · max_accel, limits.joint_accel_limit)`` per joint: the speed is
+  piecewise linear in time, so its difference between samples is bounded by the same
+  number times the period;
 * a speed whose cruise phase would be shorter than ``min_window`` is left out (listed in
   :attr:`Excitation.skipped_speeds`).
 
@@ -88,6 +99,9 @@ class ExcitationConfig:
         final_hold: Hold of ``q0`` after the motion [s].
         simultaneous: All joints sweep together (True) or one after the other (False).
         joints: Chain indices of the joints to excite.
+        joint_scale: Per joint (chain order), the factor ``s_j`` > 0 on ``amplitude``, the
+            speeds, ``move_speed`` and ``max_accel`` (module docstring); the limits still
+            bound the result.
     """
 
     amplitude: float = 0.15
@@ -101,9 +115,18 @@ class ExcitationConfig:
     final_hold: float = 0.5
     simultaneous: bool = True
     joints: tuple[int, ...] = (0, 1, 2, 3, 4, 5, 6)
+    joint_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 3.0, 3.0, 3.0)
+    accel_limit: float = 4.0
 
     def __post_init__(self) -> None:
-        for name in ("amplitude", "max_accel", "move_speed", "min_window", "min_sweep"):
+        for name in (
+            "amplitude",
+            "max_accel",
+            "accel_limit",
+            "move_speed",
+            "min_window",
+            "min_sweep",
+        ):
             _finite_positive(name, getattr(self, name))
         for name in ("hold_time", "final_hold"):
             value = getattr(self, name)
@@ -121,6 +144,16 @@ class ExcitationConfig:
             raise ConfigError("excitation.joints", self.joints, "must be chain indices 0..6")
         if len(set(self.joints)) != len(self.joints):
             raise ConfigError("excitation.joints", self.joints, "each joint may appear once")
+        scale = self.joint_scale
+        if (
+            not isinstance(scale, tuple)
+            or len(scale) != 7
+            or any(isinstance(s, bool) or not isinstance(s, int | float) for s in scale)
+            or not all(math.isfinite(s) and s > 0.0 for s in scale)
+        ):
+            raise ConfigError(
+                "excitation.joint_scale", scale, "must be 7 finite numbers > 0 (chain order)"
+            )
 
 
 @dataclass(frozen=True)
@@ -162,10 +195,13 @@ class Segment:
         if ramp <= 0.0 or not v.any():
             return self.q_start.copy(), np.zeros(7)
         accel = v / ramp
-        if s < ramp:
+        # The phase is chosen on the absolute time, computed as the window's bounds are
+        # (``start + ramp``, ``start + duration - ramp``), so a tick on a bound of a window
+        # gets the window's speed exactly.
+        if t < self.start + ramp:
             return self.q_start + 0.5 * accel * s * s, accel * s
-        rest = self.duration - s
-        if rest < ramp:
+        if t > self.start + self.duration - ramp:
+            rest = self.duration - s
             return self.q_end - 0.5 * accel * rest * rest, accel * rest
         return self.q_start + v * (s - 0.5 * ramp), v.copy()
 
@@ -180,7 +216,8 @@ class Window:
         end: End of the cruise phase [s].
         speed: Commanded speed per joint (7,) [rad/s].
         joints: Which joints move at constant speed in it (7,) bool.
-        nominal_speed: The entry of ``speeds`` this pass runs at [rad/s] (unsigned).
+        nominal_speed: The entry of ``speeds`` this pass runs at [rad/s] (unsigned; joint
+            ``j`` cruises at ``joint_scale[j]`` times it, within its speed limit).
     """
 
     index: int
@@ -218,7 +255,7 @@ class Excitation:
         windows: The constant-speed phases.
         low, high: Sweep range per joint (7,) [rad] (equal for a joint that is not moved).
         speed_cap: Largest commanded speed per joint (7,) [rad/s].
-        accel: Ramp acceleration bound [rad/s²].
+        accel: Ramp acceleration bound per joint (7,) [rad/s²].
         skipped_speeds: Nominal speeds left out because their cruise would be too short.
         excited: Which joints move (7,) bool.
     """
@@ -229,7 +266,7 @@ class Excitation:
     low: FloatArray
     high: FloatArray
     speed_cap: FloatArray
-    accel: float
+    accel: FloatArray
     skipped_speeds: tuple[float, ...]
     excited: NDArray[np.bool_]
 
@@ -273,21 +310,21 @@ class Excitation:
             yield ExcitationTick(t, q, qd, self.window_at(t))
 
 
-def _timing(distance: FloatArray, cap: FloatArray, accel: float) -> tuple[float, float]:
+def _timing(distance: FloatArray, cap: FloatArray, accel: FloatArray) -> tuple[float, float]:
     """``(duration, ramp)`` of a synchronised trapezoid over ``|distance|`` per joint.
 
     The joint with the longest ``|d_j| / cap_j`` cruises at its cap for ``L = T − t_r``; every
     other joint's cruise speed ``|d_j| / L`` is below its own cap, and the ramp time
-    ``t_r = max_j |v_j| / accel`` keeps every acceleration within ``accel``. When the
+    ``t_r = max_j |v_j| / accel_j`` keeps every acceleration within its bound. When the
     distance is too short for a cruise (``L < t_r``), the profile is a triangle
     (``T = 2 t_r``, ``v_j = d_j / t_r``, ``a_j = d_j / t_r²``), still within both bounds.
     """
     d = np.abs(distance)
     cruise = float(np.max(d / cap))
-    ramp = float(d.max()) / cruise / accel
+    ramp = float(np.max(d / accel)) / cruise
     if cruise >= ramp:
         return cruise + ramp, ramp
-    ramp = max(math.sqrt(float(d.max()) / accel), cruise)
+    ramp = max(math.sqrt(float(np.max(d / accel))), cruise)
     return 2.0 * ramp, ramp
 
 
@@ -338,8 +375,10 @@ def plan_excitation(
         )
     selected = np.zeros(7, dtype=bool)
     selected[list(cfg.joints)] = True
-    low = np.where(selected, np.maximum(q_start - cfg.amplitude, inner_lo), q_start)
-    high = np.where(selected, np.minimum(q_start + cfg.amplitude, inner_hi), q_start)
+    scale = np.array(cfg.joint_scale, dtype=np.float64)
+    reach = scale * cfg.amplitude
+    low = np.where(selected, np.maximum(q_start - reach, inner_lo), q_start)
+    high = np.where(selected, np.minimum(q_start + reach, inner_hi), q_start)
     excited = selected & (high - low >= cfg.min_sweep)
     low = np.where(excited, low, q_start)
     high = np.where(excited, high, q_start)
@@ -348,7 +387,7 @@ def plan_excitation(
             "no_excitation", f"no joint has {cfg.min_sweep:g} rad of room around the start pose"
         )
     speed_limit = limits.joint_speed_scale * vel
-    accel = min(cfg.max_accel, limits.joint_accel_limit)
+    accel = np.minimum(scale * cfg.max_accel, min(cfg.accel_limit, limits.joint_accel_limit))
 
     segments: list[Segment] = []
     windows: list[Window] = []
@@ -360,7 +399,7 @@ def plan_excitation(
         distance = q_to - q_from
         if not distance.any():
             return
-        duration, ramp = _timing(distance, np.minimum(nominal, speed_limit), accel)
+        duration, ramp = _timing(distance, np.minimum(scale * nominal, speed_limit), accel)
         speed = distance / (duration - ramp)
         window = -1
         if labelled:
@@ -387,7 +426,7 @@ def plan_excitation(
             clock += duration
 
     def usable(distance: FloatArray, nominal: float) -> bool:
-        duration, ramp = _timing(distance, np.minimum(nominal, speed_limit), accel)
+        duration, ramp = _timing(distance, np.minimum(scale * nominal, speed_limit), accel)
         return duration - 2.0 * ramp >= cfg.min_window
 
     groups = [excited] if cfg.simultaneous else [np.arange(7) == j for j in np.flatnonzero(excited)]
@@ -410,10 +449,10 @@ def plan_excitation(
         raise IdentificationError(
             "no_excitation",
             f"no speed of {list(cfg.speeds)} leaves a cruise of {cfg.min_window:g} s within "
-            f"±{cfg.amplitude:g} rad at {accel:g} rad/s²",
+            f"±{cfg.amplitude:g} rad at {float(accel.min()):g} rad/s²",
         )
     hold(cfg.final_hold)
-    for arr in (q_start, low, high):
+    for arr in (q_start, low, high, accel):
         arr.setflags(write=False)
     cap_used = np.zeros(7)
     for segment in segments:

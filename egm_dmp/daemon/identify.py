@@ -232,11 +232,11 @@ class _Run:
             )
         self.plan = plan
         _LOG.info(
-            "%s arm: excitation of %.1f s, %d constant-speed windows, sweep ±%.3g rad",
+            "%s arm: excitation of %.1f s, %d constant-speed windows, sweep up to ±%.3g rad",
             self.arm,
             self.plan.duration,
             len(self.plan.windows),
-            self.settings.excitation.amplitude,
+            float(np.max(self.plan.high - self.plan.low)) / 2.0,
         )
 
     def _clock(self, msg: RobotMessage) -> float:

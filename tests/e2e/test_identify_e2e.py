@@ -7,9 +7,13 @@ daemon's configuration is the default one: it does not know the plant's friction
 ``v_s`` (it fits with its own ``friction_speed_scale``, 0.005 rad/s; at the excitation's
 speeds, 0.15 rad/s and faster, both tanh terms are saturated to within 0.5 %).
 
-Checks: exit code 0 within two minutes; every joint's ``F_v`` and ``F_c`` within 10 % of
-the plant's, or 0.02 in their units where that is larger; the file merges into a
-configuration as its ``[wrench]`` table; the simulated arm ends where it started.
+Checks: exit code 0 within two minutes; every joint's ``F_v`` and ``F_c`` *as fitted*
+(the file's raw lines, before a negative value would be clamped to 0) within 10 % of the
+plant's plus a floor, 0.004 N·m·s/rad for ``F_v`` and 0.003 N·m for ``F_c``: about twice
+the scatter of the wrist's fit over seeds with this noise (docs/friction-identification.md),
+and far less than the smallest friction, 0.02, so a joint identified as 0 fails; the file
+merges into a configuration as its ``[wrench]`` table; every joint swept its planned
+range, and the simulated arm ends where it started.
 """
 
 from __future__ import annotations
@@ -24,7 +28,9 @@ import numpy as np
 import pytest
 from processes import Process, egm_dmp, egm_sim, free_udp_port
 
+from egm_dmp.commands.identify import RAW_FIT_PREFIX
 from egm_dmp.config import load_config
+from egm_dmp.control.excitation import ExcitationConfig
 from egm_dmp.tools.processes import wait_for_bind
 from sim_server.config import PlantConfig
 
@@ -32,6 +38,8 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
 
 TORQUE_NOISE = 0.05  # [N·m]
 JOINT_NOISE = 1e-5  # [rad]
+RELATIVE = 0.1
+FLOOR = {"friction_viscous": 0.004, "friction_coulomb": 0.003}  # [N·m·s/rad], [N·m]
 
 
 def test_identify_recovers_the_simulated_friction(tmp_path: Path) -> None:
@@ -72,24 +80,37 @@ def test_identify_recovers_the_simulated_friction(tmp_path: Path) -> None:
     assert code == 0, report
     assert elapsed < 120.0
 
-    data = tomllib.loads(out.read_text())
+    text = out.read_text()
+    data = tomllib.loads(text)
     wrench = data["wrench"]
+    raw = tomllib.loads(
+        "\n".join(
+            line.removeprefix(RAW_FIT_PREFIX)
+            for line in text.splitlines()
+            if line.startswith(RAW_FIT_PREFIX)
+        )
+    )
     plant = PlantConfig()
     for name, expected in (
         ("friction_viscous", plant.viscous),
         ("friction_coulomb", plant.coulomb),
     ):
-        got = np.array(wrench[name])
+        got = np.array(raw[name])
         want = np.array(expected)
-        tolerance = np.maximum(0.1 * want, 0.02)
-        assert (np.abs(got - want) <= tolerance).all(), (name, got.round(4), want)
+        error = got - want
+        print(name, "error [%]", (100.0 * error / want).round(1))
+        assert (np.abs(error) <= RELATIVE * want + FLOOR[name]).all(), (name, got.round(4), want)
+        # The [wrench] table is the fit, clamped to >= 0 (none is negative here).
+        assert wrench[name] == pytest.approx(np.maximum(got, 0.0).tolist(), abs=1e-6)
     config = load_config(data={"daemon": {"torque_alignment": "tick_mean"}, "wrench": wrench})
     assert config.wrench.friction_viscous == tuple(wrench["friction_viscous"])
 
-    # The simulated arm (ground truth, not the noisy reading) ends where it started.
-    samples = [json.loads(line) for line in truth.read_text().splitlines()]
-    q_first = np.array(samples[0]["q"])
-    q_last = np.array(samples[-1]["q"])
-    moved = max(np.abs(np.array(s["q"]) - q_first).max() for s in samples)
-    assert 0.14 <= moved <= 0.155  # it swept ±0.15 rad (plus the servo's overshoot)
-    assert np.abs(q_last - q_first).max() <= 1e-3
+    # The simulated arm (ground truth, not the noisy reading) swept each joint's planned
+    # range (±0.15 rad, the wrist ±0.45 rad, plus the servo's overshoot) and ends where it
+    # started.
+    q = np.array([json.loads(line)["q"] for line in truth.read_text().splitlines()])
+    moved = np.abs(q - q[0]).max(axis=0)
+    excitation = ExcitationConfig()
+    planned = excitation.amplitude * np.array(excitation.joint_scale)
+    assert (moved >= 0.95 * planned).all() and (moved <= 1.04 * planned).all(), moved
+    assert np.abs(q[-1] - q[0]).max() <= 1e-3

@@ -111,10 +111,18 @@ def test_excitation_respects_every_limit_and_returns_to_the_start(
     q0 = HOME_CONFIGURATION["right"]
     plan = _plan(model, simultaneous=simultaneous, repeats=1)
     t, q, qd, _ = _arrays(plan)
-    speed_cap = np.minimum(max(config.speeds), limits.joint_speed_scale * model.velocity_limit)
-    accel = min(config.max_accel, limits.joint_accel_limit)
+    scale = np.array(config.joint_scale)
+    speed_cap = np.minimum(
+        scale * max(config.speeds), limits.joint_speed_scale * model.velocity_limit
+    )
+    accel = np.minimum(scale * config.max_accel, min(config.accel_limit, limits.joint_accel_limit))
+    # The wrist sweeps three times as far and fast, within ABB's default
+    # \MaxSpeedDeviation (1 deg/s per 4 ms tick, 4.36 rad/s²) at its ramps.
+    assert scale.tolist() == [1, 1, 1, 1, 3, 3, 3] and accel.max() < 4.36
     eps = 1e-12
-    assert (np.abs(q - q0) <= config.amplitude + eps).all()
+    assert (np.abs(q - q0) <= scale * config.amplitude + eps).all()
+    # The sweep reaches it: ±0.15 rad for joints 1-4, ±0.45 rad for the wrist.
+    assert np.abs(q - q0).max(axis=0) == pytest.approx(scale * config.amplitude, abs=1e-5)
     assert (q >= model.lower + limits.position_margin - eps).all()
     assert (q <= model.upper - limits.position_margin + eps).all()
     assert (np.abs(qd) <= speed_cap + eps).all()
@@ -122,7 +130,7 @@ def test_excitation_respects_every_limit_and_returns_to_the_start(
     # q and q̇ are consistent: the position step is the trapezoid-rule integral of the speed,
     # up to the curvature of a kink inside one tick.
     step = np.diff(q, axis=0) / TICK
-    assert np.abs(step - 0.5 * (qd[1:] + qd[:-1])).max() <= accel * TICK / 4 + eps
+    assert (np.abs(step - 0.5 * (qd[1:] + qd[:-1])) <= accel * TICK / 4 + eps).all()
     # Starts and ends exactly at q0, at rest.
     assert np.array_equal(q[0], q0) and np.array_equal(q[-1], q0)
     assert not qd[0].any() and not qd[-1].any()
@@ -170,7 +178,7 @@ def test_a_joint_without_room_is_not_moved(model: ArmModel) -> None:
     q0 = np.array(HOME_CONFIGURATION["right"])
     q0[5] = model.upper[5] - limits.position_margin
     q0[6] = model.upper[6] - limits.position_margin - 0.02
-    plan = _plan(model, q0, amplitude=0.04, speeds=(0.05, 0.08))
+    plan = _plan(model, q0, amplitude=0.04, speeds=(0.05, 0.08), joint_scale=(1.0,) * 7)
     _, q, _, _ = _arrays(plan)
     # Joint 6 sits at its limit: 0.04 rad of room, less than min_sweep (0.05 rad); joint 7
     # has 0.06 rad and sweeps them.
@@ -184,19 +192,23 @@ def test_the_speed_limit_of_the_configuration_is_used(model: ArmModel) -> None:
     plan = _plan(model, limits=LimitsConfig(joint_speed_scale=0.05))
     _, _, qd, _ = _arrays(plan)
     cap = 0.05 * model.velocity_limit  # 0.157 rad/s for joints 1-4, 0.349 for 5-7
-    assert (np.abs(qd) <= np.minimum(cap, 0.4) + 1e-12).all()
-    assert np.abs(qd[:, :4]).max() == pytest.approx(cap[0])
-    assert (np.abs(np.diff(qd, axis=0)) <= 2.0 * TICK + 1e-12).all()
+    assert (np.abs(qd) <= np.minimum(cap, [0.4] * 4 + [1.2] * 3) + 1e-12).all()
+    # The wrist, three times as fast, reaches its cap first; joints 1-4 keep their passes in
+    # step with it, at a third of its speed.
+    assert np.abs(qd[:, 4:]).max() == pytest.approx(cap[4])
+    assert np.abs(qd[:, :4]).max() == pytest.approx(cap[4] / 3.0)
+    assert (np.abs(np.diff(qd, axis=0)) <= 4.0 * TICK + 1e-12).all()
 
 
 def test_the_accel_limit_of_the_configuration_is_used(model: ArmModel) -> None:
     plan = _plan(model, limits=LimitsConfig(joint_accel_limit=0.5))
     _, _, qd, _ = _arrays(plan)
-    assert plan.accel == 0.5
+    assert (plan.accel == 0.5).all()
     assert (np.abs(np.diff(qd, axis=0)) <= 0.5 * TICK + 1e-12).all()
-    # At 0.5 rad/s² the 0.4 rad/s pass has no cruise of 0.35 s within ±0.15 rad: left out.
-    assert plan.skipped_speeds == (0.4,)
-    assert {w.nominal_speed for w in plan.windows} == {0.15, 0.25}
+    # At 0.5 rad/s² the wrist's passes at 3 × 0.25 and 3 × 0.4 rad/s have no cruise of 0.35 s
+    # within ±0.45 rad: those speeds are left out.
+    assert plan.skipped_speeds == (0.25, 0.4)
+    assert {w.nominal_speed for w in plan.windows} == {0.15}
 
 
 def test_a_start_outside_the_limits_is_refused(model: ArmModel) -> None:
@@ -215,6 +227,11 @@ def test_bad_excitation_settings_are_config_errors() -> None:
         ExcitationConfig(joints=(0, 7))
     with pytest.raises(ConfigError, match=r"excitation\.amplitude"):
         ExcitationConfig(amplitude=float("nan"))
+    for scale in ((1.0,) * 6, (1.0,) * 6 + (0.0,), (1.0,) * 6 + (float("inf"),)):
+        with pytest.raises(ConfigError, match=r"excitation\.joint_scale"):
+            ExcitationConfig(joint_scale=scale)
+    with pytest.raises(ConfigError, match=r"excitation\.accel_limit"):
+        ExcitationConfig(accel_limit=-1.0)
 
 
 # -- the fit ----------------------------------------------------------------------------------
@@ -233,8 +250,9 @@ def test_fit_recovers_known_friction_and_offset_from_noisy_samples(model: ArmMod
         assert 0.018 <= joint.rms_residual <= 0.023, (j, joint)
         assert joint.windows == len(plan.windows)
         assert 0.0 < joint.uncertainty <= 0.01
-        assert joint.speed_min == pytest.approx(0.15, abs=1e-3)
-        assert joint.speed_max == pytest.approx(0.4, abs=1e-3)
+        scale = ExcitationConfig().joint_scale[j]
+        assert joint.speed_min == pytest.approx(0.15 * scale, abs=1e-3)
+        assert joint.speed_max == pytest.approx(0.4 * scale, abs=1e-3)
 
 
 def test_fit_is_exact_without_noise_and_ignores_the_ramps(model: ArmModel) -> None:
