@@ -210,6 +210,7 @@ class ArmChannel:
             ideal=config.ideal,
             tool_mass=sensor.tool_mass,
             tool_com=np.array(sensor.pose[:3]) + mount @ np.array(sensor.tool_com),
+            seed=config.seed,
         )
         self._obstacles: tuple[Obstacle, ...] = tuple(
             o for o in config.obstacles + scenario.obstacles if o.arm in (None, self.arm)

@@ -18,6 +18,7 @@ Contract (later tools rely on it)::
             [--egm-force] [--robotware 6|7]
             [--obstacle plane:PX,PY,PZ,NX,NY,NZ[:K,D] | box:CX,CY,CZ,HX,HY,HZ[:K,D]]...
             [--obstacle-until S] [--transport-delay S] [--friction-scale F]
+            [--model-error FRACTION]
             [--stream-only] [--lead-through CSV] [--lead-through-arm left|right]
             [--lead-through-start S]
 
@@ -35,11 +36,14 @@ the tool (``--sensor-pose``, ``--tool-mass``, ``--tool-com``, ``--sensor-bias``,
 into ``EgmRobot.measuredForce``; ``--robotware 6`` drops ``torqueRef`` and uses the V1.1
 ``measuredForce`` layout. ``--obstacle`` adds a stiff wall for tool0 (until
 ``--obstacle-until``), ``--transport-delay`` delays every EgmRobot, ``--friction-scale``
-scales the joint friction. ``--stream-only`` behaves like RAPID ``EGMStreamStart``:
-feedback streams, every reply is read, counted and ignored; ``--lead-through CSV`` (needs
-``--stream-only``) has a person lead one arm along a demonstrated tool0 path
-(:mod:`sim_server.leadthrough`). Times of ``--netft-stop-at``, ``--netft-resume-at``,
-``--obstacle-until`` and ``--lead-through-start`` are simulated seconds since the start.
+scales the joint friction, ``--model-error F`` scales the plant's link masses, inertias,
+centres of mass and joint friction by random factors within ``1 ± F`` seeded by ``--seed``
+(:mod:`sim_server.model_error`; the daemon's model stays the URDF). ``--stream-only``
+behaves like RAPID ``EGMStreamStart``: feedback streams, every reply is read, counted and
+ignored; ``--lead-through CSV`` (needs ``--stream-only``) has a person lead one arm along a
+demonstrated tool0 path (:mod:`sim_server.leadthrough`). Times of ``--netft-stop-at``,
+``--netft-resume-at``, ``--obstacle-until`` and ``--lead-through-start`` are simulated
+seconds since the start.
 ``--seconds`` is wall time in real-time mode and simulated time with ``--lockstep``;
 without it the simulator runs until SIGINT/SIGTERM. One start-up line goes to stdout,
 session events to stderr, the summary to stdout at the end. Exit status 0, or 2 for a
@@ -72,6 +76,7 @@ from .config import (
 from .contact import WrenchEvent
 from .faults import parse_fault_spec
 from .leadthrough import JointPath, load_lead_through
+from .model_error import check_fraction
 from .obstacle import parse_obstacle
 from .robot import SimRobot
 from .scenarios import SCENARIOS, Scenario
@@ -310,6 +315,16 @@ def _parser() -> argparse.ArgumentParser:
         metavar="F",
         help="scale the joint friction (viscous and Coulomb) by F >= 0 (1)",
     )
+    world.add_argument(
+        "--model-error",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="the plant differs from the URDF (and the daemon's model): every link's mass, "
+        "rotational inertia and centre-of-mass coordinates and every joint's friction are "
+        "scaled by random factors within 1 ± FRACTION, 0 <= FRACTION < 1, seeded by --seed "
+        "(0: none)",
+    )
     record = p.add_argument_group(
         "recording a demonstration",
         "What a YuMi does while a person leads an arm and RAPID only streams EGM feedback "
@@ -398,6 +413,7 @@ def _plant_config(args: argparse.Namespace) -> PlantConfig:
         joint_noise_std=args.joint_noise,
         viscous=tuple(scale * v for v in base.viscous),
         coulomb=tuple(scale * c for c in base.coulomb),
+        model_error=check_fraction(args.model_error),
     )
 
 
@@ -510,6 +526,8 @@ def _startup_line(sim: SimRobot) -> str:
         extras.append(f"{len(cfg.obstacles)} obstacle(s)")
     if cfg.transport_delay > 0.0:
         extras.append(f"transport delay {cfg.transport_delay * 1e3:g} ms")
+    if cfg.plant.model_error > 0.0:
+        extras.append(f"model error ±{cfg.plant.model_error * 100:g} % (seed {cfg.seed})")
     if cfg.stream_only:
         extras.append("stream only (replies ignored)")
     for arm in cfg.arms:

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 from egm_dmp.errors import ConfigError
 
 from .faults import FaultConfig
+from .model_error import check_fraction
 from .obstacle import Obstacle
 
 if TYPE_CHECKING:
@@ -153,6 +154,10 @@ class PlantConfig:
         coulomb_speed: v_s [rad/s], the tanh smoothing speed.
         joint_noise_std: Gaussian noise on the reported joint angles [rad] (0 = off).
         torque_noise_std: Gaussian noise on the reported torques [N·m] (0 = off).
+        model_error: ``F`` in ``[0, 1)``: the plant's link masses, inertias, centres of mass
+            and joint friction are scaled by random factors within ``1 ± F``, seeded by
+            :attr:`SimConfig.seed` (:mod:`sim_server.model_error`); 0 = the URDF and the
+            friction above exactly.
     """
 
     substeps: int = 4
@@ -166,6 +171,7 @@ class PlantConfig:
     coulomb_speed: float = 0.05
     joint_noise_std: float = 0.0
     torque_noise_std: float = 0.0
+    model_error: float = 0.0
 
     def __post_init__(self) -> None:
         if self.substeps < 1:
@@ -178,6 +184,7 @@ class PlantConfig:
         _positive("plant.coulomb_speed", self.coulomb_speed)
         _non_negative("plant.joint_noise_std", self.joint_noise_std)
         _non_negative("plant.torque_noise_std", self.torque_noise_std)
+        check_fraction(self.model_error, "plant.model_error")
 
 
 @dataclass(frozen=True)
@@ -313,7 +320,7 @@ class SimConfig:
         reply_timeout: Lock-step only: wall-clock wait for a reply [s]; on timeout the
             tick counts as one without a new reference.
         ideal: The arm follows the reference exactly (see plant.py, "ideal mode").
-        seed: Seed of every random stream (faults, noise).
+        seed: Seed of every random stream (faults, noise, the plant's model error).
         scenario: Name in :data:`sim_server.scenarios.SCENARIOS`.
         faults: Fault injection (applies to every channel, both directions unless set).
         truth_log: Path of a JSON-lines ground-truth log, or ``None``.

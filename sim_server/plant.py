@@ -20,6 +20,11 @@ Dynamic mode (default), per sub-step of ``T / substeps`` (1 kHz at 4 ms):
   (``K = J_vᵀ K_c J_v``, ``D_c = J_vᵀ D_c J_v``), are taken implicitly too:
   ``q̇⁺ = q̇ + h (M + h (D + D_c) + h² K)⁻¹ (M q̈ − h K q̇)``.
 
+With ``PlantConfig.model_error`` ``F > 0`` the links' inertias and the joint friction are
+scaled by seeded random factors within ``1 ± F`` (:mod:`sim_server.model_error`) before
+anything else, the servo's gains and gravity term included: the plant is then a robot that
+its URDF, and the daemon's model, describe only approximately.
+
 A tool (``tool_mass`` at ``tool_com``, a point mass) is added to the inertia of the last link,
 so gravity, the mass matrix, the servo's gravity term and the reported torque include it, as
 on a controller given the tool's load data.
@@ -52,6 +57,7 @@ from egm_dmp.dmp import quaternion
 from egm_dmp.errors import ModelError
 
 from .config import PlantConfig
+from .model_error import ModelErrorFactors, apply_to_links, draw_factors
 from .obstacle import ContactForce
 
 __all__ = ["CHAIN_AXES", "ArmPlant", "ContactModel", "chain_joint_names", "load_arm_model"]
@@ -125,6 +131,10 @@ class ArmPlant:
         ideal: Follow references exactly (ideal mode).
         tool_mass: Mass of a tool at tool0 [kg] (module docstring).
         tool_com: Its centre of mass in the tool0 frame [m], shape (3,).
+        seed: Seed of the model error's factors (``config.model_error``).
+
+    Attributes:
+        model_error: The factors applied, or None when ``config.model_error`` is 0.
     """
 
     def __init__(
@@ -136,11 +146,18 @@ class ArmPlant:
         ideal: bool,
         tool_mass: float = 0.0,
         tool_com: FloatArray | tuple[float, float, float] = (0.0, 0.0, 0.0),
+        seed: int = 0,
     ) -> None:
         self.arm = arm
         self.ideal = ideal
         self._config = config
         self._model, self._idx, self._tool = load_arm_model(arm)
+        self.model_error: ModelErrorFactors | None = None
+        if config.model_error > 0.0:
+            self.model_error = draw_factors(
+                config.model_error, seed, arm, links=self._model.njoints - 1
+            )
+            apply_to_links(self._model, self.model_error)
         if tool_mass > 0.0:
             frame = self._model.frames[self._tool]
             com = frame.placement.act(np.asarray(tool_com, dtype=np.float64))
@@ -171,6 +188,9 @@ class ArmPlant:
         self._integral = np.zeros(7)
         self._fv = np.asarray(config.viscous, dtype=np.float64)
         self._fc = np.asarray(config.coulomb, dtype=np.float64)
+        if self.model_error is not None:
+            self._fv = self._fv * self.model_error.viscous
+            self._fc = self._fc * self.model_error.coulomb
         self._vs = config.coulomb_speed
         self.tau_m = self.gravity(self.q)
         self._q_d_prev: FloatArray | None = None
