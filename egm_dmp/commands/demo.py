@@ -32,13 +32,17 @@ session log:
   state converged.
 
 ``--lockstep`` runs the simulator as fast as the daemon answers (simulated time);
-the default is real time at 250 Hz.
+the default is real time at 250 Hz. ``--model-error F`` (``0 ≤ F < 1``) goes to both egm-sim
+runs, the identification's and the setup's: the plant's link inertias and joint friction are
+then off the daemon's model by seeded factors within ``1 ± F`` (``egm-sim --model-error``,
+seed 0), and the daemon works with the friction identified on that plant.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -73,6 +77,7 @@ __all__ = [
     "daemon_command",
     "daemon_config_text",
     "identify_friction",
+    "model_error_flags",
     "read_friction",
     "register",
     "run",
@@ -284,14 +289,44 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output directory")
     parser.add_argument("--lockstep", action="store_true", help="simulated time (fast)")
+    parser.add_argument(
+        "--model-error",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="the simulated arm's link inertias and joint friction are off the daemon's "
+        "model by random factors within 1 ± FRACTION, 0 <= FRACTION < 1 (egm-sim "
+        "--model-error, seed 0; 0: none)",
+    )
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     from egm_dmp.commands.run import add_live_argument
 
     add_live_argument(parser)
 
 
+def model_error_flags(fraction: float) -> tuple[str, ...]:
+    """egm-sim's flags for ``--model-error fraction`` (none for 0).
+
+    Raises:
+        ValueError: ``fraction`` is not a finite number in ``[0, 1)``.
+    """
+    if not (math.isfinite(fraction) and 0.0 <= fraction < 1.0):
+        raise ValueError(
+            f"--model-error {fraction!r}: must be a fraction in [0, 1) (0.1 = within ±10 %)"
+        )
+    return ("--model-error", repr(float(fraction))) if fraction > 0.0 else ()
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``egm-dmp demo``; returns the exit code."""
+    try:
+        sim_extra = model_error_flags(args.model_error)
+    except ValueError as exc:
+        print(f"egm-dmp demo: {exc}", file=sys.stderr)
+        return 2
+    if args.setup == "bimanual" and sim_extra:
+        print("egm-dmp demo: --model-error does not apply to --setup bimanual", file=sys.stderr)
+        return 2
     if args.setup == "bimanual":
         from egm_dmp.commands import demo_bimanual
 
@@ -304,9 +339,10 @@ def run(args: argparse.Namespace) -> int:
             return 2
         return demo_bimanual.run(args.out, lockstep=args.lockstep, plots=not args.no_plots)
     setup = daemon_setup(int(args.setup))
+    error = f"; model error ±{args.model_error * 100:g} %" if sim_extra else ""
     print(
         f"egm-dmp demo: {setup.title}; contact from {args.contact}; {setup.duration:.1f} s "
-        f"{'simulated (lock-step)' if args.lockstep else 'real time'}",
+        f"{'simulated (lock-step)' if args.lockstep else 'real time'}{error}",
         flush=True,
     )
     if args.contact == "torque" and args.friction is None:
@@ -318,6 +354,7 @@ def run(args: argparse.Namespace) -> int:
             lockstep=args.lockstep,
             contact=args.contact,
             friction=args.friction,
+            sim_extra=sim_extra,
             live=args.live,
         )
     except DemoFailed as exc:

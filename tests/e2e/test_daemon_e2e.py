@@ -3,9 +3,13 @@
 The paper's three setups run against the DYNAMIC simulated arm (rigid-body plant,
 friction, ABB-style reference handling, servo lag) in lock-step (simulated time),
 with the scripted human pushes as TCP wrenches that the daemon has to estimate
-from the joint torques. The loopback run against ``egm-sim --ideal`` is compared
-sample by sample with the offline simulation of the same ideal robot. One
-real-time 250 Hz smoke run checks the clocked path.
+from the joint torques. Setups 1 and 3, and Setup 2 once more, run on a plant that is
+not the daemon's model (``egm-sim --model-error 0.1``: link masses, inertias, centres of
+mass and friction off by up to ±10 %, seed 0), as ``egm-dmp demo --model-error 0.1`` runs
+them: the friction is identified on that plant, the rest of the model stays the URDF.
+The loopback run against ``egm-sim --ideal`` is compared sample by sample with the
+offline simulation of the same ideal robot. One real-time 250 Hz smoke run checks the
+clocked path.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from egm_dmp.commands.demo import (
     check_session,
     daemon_command,
     daemon_config_text,
+    model_error_flags,
     run_setup,
     sim_command,
 )
@@ -44,9 +49,16 @@ pytestmark = pytest.mark.timeout(120)
 PUSH_WINDOWS = {n: tuple((p.start, p.end) for p in pushes) for n, pushes in PUSHES.items()}
 
 
-def _run_dynamic(number: int, tmp_path: Path) -> tuple[DaemonSetup, Path, SessionData]:
+#: The model error of the runs on a plant that is not the daemon's model.
+MODEL_ERROR = 0.1
+
+
+def _run_dynamic(
+    number: int, tmp_path: Path, model_error: float = 0.0
+) -> tuple[DaemonSetup, Path, SessionData]:
     setup = daemon_setup(number)
-    log, sim_rc, daemon_rc = run_setup(setup, tmp_path, lockstep=True)
+    extra = model_error_flags(model_error)
+    log, sim_rc, daemon_rc = run_setup(setup, tmp_path, lockstep=True, sim_extra=extra)
     assert (sim_rc, daemon_rc) == (0, 0)
     return setup, log, read_session(log)
 
@@ -94,13 +106,14 @@ def _assert_log_complete(log: Path, data: SessionData) -> None:
 
 
 def test_setup1_converged_arm_pushed_away_returns(tmp_path: Path) -> None:
-    setup, log, data = _run_dynamic(1, tmp_path)
+    setup, log, data = _run_dynamic(1, tmp_path, MODEL_ERROR)
     _assert_reached(setup, log)
     _assert_tau_rises(1, data, setup.params.tau)
 
 
-def test_setup2_reaching_with_two_pushes(tmp_path: Path) -> None:
-    setup, log, data = _run_dynamic(2, tmp_path)
+@pytest.mark.parametrize("model_error", [0.0, MODEL_ERROR])
+def test_setup2_reaching_with_two_pushes(tmp_path: Path, model_error: float) -> None:
+    setup, log, data = _run_dynamic(2, tmp_path, model_error)
     _assert_reached(setup, log)
     _assert_tau_rises(2, data, setup.params.tau)
     _assert_log_complete(log, data)
@@ -113,7 +126,7 @@ def test_setup2_reaching_with_two_pushes(tmp_path: Path) -> None:
 
 
 def test_setup3_rotates_beyond_pi_with_a_sideways_push(tmp_path: Path) -> None:
-    setup, log, data = _run_dynamic(3, tmp_path)
+    setup, log, data = _run_dynamic(3, tmp_path, MODEL_ERROR)
     _assert_reached(setup, log)
     _assert_tau_rises(3, data, setup.params.tau)
     arm = data.telemetry["right"]

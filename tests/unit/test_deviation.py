@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from egm_dmp.commands.demo import check_session, daemon_command, sim_command
+from egm_dmp.commands.demo import check_session, daemon_command, model_error_flags, sim_command
 from egm_dmp.config import load_config
 from egm_dmp.control.cycle import ControlCycle
 from egm_dmp.control.deviation import MeasuredDeviation
@@ -419,12 +419,16 @@ def test_e2e_free_motion_with_transport_delay_is_not_slowed(tmp_path: Path) -> N
 
 @pytest.mark.e2e
 @pytest.mark.timeout(240)
-def test_e2e_obstacle_blocks_the_arm_the_movement_waits_and_resumes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("model_error", [0.0, 0.1])
+def test_e2e_obstacle_blocks_the_arm_the_movement_waits_and_resumes(
+    tmp_path: Path, model_error: float
+) -> None:
     """No contact estimate at all (``wrench.source = "none"``, as on a RobotWare 6
     controller without a force sensor) and a stiff wall across the path until 5 s:
     τ_a rises while the arm is pressed against the wall, the reference stays within
     2 cm of the arm, and once the wall is gone the movement resumes and ends at the
-    goal."""
+    goal; on the plant of the daemon's model and on one whose links and friction are off
+    by up to ±10 % (``egm-sim --model-error 0.1``)."""
     flags = [
         "--obstacle",
         f"plane:{WALL_X},0,0,-1,0,0",
@@ -432,6 +436,7 @@ def test_e2e_obstacle_blocks_the_arm_the_movement_waits_and_resumes(tmp_path: Pa
         str(WALL_UNTIL),
         "--transport-delay",
         str(TRANSPORT_DELAY),
+        *model_error_flags(model_error),
     ]
     data = _series(_run_on_sim(tmp_path, NO_CONTACT_ESTIMATE, flags, 12.0))
     t, running, tau, gap, x = data["t"], data["running"], data["tau"], data["gap"], data["y"][:, 0]
@@ -448,7 +453,7 @@ def test_e2e_obstacle_blocks_the_arm_the_movement_waits_and_resumes(tmp_path: Pa
     assert tau[running & (t > WALL_UNTIL + 2.0)].max() < 1.01
     reached = _reached_at(data)
     print(
-        f"wall: tau_a/tau peak {peak:.1f}, max gap {gap[running].max() * 100:.2f} cm, "
-        f"goal (1 mm) at {reached:.2f} s"
+        f"wall, model error {model_error:g}: tau_a/tau peak {peak:.1f}, max gap "
+        f"{gap[running].max() * 100:.2f} cm, goal (1 mm) at {reached:.2f} s"
     )
     assert WALL_UNTIL < reached < 10.0

@@ -1,4 +1,5 @@
-"""egm-sim's model error: the plant's links and friction differ from the daemon's model.
+"""egm-sim's model error: the plant's links and friction differ from the daemon's model;
+``egm-dmp demo --model-error`` hands it to egm-sim.
 
 Real parts: the bundled URDF in Pinocchio for the plant (``sim_server.plant.ArmPlant``) and
 for the daemon's model (``egm_dmp.robot.kinematics.ArmModel``); the command line as egm-sim
@@ -7,12 +8,18 @@ parses it.
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pinocchio as pin
 import pytest
 
+from egm_dmp.cli import main as egm_dmp_main
+from egm_dmp.commands.demo import model_error_flags
 from egm_dmp.errors import ConfigError
 from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
+from egm_dmp.tools.sim_session import sim_command
 from sim_server import cli
 from sim_server.config import PlantConfig
 from sim_server.model_error import draw_factors
@@ -111,3 +118,18 @@ def test_the_command_line_reaches_the_plant() -> None:
     config = cli.build_config(cli.parse_args(["--model-error", "0.25", "--seed", "5"]))
     assert config.plant.model_error == 0.25 and config.seed == 5
     assert cli.build_config(cli.parse_args([])).plant.model_error == 0.0
+
+
+def test_demo_passes_the_model_error_to_egm_sim_and_refuses_a_bad_one(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    flags = model_error_flags(0.1)
+    argv = sim_command(6512, extra=flags)
+    assert argv[:3] == [sys.executable, "-m", "sim_server"]
+    config = cli.build_config(cli.parse_args(argv[3:]))
+    assert config.plant.model_error == 0.1 and config.seed == 0
+    assert model_error_flags(0.0) == ()  # the demo's egm-sim argv as without the flag
+    for bad in ("1", "-0.5", "nan"):
+        assert egm_dmp_main(["demo", "--model-error", bad, "--out", str(tmp_path)]) == 2
+        assert "--model-error" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # refused before anything ran
