@@ -251,9 +251,11 @@ if __name__ == "__main__":  # pragma: no cover
     sys.exit(pytest.main([__file__, "-q"]))
 
 
-def test_demo_friction_is_the_identified_one_and_the_example_config_the_plants() -> None:
+def test_demo_friction_is_the_identified_one_and_so_is_the_example_configs() -> None:
     """The demo gives the estimator the friction of an ``egm-dmp identify`` file, as it is;
-    examples/sim.toml carries egm-sim's plant friction."""
+    examples/sim.toml carries friction identified against egm-sim: close to the plant's,
+    not a copy of it, with the daemon's own v_s (which the identification does not fit)
+    and half of each Coulomb friction as the joint dead zone, as the demo does."""
     from egm_dmp.config import load_config
     from sim_server.config import PlantConfig
 
@@ -272,9 +274,17 @@ def test_demo_friction_is_the_identified_one_and_the_example_config_the_plants()
     assert wrench.joint_deadzone == pytest.approx([0.5 * v for v in identified["friction_coulomb"]])
     plant = PlantConfig()
     example = load_config(Path(__file__).parents[2] / "examples" / "sim.toml").wrench
-    assert example.friction_viscous == plant.viscous
-    assert example.friction_coulomb == plant.coulomb
-    assert example.friction_speed_scale == plant.coulomb_speed
+    for got, want in (
+        (example.friction_viscous, plant.viscous),
+        (example.friction_coulomb, plant.coulomb),
+    ):
+        error = np.abs(np.array(got) - np.array(want))
+        assert (error <= 0.05 * np.array(want)).all(), got
+        assert got != want  # identified, not the simulator's own values pasted
+    assert example.friction_speed_scale == load_config().wrench.friction_speed_scale
+    assert example.friction_speed_scale != plant.coulomb_speed
+    half = [0.5 * v for v in example.friction_coulomb]
+    assert example.joint_deadzone == pytest.approx(half, abs=1e-6)  # 6 decimals
 
 
 def test_sim_cli_home_push_speed_deviation_epoch() -> None:
