@@ -6,12 +6,18 @@ The contact estimator (:mod:`egm_dmp.robot.wrench`) subtracts a friction allowan
 constant speeds in both directions (:mod:`egm_dmp.control.excitation` plans such a
 motion). Per joint ``j`` the model is::
 
-    τ_meas,j − τ_model,j(q, q̇, q̈) = F_v,j q̇_j + F_c,j tanh(q̇_j / v_s) + c_j
+    τ_meas,j − τ_model,j(q, q̇, q̈) = F_v,j q̇_j + F_c,j tanh(q̇_j / v_s) + c_j + s_j (q_j − q̄_j)
 
 with ``τ_model = M(q) q̈ + C(q, q̇) q̇ + g(q)`` the rigid-body inverse dynamics of the arm
-model (:meth:`ArmModel.rnea`) and ``c_j`` a constant offset (a torque-sensor bias or a
-gravity-model error; it is reported, not used by the estimator). ``v_s`` is not fitted:
-it is the estimator's ``friction_speed_scale``, and the speeds should be well above it.
+model (:meth:`ArmModel.rnea`), ``c_j`` a constant offset (a torque-sensor bias or a
+gravity-model error; it is reported, not used by the estimator) and ``s_j`` the slope of
+that error along the sweep (``q̄_j`` the mean position of the samples; fitted, not
+reported). A robot's gravity differs from its model's by an amount that varies with the
+pose; the samples of a pass towards +q lie higher in the sweep than those of the pass
+back (each window's start is left out), so without ``s_j`` part of that variation, growing
+with the speed, would read as viscous friction (10 % heavier links put ``F_v`` of joint 1
+17 % off). ``v_s`` is not fitted: it is the estimator's ``friction_speed_scale``, and the
+speeds should be well above it.
 
 Only samples inside constant-speed windows enter the fit (``window ≥ 0``), so the
 inertia model, which is the least certain part of a robot description, hardly matters
@@ -232,6 +238,7 @@ def _distinct_speeds(speeds: list[float]) -> int:
 def _fit_joint(
     labels: IntArray,
     speed: FloatArray,
+    position: FloatArray,
     y: FloatArray,
     speed_scale: float,
     block: int,
@@ -251,14 +258,16 @@ def _fit_joint(
         return JointFriction(
             0.0, 0.0, 0.0, 0.0, math.inf, n, len(window_ids), v_min, v_max, False, reason
         )
-    x = np.column_stack((speed, np.tanh(speed / speed_scale), np.ones(n)))
+    x = np.column_stack(
+        (speed, np.tanh(speed / speed_scale), np.ones(n), position - position.mean())
+    )
     params, *_ = np.linalg.lstsq(x, y, rcond=None)
-    viscous, coulomb, offset = (float(p) for p in params)
+    viscous, coulomb, offset = (float(p) for p in params[:3])
     residual = y - x @ params
     rms = math.sqrt(float(residual @ residual) / n)
     grad = np.array([v_max, math.tanh(v_max / speed_scale)])
     xb, yb = _block_means(labels, x, y, block)
-    dof = len(yb) - 3
+    dof = len(yb) - x.shape[1]
     gram = xb.T @ xb
     uncertainty = math.inf
     if dof >= 1 and np.linalg.cond(gram) < 1e12:
@@ -321,6 +330,7 @@ def fit_friction(
             _fit_joint(
                 samples.window[rows, j],
                 speed[rows, j],
+                samples.q[rows, j],
                 samples.tau[rows, j] - tau_model[rows, j],
                 speed_scale,
                 block,

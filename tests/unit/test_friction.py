@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import re
 import tomllib
 
 import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+import robot_description
 from egm_dmp.commands.identify import friction_toml
 from egm_dmp.config import LimitsConfig, load_config
 from egm_dmp.control.excitation import TICK, Excitation, ExcitationConfig, plan_excitation
@@ -264,6 +266,30 @@ def test_fit_is_exact_without_noise_and_ignores_the_ramps(model: ArmModel) -> No
         assert joint.coulomb == pytest.approx(F_C[j], abs=1e-9)
         assert joint.offset == pytest.approx(OFFSET[j], abs=1e-9)
         assert joint.rms_residual < 1e-9
+
+
+def test_a_gravity_model_error_along_the_sweep_is_not_read_as_friction(
+    model: ArmModel,
+) -> None:
+    """The robot's links are 10 % heavier than the model's (the bundled URDF with every mass
+    scaled): its gravity torque differs from the model's by an amount that varies along the
+    sweep. Each window starts 0.1 s late, so the samples of a pass towards +q lie higher in
+    the sweep than those of the pass back; a fit without a position term would take part of
+    that difference for viscous friction."""
+    urdf = robot_description.urdf_path().read_text()
+    heavier = re.sub(
+        r'<mass value="([0-9.eE+-]+)"/>', lambda m: f'<mass value="{1.1 * float(m[1])!r}"/>', urdf
+    )
+    assert heavier != urdf
+    robot = ArmModel("right", urdf_xml=heavier)
+    plan = _plan(model, repeats=1)
+    q0 = plan.q0
+    gravity_error = np.abs(robot.gravity(q0) - model.gravity(q0))
+    assert gravity_error.max() > 0.3  # N·m: far more than the friction of the wrist
+    fit = fit_friction(model, _synthetic(robot, plan), V_S)
+    for j, joint in enumerate(fit.joints):
+        assert abs(joint.viscous - F_V[j]) <= 0.02 * F_V[j], (j, joint.viscous)
+        assert abs(joint.coulomb - F_C[j]) <= 0.01 * F_C[j], (j, joint.coulomb)
 
 
 def test_a_negative_fit_is_clamped_and_noted(model: ArmModel) -> None:
