@@ -165,7 +165,7 @@ def test_a_plan_longer_than_allowed_is_refused_before_moving(
     robot = Robot(port, torques=True)
     robot_factory.append(robot)
     robot.start()
-    settings = IdentifySettings(max_duration=20.0)  # the default plan takes 33 s
+    settings = IdentifySettings(max_duration=20.0)  # the default plan takes 35 s
     with pytest.raises(IdentificationError) as info:
         record_excitation(_config(port), "right", settings, channel=channel)
     assert info.value.reason == "too_long"
