@@ -9,9 +9,11 @@ speeds, 0.15 rad/s and faster, both tanh terms are saturated to within 0.5 %).
 
 Checks: exit code 0 within two minutes; every joint's ``F_v`` and ``F_c`` *as fitted*
 (the file's raw lines, before a negative value would be clamped to 0) within 10 % of the
-plant's plus a floor, 0.004 N·m·s/rad for ``F_v`` and 0.003 N·m for ``F_c``: about twice
-the scatter of the wrist's fit over seeds with this noise (docs/friction-identification.md),
-and far less than the smallest friction, 0.02, so a joint identified as 0 fails; the file
+plant's plus a floor, 0.004 N·m·s/rad for ``F_v`` and 0.003 N·m for ``F_c``. For the
+wrist the bound is 2-3 standard deviations of its fit over noise seeds (13 of 14 seeds
+meet it, docs/friction-identification.md), for joints 1-4 about 10 %; it is far less than
+the smallest friction, 0.02, so a joint identified as 0 fails, and so does a fit off by
+more than about 30 % on any joint (the former excitation failed 9 of the 14 seeds); the file
 merges into a configuration as its ``[wrench]`` table; every joint swept its planned
 range, and the simulated arm ends where it started.
 """
