@@ -343,11 +343,6 @@ def model_error_flags(fraction: float) -> tuple[str, ...]:
 def run(args: argparse.Namespace) -> int:
     """Execute ``egm-dmp demo``; returns the exit code."""
     try:
-        args.out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        print(f"egm-dmp demo: --out {args.out}: cannot create ({exc.strerror})", file=sys.stderr)
-        return 2
-    try:
         sim_extra = model_error_flags(args.model_error)
     except ValueError as exc:
         print(f"egm-dmp demo: {exc}", file=sys.stderr)
@@ -357,6 +352,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.setup == "bimanual":
         return _run_bimanual(args)
+    if not _made(args.out):
+        return 2
     contact = args.contact or "torque"
     setup = daemon_setup(int(args.setup))
     error = f"; model error ±{args.model_error * 100:g} %" if sim_extra else ""
@@ -392,6 +389,17 @@ def run(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def _made(out: Path) -> bool:
+    """Create the output directory (after the arguments were checked: a refused demo
+    leaves nothing behind); False, with one line on stderr, if it cannot be made."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"egm-dmp demo: --out {out}: cannot create ({exc.strerror})", file=sys.stderr)
+        return False
+    return True
+
+
 def _run_bimanual(args: argparse.Namespace) -> int:
     """``egm-dmp demo --setup bimanual``: the contact source checked, the friction identified
     for ``torque``, then :func:`egm_dmp.commands.demo_bimanual.run`."""
@@ -411,6 +419,8 @@ def _run_bimanual(args: argparse.Namespace) -> int:
             f"not {contact}",
             file=sys.stderr,
         )
+        return 2
+    if not _made(args.out):
         return 2
     friction = None
     if contact == "torque":
