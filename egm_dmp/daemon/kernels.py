@@ -6,8 +6,8 @@ without an answer for that long. So the daemon never compiles in its own process
 
 * **Warm cache** (:func:`egm_dmp.dmp.jit.cache_is_warm`: the marker of the last
   compilation names every kernel's cache index for today's sources): the kernels are
-  loaded in about half a second as soon as the loop runs, unless the robot already
-  streams (then at the end of that session, as below).
+  loaded in about half a second before the arms' sockets are bound, so that no robot
+  datagram can queue up behind the load.
 * **Cold cache**: the daemon answers on the Python/NumPy reference path (the same
   numbers, about twice the CPU of the compiled cycle, far inside the 4 ms period) and
   starts a compiler process at the lowest priority (``nice`` 19 and ``SCHED_IDLE``)
@@ -105,15 +105,18 @@ class KernelLoader:
     # -- the steps -----------------------------------------------------------------------
 
     def select(self) -> None:
-        """Decide the path before the cycles are built (they read it at construction):
-        in the background mode the reference, until the kernels are loaded at a moment
-        without a session; no kernel is ever compiled inside this process."""
+        """Decide the path before the cycles are built (they read it at construction) and
+        before the arms' sockets are bound: a warm cache is loaded now, when no robot can
+        be waiting for a reply yet; else the reference, until the kernels are loaded at a
+        moment without a session. No kernel is ever compiled inside this process."""
         if jit.reference_reason() is not None:
             jit.use_compiled = False
         elif self._background:
-            jit.use_compiled = False
+            if jit.cache_is_warm():
+                self._load()
+            else:
+                jit.use_compiled = False
             jit.inline_compile = False
-            self._pending = jit.cache_is_warm()
 
     def begin(self) -> str:
         """Start what :meth:`select` chose, once the sockets are bound (module
@@ -126,11 +129,8 @@ class KernelLoader:
             _warm_up()
             self.compile_seconds = self.load_seconds = time.perf_counter() - t0
             return f"kernels: compiled, ready in {self.load_seconds:.2f} s"
-        if self._pending:
-            return (
-                "kernels: in the cache; loading them before the robot's first message "
-                "(until then, and for a session already under way, the Python reference)"
-            )
+        if self.load_seconds is not None:
+            return f"kernels: compiled, loaded from the cache in {self.load_seconds:.2f} s"
         self._started = time.monotonic()
         try:
             self._worker = subprocess.Popen(

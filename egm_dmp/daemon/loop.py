@@ -489,7 +489,7 @@ class Daemon:
                 )
                 self.recorder = self._owned_log
             # The sockets are bound: no cycle waits for the compiler from here on (a warm
-            # cache is loaded now, a cold one is filled by another process).
+            # cache was loaded before they were, a cold one is filled by another process).
             self._kernel_line = self.kernels.begin()
             fd = self.kernels.fileno()
             if fd is not None:

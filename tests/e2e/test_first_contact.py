@@ -107,9 +107,9 @@ def _wait_compiled(control: int, *, compiled: bool = True, bound: float = 240.0)
 
 
 def test_a_warm_cache_runs_compiled_from_the_first_message(tmp_path: Path) -> None:
-    """After ``egm-dmp warm-up`` the daemon loads the kernels before the robot's first
-    message: every cycle is compiled. A robot already streaming at the start is answered
-    at once on the reference (the load would delay it), and that session stays there."""
+    """After ``egm-dmp warm-up`` the daemon loads the kernels before it binds the robot's
+    port: every cycle is compiled, and a robot that already streams at the start is still
+    answered within 2 s, none of its requests left unanswered."""
     env = _env(NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     warm = subprocess.run(egm_dmp("warm-up"), env=env, capture_output=True, text=True, timeout=300)
     assert warm.returncode == 0, warm.stderr
@@ -127,7 +127,7 @@ def test_a_warm_cache_runs_compiled_from_the_first_message(tmp_path: Path) -> No
     )
     try:
         early = wait_for_ready(proc)
-        assert "kernels reference (loading)" in early
+        assert "kernels compiled" in early
         assert _wait_compiled(control)["compile_seconds"] is None  # nothing compiled
         robot = StandInRobot(port)
         seen = FirstContact()
@@ -144,16 +144,15 @@ def test_a_warm_cache_runs_compiled_from_the_first_message(tmp_path: Path) -> No
     k = summary["kernels"]
     assert k["path"] == "compiled" and k["cycles_reference"] == 0
     assert k["cycles_compiled"] >= 150 and k["fallbacks"] == 0
-    # The robot first: answered at once, on the reference, loaded after that session.
+    # The robot first: answered within 2 s, compiled from the first cycle.
     port = free_udp_port()
     first, proc = measure_first_contact(_run_argv(port), port, seconds=1.5, env=env)
     summary, _err = _stop(proc)
     assert first.first_reply is not None and first.first_reply < FIRST_REPLY_BOUND
     assert first.unanswered == 0
     k = summary["kernels"]
-    assert k["cycles_compiled"] == 0 and k["cycles_reference"] >= 150
-    assert k["path"] == "compiled"  # loaded once the robot fell silent
-    assert k["fallbacks"] == 0
+    assert k["cycles_reference"] == 0 and k["cycles_compiled"] >= 150
+    assert k["path"] == "compiled" and k["fallbacks"] == 0
 
 
 @pytest.mark.parametrize(

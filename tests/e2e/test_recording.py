@@ -73,9 +73,9 @@ def telemetry(cycle: int, arm: int, rng: np.random.Generator) -> npt.NDArray[np.
     for name in ("q_a", "q_c"):
         q = rng.normal(size=4)
         v[LAYOUT.slice(name)] = q / np.linalg.norm(q)
-    for name in ("contact", "saturated", "near_singular"):
+    for name in ("contact", "saturated", "near_singular", "kernels_compiled"):
         v[LAYOUT.index(name)] = float(cycle % 2)
-    for name in ("rejected_count", "late_count", "watchdog_count"):
+    for name in ("rejected_count", "late_count", "watchdog_count", "kernel_fallbacks"):
         v[LAYOUT.index(name)] = cycle
     return v
 
@@ -196,7 +196,7 @@ def test_round_trip(tmp_path: Path) -> None:
         # float64 through protobuf doubles: exact, except the integer/bool fields
         for entry in LAYOUT.fields:
             s = LAYOUT.slice(entry.name)
-            if entry.name in ("contact", "saturated", "near_singular"):
+            if entry.name in ("contact", "saturated", "near_singular", "kernels_compiled"):
                 np.testing.assert_array_equal(got[:, s], expected[:, s] != 0)
             else:
                 np.testing.assert_array_equal(got[:, s], expected[:, s], err_msg=entry.name)

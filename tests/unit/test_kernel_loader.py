@@ -127,25 +127,36 @@ def test_in_process_the_loader_compiles_at_once_and_runs_compiled() -> None:
     }
 
 
-def test_in_the_background_a_warm_cache_is_loaded_only_when_idle(marker_dir: Path) -> None:
+def test_in_the_background_a_warm_cache_is_loaded_before_the_sockets(marker_dir: Path) -> None:
+    """A warm cache is loaded in select() (the daemon calls it before binding the arms'
+    ports); nothing is pending, no compiler runs, and nothing compiles on a first call."""
     jit.compile_into_cache()
+    jit.use_compiled = False
     loader = KernelLoader(background=True)
     loader.select()
-    assert not jit.use_compiled and not jit.inline_compile  # the cycles start on the reference
+    assert jit.use_compiled and not jit.inline_compile
+    assert loader.load_seconds is not None and loader.compile_seconds is None
+    assert not loader.pending and not loader.compiling
+    assert loader.begin().startswith("kernels: compiled, loaded from the cache in ")
+    assert loader.load_if_idle(True) is None
+
+
+def test_pending_kernels_are_loaded_only_when_idle_and_still_cached(marker_dir: Path) -> None:
+    """After the compiler reported a filled cache: not while a session runs; when idle,
+    loaded once; a cache that changed meanwhile keeps the reference."""
+    jit.compile_into_cache()
+    loader = KernelLoader(background=True)
+    jit.use_compiled = False
+    loader._output = b'{"kernels": 6, "seconds": 1.0, "cached": true}\n'
+    loader._finished(0)
     assert loader.pending
-    assert "loading them before the robot's first message" in loader.begin()
     assert loader.load_if_idle(False) is None and not jit.use_compiled  # a session: not now
     line = loader.load_if_idle(True)
     assert line is not None and line.startswith("kernels: compiled, loaded in ")
-    assert jit.use_compiled and not jit.inline_compile and not loader.pending
-    assert loader.load_seconds is not None and loader.compile_seconds is None
+    assert jit.use_compiled and not loader.pending
     assert loader.load_if_idle(True) is None  # once
-
-
-def test_a_cache_that_changed_since_it_was_filled_keeps_the_reference(marker_dir: Path) -> None:
-    jit.compile_into_cache()
-    loader = KernelLoader(background=True)
-    loader.select()
+    jit.use_compiled = False
+    loader._finished(0)
     jit.cache_marker().unlink()
     assert "staying on the reference" in (loader.load_if_idle(True) or "")
     assert not jit.use_compiled
