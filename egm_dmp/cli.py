@@ -15,7 +15,11 @@ from collections.abc import Sequence
 
 from egm_dmp.system.command_line import ArgumentParser, quiet_broken_pipe
 
-__all__ = ["COMMANDS", "build_parser", "main"]
+__all__ = ["COMMANDS", "INTERRUPTED_EXIT", "build_parser", "main"]
+
+#: The exit code of a command interrupted by SIGINT before it could stop cleanly (the
+#: shell's 128 + SIGINT).
+INTERRUPTED_EXIT = 130
 
 #: sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -56,6 +60,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args_list = list(sys.argv[1:] if argv is None else argv)
 
+    name = args_list[0] if args_list and args_list[0] in COMMANDS else ""
+
     def execute() -> int:
         parser = build_parser(args_list[0] if args_list else None)
         args = parser.parse_args(args_list)
@@ -63,7 +69,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         code: int = module.run(args)
         return code
 
-    return quiet_broken_pipe(execute)
+    try:
+        return quiet_broken_pipe(execute)
+    except KeyboardInterrupt:  # Ctrl-C before a command installed its own handling
+        print(f"egm-dmp{' ' + name if name else ''}: interrupted", file=sys.stderr)
+        return INTERRUPTED_EXIT
 
 
 if __name__ == "__main__":

@@ -146,7 +146,7 @@ def test_a_warm_cache_runs_compiled_from_the_first_message(tmp_path: Path) -> No
     assert k["cycles_compiled"] >= 150 and k["fallbacks"] == 0
     # The robot first: answered within 2 s, compiled from the first cycle.
     port = free_udp_port()
-    first, proc = measure_first_contact(_run_argv(port), port, seconds=1.5, env=env)
+    first, proc = measure_first_contact(_run_argv(port), port, seconds=3.0, env=env)
     summary, _err = _stop(proc)
     assert first.first_reply is not None and first.first_reply < FIRST_REPLY_BOUND
     assert first.unanswered == 0
@@ -287,3 +287,19 @@ def test_a_read_only_installation_still_answers(tmp_path: Path, user_cache_writa
         assert k["path"] == "reference"
         notes = [line for line in err.splitlines() if "no writable cache directory" in line]
         assert len(notes) == 1
+
+
+@pytest.mark.parametrize("delay", [0.2, 0.6])
+def test_ctrl_c_during_the_start_is_one_line_not_a_traceback(delay: float) -> None:
+    """SIGINT while the daemon is still importing or loading: exit 130, one line."""
+    proc = subprocess.Popen(
+        _run_argv(free_udp_port()), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    _out, err = proc.communicate(timeout=60)
+    assert "Traceback" not in err
+    if proc.returncode == 130:  # interrupted before the daemon's own handling
+        assert err.strip().splitlines()[-1] == "egm-dmp run: interrupted"
+    else:  # it was serving already: a graceful stop
+        assert proc.returncode == 0, err
