@@ -38,6 +38,15 @@ STATE_FIELDS = ("t", "x", "y_c", "z", "q_c", "omega_z", "e_p", "e_o", "eps_c", "
 ESTIMATE_FIELDS = ("wrench", "wrench_filtered", "tau_external", "residual", "accel_disturbance")
 
 
+@pytest.fixture(autouse=True)
+def _registry_restored() -> Iterator[None]:
+    """A test's own scratch kernels leave the process's registry when it ends (the cache
+    marker and warm-up count the package's kernels)."""
+    before = list(jit._REGISTRY)
+    yield
+    jit._REGISTRY[:] = before
+
+
 @contextmanager
 def kernels(use: bool) -> Iterator[None]:
     """Run the block with the compiled kernels (True) or the references (False)."""
