@@ -4,7 +4,9 @@ Robot → us: :class:`RobotDecoder` turns an ``EgmRobot`` datagram into a frozen
 :class:`RobotMessage` in SI units and kinematic-chain order, after validating it
 once (type, presence, counts, finiteness, unit quaternion, size). Every failure is
 a :class:`~egm_dmp.errors.ProtocolError` whose ``reason`` is one of
-:data:`PROTOCOL_ERROR_REASONS`; no protobuf exception escapes.
+:data:`PROTOCOL_ERROR_REASONS`; no protobuf exception escapes. A datagram in the
+controller's own layout is read straight from its bytes; any other goes through the
+generated protobuf classes, which also name every failure.
 
 Us → robot: :class:`SensorEncoder` keeps one ``EgmSensor`` and updates it in place
 each cycle (position guidance, ``MSGTYPE_CORRECTION``), refusing to produce bytes
@@ -26,6 +28,7 @@ Conventions (``docs/egm-protocol.md`` explains them):
 from __future__ import annotations
 
 import math
+import re
 import struct
 from collections.abc import Sequence
 from enum import IntEnum
@@ -693,11 +696,285 @@ def _convert_fast(msg: Any, length: int, n_axes: int, tolerance: float) -> Robot
     )
 
 
+# -- the controller's own layout, read straight from the bytes ---------------------------
+#
+# RobotWare and egm-sim serialize an EgmRobot the same way every cycle: fields in number
+# order, repeated doubles unpacked (one tag per value), the same sub-messages each time.
+# Only the varints (seqno, tm, the clocks) change length. One regular expression, matched
+# in C, checks every tag and fixed length of that layout and captures the variable parts;
+# ``struct`` reads the doubles. A datagram that differs in any way (a field more or less,
+# another order, packed arrays, a state value newer than the schema, an over-long varint)
+# does not match and goes to the protobuf classes, which remain the reference.
+
+#: A uint32 varint of at most 5 bytes whose value fits 32 bits (upb would truncate more).
+_RE_U32 = rb"(?:[\x80-\xff]{0,3}[\x00-\x7f]|[\x80-\xff]{4}[\x00-\x0f])"
+#: A uint64 varint of at most 9 bytes (63 bits, so never truncated).
+_RE_U64 = rb"[\x80-\xff]{0,8}[\x00-\x7f]"
+
+
+def _re_doubles(tag: bytes, count: int) -> bytes:
+    """``count`` unpacked doubles of one field: the tag and 8 bytes each."""
+    return (tag + rb".{8}") * count
+
+
+_RE_JOINTS = rb"\x0a\x36" + _re_doubles(rb"\x09", 6)  # EgmJoints.joints, 6 values
+#: pos (x, y, z), then orient (u0..u3): the start of an EgmPose in field order.
+_RE_POS_ORIENT = (
+    rb"\x0a\x1b\x09.{8}\x11.{8}\x19.{8}"  # pos: EgmCartesian, 27 bytes
+    rb"\x12\x24\x09.{8}\x11.{8}\x19.{8}\x21.{8}"  # orient: EgmQuaternion, 36 bytes
+)
+_RE_EULER = rb"\x1a\x1b\x09.{8}\x11.{8}\x19.{8}"  # euler: EgmEuler, not read
+
+
+#: An EgmFeedBack or EgmPlanned after its tag: the length, then joints, cartesian,
+#: externalJoints, time. Captured (``NAME`` is ``fb`` or ``pl``): ``NAME_len`` (the length
+#: varint) and ``NAME`` (the content), to compare them; ``NAME_jp`` (joints and pose) or
+#: ``NAME_j`` (joints only); ``NAME_ext`` (the one external joint); ``NAME_clk_len``,
+#: ``NAME_clk``, ``NAME_sec``, ``NAME_usec`` (the EgmClock).
+_RE_PART = (
+    rb"(?P<NAME_len>[\x80-\xff]?[\x00-\x7f])(?P<NAME>"
+    rb"(?:(?P<NAME_jp>%(joints)s\x12\x60%(pos_orient)s)%(euler)s|(?P<NAME_j>%(joints)s))"
+    rb"(?:\x1a\x09\x09(?P<NAME_ext>.{8}))?"
+    rb"(?:\x22(?P<NAME_clk_len>[\x00-\x7f])"
+    rb"(?P<NAME_clk>\x08(?P<NAME_sec>%(u64)s)\x10(?P<NAME_usec>%(u64)s)))?"
+    rb")"
+) % {b"joints": _RE_JOINTS, b"pos_orient": _RE_POS_ORIENT, b"euler": _RE_EULER, b"u64": _RE_U64}
+
+_LAYOUT_PATTERN = re.compile(
+    rb"\x0a(?P<h_len>[\x00-\x7f])"  # header, mtype = MSGTYPE_DATA
+    rb"(?P<h>\x08(?P<seqno>%(u32)s)(?:\x10(?P<tm>%(u32)s))?\x18\x02)"
+    rb"\x12%(feedback)s"
+    rb"(?:\x1a%(planned)s)?"
+    rb"(?:\x22\x02\x08(?P<motor>[\x00-\x02]))?"  # motorState, a known value
+    rb"(?:\x2a\x02\x08(?P<mci>[\x00-\x03]))?"  # mciState
+    rb"(?:\x30(?P<conv>[\x00\x01]))?"  # mciConvergenceMet
+    rb"(?:\x42\x02\x08(?P<rapid>[\x00-\x02]))?"  # rapidExecState
+    # measuredForce: RobotWare 7 (fcActive = 1, force = 2) or V1.1 (force = 1), 6 values.
+    rb"(?:\x4a(?:\x38\x08(?P<fc>[\x00\x01])|\x36)(?P<force>%(force)s|%(six)s))?"
+    rb"(?:\x51(?P<util>.{8}))?"  # utilizationRate
+    rb"(?:\x58%(u32)s)?"  # moveIndex, not read
+    rb"(?:\x72(?:\x3f(?P<tq7>%(seven)s)|\x36(?P<tq6>%(six)s)))?"  # torqueRef, 7 or 6 values
+    # A V1.1 measuredForce after the rest (how egm-sim appends a RobotWare 6 one).
+    rb"(?:\x4a\x36(?P<force_late>%(six)s))?"
+    % {
+        b"u32": _RE_U32,
+        b"feedback": _RE_PART.replace(b"NAME", b"fb"),
+        b"planned": _RE_PART.replace(b"NAME", b"pl"),
+        b"force": _re_doubles(rb"\x11", 6),
+        b"six": _re_doubles(rb"\x09", 6),
+        b"seven": _re_doubles(rb"\x09", 7),
+    },
+    re.DOTALL,
+)
+_LAYOUT = _LAYOUT_PATTERN.fullmatch
+
+#: The groups of :data:`_LAYOUT_PATTERN`, in the order ``groups()`` returns them.
+_LAYOUT_GROUPS = (
+    "h_len", "h", "seqno", "tm",
+    "fb_len", "fb", "fb_jp", "fb_j", "fb_ext", "fb_clk_len", "fb_clk", "fb_sec", "fb_usec",
+    "pl_len", "pl", "pl_jp", "pl_j", "pl_ext", "pl_clk_len", "pl_clk", "pl_sec", "pl_usec",
+    "motor", "mci", "conv", "rapid", "fc", "force", "util", "tq7", "tq6", "force_late",
+)  # fmt: skip
+
+#: Canonical varint encodings of the lengths 0..255 (a part of this layout is shorter).
+_LENGTHS = tuple(bytes((n,)) if n < 0x80 else bytes((n & 0x7F | 0x80, n >> 7)) for n in range(256))
+#: Readers of the captured blocks: their tags and lengths skipped, doubles little-endian.
+_JOINTS_POSE = struct.Struct("<2x" + "xd" * 6 + "4x" + "xd" * 3 + "2x" + "xd" * 4).unpack
+_JOINTS = struct.Struct("<2x" + "xd" * 6).unpack
+_SIX = struct.Struct("<" + "xd" * 6).unpack
+_SEVEN = struct.Struct("<" + "xd" * 7).unpack
+_DOUBLE = struct.Struct("<d").unpack
+
+
+def _varint(raw: bytes) -> int:
+    """The value of a varint the layout matched (continuation bits set on all but the last)."""
+    n = len(raw)
+    if n == 1:
+        return raw[0]
+    if n == 2:
+        return raw[0] & 0x7F | raw[1] << 7
+    if n == 3:
+        return raw[0] & 0x7F | (raw[1] & 0x7F) << 7 | raw[2] << 14
+    if n == 4:
+        return raw[0] & 0x7F | (raw[1] & 0x7F) << 7 | (raw[2] & 0x7F) << 14 | raw[3] << 21
+    if n == 5:
+        low = raw[0] & 0x7F | (raw[1] & 0x7F) << 7 | (raw[2] & 0x7F) << 14
+        return low | (raw[3] & 0x7F) << 21 | raw[4] << 28
+    value = 0
+    for shift, byte in enumerate(raw):
+        value |= (byte & 0x7F) << (7 * shift)
+    return value
+
+
+#: EgmClock seconds by their varint bytes: they change once per second, the µs every cycle.
+_SECONDS: dict[bytes, int] = {}
+
+
+def _clock(sec: bytes, usec: bytes) -> float:
+    """``sec + usec · 1e-6`` of an EgmClock's varints, as :func:`_clock_seconds` computes it."""
+    seconds = _SECONDS.get(sec)
+    if seconds is None:
+        if len(_SECONDS) >= 8:
+            _SECONDS.clear()
+        seconds = _SECONDS[sec] = _varint(sec)
+    return seconds + _varint(usec) * 1e-6
+
+
+def _layout_part(
+    values: list[float],
+    jp: bytes | None,
+    j: bytes | None,
+    ext: bytes | None,
+    n_axes: int,
+    tolerance: float,
+) -> bool:
+    """Append a part's joints (chain order [rad]) and pose (position [m], normalised
+    quaternion); False if the protobuf path must decide (no axis 7, a bad quaternion).
+
+    Finiteness is checked by the caller, over all values at once.
+    """
+    to_rad = _DEG_TO_RAD
+    if jp is not None:
+        j0, j1, j2, j3, j4, j5, x, y, z, w, i, k, m = _JOINTS_POSE(jp)
+    elif j is not None:
+        j0, j1, j2, j3, j4, j5 = _JOINTS(j)
+    else:  # the pattern always captures one of the two
+        return False
+    if n_axes == 7:
+        if ext is None:
+            return False
+        (e0,) = _DOUBLE(ext)
+        values += (
+            j0 * to_rad,
+            j1 * to_rad,
+            e0 * to_rad,
+            j2 * to_rad,
+            j3 * to_rad,
+            j4 * to_rad,
+            j5 * to_rad,
+        )
+    else:
+        values += (j0 * to_rad, j1 * to_rad, j2 * to_rad, j3 * to_rad, j4 * to_rad, j5 * to_rad)
+    if jp is not None:
+        norm = math.sqrt(w * w + i * i + k * k + m * m)
+        if not abs(norm - 1.0) <= tolerance:  # also NaN and Inf; a zero norm never divides
+            return False
+        mm = _MM_TO_M
+        values += (x * mm, y * mm, z * mm, w / norm, i / norm, k / norm, m / norm)
+    return True
+
+
+def _read_layout(data: bytes, n_axes: int, tolerance: float) -> RobotMessage | None:
+    """Decode a datagram in the controller's own layout, or None for the protobuf path.
+
+    Whatever it returns equals :func:`_convert` of the parsed message (same values, same
+    types, bit for bit): the layout leaves the parser no choice, and every check that
+    could fail (shape, finiteness, quaternion norm) makes it return None instead, so
+    that the protobuf path names the failure.
+    """
+    match = _LAYOUT(data)
+    if match is None:
+        return None
+    (
+        h_len, h, seqno, tm,
+        fb_len, fb, fb_jp, fb_j, fb_ext, fb_clk_len, fb_clk, fb_sec, fb_usec,
+        pl_len, pl, pl_jp, pl_j, pl_ext, pl_clk_len, pl_clk, pl_sec, pl_usec,
+        motor, mci, conv, rapid, fc, force, util, tq7, tq6, force_late,
+    ) = match.groups()  # fmt: skip
+    # Every length prefix must be the length of what the pattern found after it.
+    if h_len[0] != len(h) or _LENGTHS[len(fb)] != fb_len:
+        return None
+    if fb_clk is not None and fb_clk_len[0] != len(fb_clk):
+        return None
+    if pl is not None and (
+        _LENGTHS[len(pl)] != pl_len or (pl_clk is not None and pl_clk_len[0] != len(pl_clk))
+    ):
+        return None
+    if force is not None and force_late is not None:
+        return None  # two measuredForce fields: protobuf merges them
+
+    values: list[float] = []
+    if not _layout_part(values, fb_jp, fb_j, fb_ext, n_axes, tolerance):
+        return None
+    at_pose = at_q_planned = at_pose_planned = at_torques = at_force = -1
+    if fb_jp is not None:
+        at_pose = n_axes
+    time_s = None if fb_clk is None else _clock(fb_sec, fb_usec)
+    planned_time_s = None
+    if pl is not None:
+        at_q_planned = len(values)
+        if not _layout_part(values, pl_jp, pl_j, pl_ext, n_axes, tolerance):
+            return None
+        if pl_jp is not None:
+            at_pose_planned = at_q_planned + n_axes
+        if pl_clk is not None:
+            planned_time_s = time_s if pl_clk == fb_clk else _clock(pl_sec, pl_usec)
+    torques = tq7 if n_axes == 7 else tq6
+    if torques is not None:
+        at_torques = len(values)
+        if n_axes == 7:
+            ax1, ax2, ax3, ax4, ax5, ax6, ax7 = _SEVEN(torques)
+            values += (ax1, ax2, ax7, ax3, ax4, ax5, ax6)
+        else:
+            values += _SIX(torques)
+    if force is None:
+        force = force_late
+    if force is not None:
+        at_force = len(values)
+        values += _SIX(force)
+    total = sum(values)
+    utilization_rate = None
+    if util is not None:
+        (utilization_rate,) = _DOUBLE(util)
+        total += utilization_rate
+    if total - total != 0.0:
+        return None  # NaN or Inf somewhere (or an overflow of finite ones): let _convert say
+    buf = np.frombuffer(_PACK_DOUBLES[len(values)](*values))
+    return _new_tuple(
+        RobotMessage,
+        (
+            _varint(seqno),
+            None if tm is None else _varint(tm),
+            _MSGTYPE_DATA,
+            buf[:n_axes],
+            None if at_q_planned < 0 else buf[at_q_planned : at_q_planned + n_axes],
+            None
+            if at_pose < 0
+            else _new_tuple(TcpPose, (buf[at_pose : at_pose + 3], buf[at_pose + 3 : at_pose + 7])),
+            None
+            if at_pose_planned < 0
+            else _new_tuple(
+                TcpPose,
+                (
+                    buf[at_pose_planned : at_pose_planned + 3],
+                    buf[at_pose_planned + 3 : at_pose_planned + 7],
+                ),
+            ),
+            time_s,
+            planned_time_s,
+            _MOTOR_STATES[0 if motor is None else motor[0]],
+            _MCI_STATES[0 if mci is None else mci[0]],
+            _RAPID_STATES[0 if rapid is None else rapid[0]],
+            None if conv is None else conv == b"\x01",
+            None if at_torques < 0 else buf[at_torques : at_torques + n_axes],
+            None if at_force < 0 else buf[at_force : at_force + 6],
+            None if fc is None else fc == b"\x01",
+            utilization_rate,
+            len(data),
+        ),
+    )
+
+
 _EgmRobot = egm_pb2.EgmRobot
 
 
 class RobotDecoder:
-    """Decodes ``EgmRobot`` datagrams, parsing each into a fresh protobuf message.
+    """Decodes ``EgmRobot`` datagrams.
+
+    A datagram in the layout RobotWare and egm-sim send (fields in number order, unpacked
+    repeated doubles, the usual sub-messages) is read from its bytes with one regular
+    expression and ``struct``; any other, and any that fails a check, is parsed into a
+    fresh protobuf message and converted from it. Both give the same result.
 
     Not thread-safe: use one decoder per channel (per receiving thread).
 
@@ -758,6 +1035,12 @@ class RobotDecoder:
         length = len(data)
         if length > self._max_datagram:
             raise ProtocolError("oversized", f"{length} bytes > {self._max_datagram}")
+        n_axes, tolerance = self._n_axes, self._tolerance
+        out = _read_layout(data, n_axes, tolerance)
+        return self._decode_protobuf(data, length) if out is None else out
+
+    def _decode_protobuf(self, data: bytes, length: int) -> RobotMessage:
+        """The protobuf classes' path: any layout, and the reasons of every refusal."""
         try:
             # A fresh message per datagram: re-parsing into one reused message grows its
             # upb arena with every call, while a dropped message frees its arena, and
