@@ -8,9 +8,9 @@ a :class:`~egm_dmp.errors.ProtocolError` whose ``reason`` is one of
 controller's own layout is read straight from its bytes; any other goes through the
 generated protobuf classes, which also name every failure.
 
-Us → robot: :class:`SensorEncoder` keeps one ``EgmSensor`` and updates it in place
-each cycle (position guidance, ``MSGTYPE_CORRECTION``), refusing to produce bytes
-from a non-finite or wrongly shaped command.
+Us → robot: :class:`SensorEncoder` writes an ``EgmSensor`` (position guidance,
+``MSGTYPE_CORRECTION``) byte for byte as protobuf would serialize it, refusing to
+produce bytes from a non-finite or wrongly shaped command.
 
 Conventions (``docs/egm-protocol.md`` explains them):
 
@@ -28,6 +28,7 @@ Conventions (``docs/egm-protocol.md`` explains them):
 from __future__ import annotations
 
 import math
+import operator
 import re
 import struct
 from collections.abc import Sequence
@@ -1067,12 +1068,54 @@ def decode_robot(
     return decoder.decode(data)
 
 
+#: One-byte varints 0..127.
+_SMALL_VARINTS = tuple(bytes((n,)) for n in range(0x80))
+
+
+def _varint_bytes(value: int) -> bytes:
+    """The canonical varint of a uint32 (as protobuf writes it)."""
+    if value < 0x80:
+        return _SMALL_VARINTS[value]
+    if value < 0x4000:
+        return bytes((value & 0x7F | 0x80, value >> 7))
+    low = value & 0x7F | 0x80
+    if value < 0x200000:
+        return bytes((low, value >> 7 & 0x7F | 0x80, value >> 14))
+    if value < 0x10000000:
+        return bytes((low, value >> 7 & 0x7F | 0x80, value >> 14 & 0x7F | 0x80, value >> 21))
+    return bytes(
+        (
+            low,
+            value >> 7 & 0x7F | 0x80,
+            value >> 14 & 0x7F | 0x80,
+            value >> 21 & 0x7F | 0x80,
+            value >> 28,  # at most 4 bits for a uint32
+        )
+    )
+
+
+# An EgmSensor after its header, as protobuf serializes it (fields in number order,
+# repeated doubles unpacked): planned = 2 {joints = 1 {6 × (0x09, double)}, externalJoints
+# = 3 {(0x09, double)}} and, when given, speedRef = 3 with the same two fields. The tags and
+# lengths are constant arguments of one ``struct`` call; only the doubles vary.
+_JOINT_PART = "BBBB" + "Bd" * 6  # tag, length, joints tag, 0x36, the six joints
+_EXTERNAL = "BBBd"  # externalJoints tag, 0x09, joints tag, axis 7
+_BODY_7 = struct.Struct("<" + _JOINT_PART + _EXTERNAL).pack
+_BODY_7_SPEED = struct.Struct("<" + (_JOINT_PART + _EXTERNAL) * 2).pack
+_BODY_6 = struct.Struct("<" + _JOINT_PART).pack
+_BODY_6_SPEED = struct.Struct("<" + _JOINT_PART * 2).pack
+_MTYPE_CORRECTION = bytes((3 << 3, _MSGTYPE_CORRECTION))  # header.mtype, a one-byte varint
+
+
 class SensorEncoder:
     """Encodes joint references as ``EgmSensor`` datagrams (position guidance).
 
-    Holds one ``EgmSensor`` whose fields are overwritten each call. ``header.seqno``
-    is 0 on the first message after construction or :meth:`reset`, then +1 per
-    produced datagram (wrapping at 2³²); a refused command consumes no number.
+    The bytes are those protobuf's ``SerializeToString`` writes for an ``EgmSensor``
+    holding ``header`` (seqno, tm, ``MSGTYPE_CORRECTION``), ``planned`` (joints and, for
+    7 axes, externalJoints) and optionally ``speedRef``; they are assembled directly
+    (the header's varints, then one ``struct`` call for the rest).
+    ``header.seqno`` is 0 on the first message after construction or :meth:`reset`,
+    then +1 per produced datagram (wrapping at 2³²); a refused command consumes no number.
 
     Args:
         n_axes: 7 (YuMi arm) or 6.
@@ -1082,15 +1125,6 @@ class SensorEncoder:
         _check_n_axes(n_axes)
         self._n_axes = n_axes
         self._shape = (n_axes,)
-        self._msg = egm_pb2.EgmSensor()
-        self._msg.header.mtype = _MSGTYPE_CORRECTION
-        # Sub-messages and containers that are never cleared, fetched once.
-        self._header = self._msg.header
-        self._planned_joints = self._msg.planned.joints.joints
-        self._planned_external = self._msg.planned.externalJoints.joints
-        # speedRef's containers while it is set (ClearField detaches them), else None.
-        self._speed_joints: Any = None
-        self._speed_external: Any = None
         self._next_seqno = 0
 
     @property
@@ -1104,7 +1138,8 @@ class SensorEncoder:
             raise ValueError(f"next_seqno must be a uint32, got {next_seqno}")
         self._next_seqno = next_seqno
 
-    def _wire(self, values: ArrayLike, field: str) -> tuple[list[float], list[float]]:
+    def _wire(self, values: ArrayLike, field: str) -> tuple[float, ...]:
+        """``values`` [rad] as wire joints [deg]: axes 1-6, then axis 7 for a 7-axis arm."""
         arr = values if type(values) is np.ndarray else np.asarray(values, dtype=np.float64)
         if arr.shape != self._shape:
             raise ProtocolError(
@@ -1112,23 +1147,29 @@ class SensorEncoder:
             )
         if arr.dtype is not _FLOAT64:  # the canonical float64 dtype is one object
             arr = arr.astype(np.float64)
-        # tolist() then float arithmetic: cheaper than numpy ufuncs on 7 values.
+        # tolist() then float arithmetic on locals: cheaper than numpy ufuncs on 7 values.
         k = _RAD_TO_DEG
         if self._n_axes == 7:
             a1, a2, a7, a3, a4, a5, a6 = arr.tolist()
-            joints = [a1 * k, a2 * k, a3 * k, a4 * k, a5 * k, a6 * k]
-            external = [a7 * k]
+            a7 *= k
         else:
             a1, a2, a3, a4, a5, a6 = arr.tolist()
-            joints = [a1 * k, a2 * k, a3 * k, a4 * k, a5 * k, a6 * k]
-            external = []
-        total = sum(joints) + sum(external)
-        if total - total != 0.0:
+            a7 = 0.0
+        a1 *= k
+        a2 *= k
+        a3 *= k
+        a4 *= k
+        a5 *= k
+        a6 *= k
+        total = a1 + a2 + a3 + a4 + a5 + a6 + a7
+        if total - total != 0.0:  # NaN or Inf in degrees (or finite ones overflowing the sum)
             deg = [v * k for v in arr.tolist()]
             if not all(math.isfinite(v) for v in deg):
                 index = next(i for i, v in enumerate(deg) if not math.isfinite(v))
                 raise ProtocolError("not_finite", f"{field}[{index}]")
-        return joints, external
+        if self._n_axes == 7:
+            return a1, a2, a3, a4, a5, a6, a7
+        return a1, a2, a3, a4, a5, a6
 
     def encode(self, q_ref: ArrayLike, qd_ref: ArrayLike | None, tm_ms: int | None) -> bytes:
         """Build the next datagram.
@@ -1147,36 +1188,39 @@ class SensorEncoder:
             ProtocolError: ``joint_count`` (wrong shape) or ``not_finite``; nothing is
                 produced and the sequence number is not consumed.
             ValueError: If ``tm_ms`` is negative.
+            TypeError: If ``tm_ms`` is not an integer.
         """
-        joints, external = self._wire(q_ref, "q_ref")
-        speed = self._wire(qd_ref, "qd_ref") if qd_ref is not None else None
-        if tm_ms is not None and tm_ms < 0:
-            raise ValueError(f"tm_ms must be >= 0, got {tm_ms}")
-
-        msg = self._msg
-        header = self._header
-        header.seqno = self._next_seqno
+        q = self._wire(q_ref, "q_ref")
+        v = self._wire(qd_ref, "qd_ref") if qd_ref is not None else None
         if tm_ms is None:
-            header.ClearField("tm")
+            header = b"\x08" + _varint_bytes(self._next_seqno) + _MTYPE_CORRECTION
         else:
-            header.tm = tm_ms & _UINT32
-        # planned holds nothing but joints (set only here), so it is always initialised.
-        self._planned_joints[:] = joints
-        if external:
-            self._planned_external[:] = external
-        if speed is None:
-            if self._speed_joints is not None:
-                msg.ClearField("speedRef")
-                self._speed_joints = self._speed_external = None
+            if tm_ms < 0:
+                raise ValueError(f"tm_ms must be >= 0, got {tm_ms}")
+            tm = _varint_bytes(operator.index(tm_ms) & _UINT32)
+            header = b"\x08" + _varint_bytes(self._next_seqno) + b"\x10" + tm + _MTYPE_CORRECTION
+        if self._n_axes == 7:
+            j1, j2, j3, j4, j5, j6, j7 = q
+            if v is None:
+                # planned: 2 + 54 joints, 2 + 9 externalJoints = 67 bytes.
+                body = _BODY_7(
+                    0x12, 67, 0x0A, 54, 9, j1, 9, j2, 9, j3, 9, j4, 9, j5, 9, j6, 0x1A, 9, 9, j7
+                )
+            else:
+                s1, s2, s3, s4, s5, s6, s7 = v
+                body = _BODY_7_SPEED(
+                    0x12, 67, 0x0A, 54, 9, j1, 9, j2, 9, j3, 9, j4, 9, j5, 9, j6, 0x1A, 9, 9, j7,
+                    0x1A, 67, 0x0A, 54, 9, s1, 9, s2, 9, s3, 9, s4, 9, s5, 9, s6, 0x1A, 9, 9, s7,
+                )  # fmt: skip
         else:
-            speed_joints = self._speed_joints
-            if speed_joints is None:  # fetched anew after a ClearField
-                speed_ref = msg.speedRef
-                speed_joints = self._speed_joints = speed_ref.joints.joints
-                self._speed_external = speed_ref.externalJoints.joints
-            speed_joints[:] = speed[0]
-            if speed[1]:
-                self._speed_external[:] = speed[1]
-        data = msg.SerializeToString()
+            j1, j2, j3, j4, j5, j6 = q
+            if v is None:
+                body = _BODY_6(0x12, 56, 0x0A, 54, 9, j1, 9, j2, 9, j3, 9, j4, 9, j5, 9, j6)
+            else:
+                s1, s2, s3, s4, s5, s6 = v
+                body = _BODY_6_SPEED(
+                    0x12, 56, 0x0A, 54, 9, j1, 9, j2, 9, j3, 9, j4, 9, j5, 9, j6,
+                    0x1A, 56, 0x0A, 54, 9, s1, 9, s2, 9, s3, 9, s4, 9, s5, 9, s6,
+                )  # fmt: skip
         self._next_seqno = (self._next_seqno + 1) & _UINT32
-        return data
+        return b"\x0a" + _SMALL_VARINTS[len(header)] + header + body
