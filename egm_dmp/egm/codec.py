@@ -1036,8 +1036,10 @@ class RobotDecoder:
         length = len(data)
         if length > self._max_datagram:
             raise ProtocolError("oversized", f"{length} bytes > {self._max_datagram}")
-        n_axes, tolerance = self._n_axes, self._tolerance
-        out = _read_layout(data, n_axes, tolerance)
+        try:
+            out = _read_layout(data, self._n_axes, self._tolerance)
+        except Exception:  # not expected (the pattern fixes every shape); protobuf decides
+            out = None
         return self._decode_protobuf(data, length) if out is None else out
 
     def _decode_protobuf(self, data: bytes, length: int) -> RobotMessage:
