@@ -1128,6 +1128,14 @@ class SensorEncoder:
         self._n_axes = n_axes
         self._shape = (n_axes,)
         self._next_seqno = 0
+        # The header field ``0a len 08 seqno 10 tm 18 03`` as last written. Beyond their
+        # first byte, the varints of seqno and tm are fixed by ``value >> 7``, which changes
+        # every 128 datagrams (seqno) or 0.128 s (tm); meanwhile only the first bytes are
+        # rewritten.
+        self._head = bytearray()
+        self._seqno_high = self._tm_high = -1
+        self._seqno_more = self._tm_more = 0  # 0x80 if the varint has more bytes, else 0
+        self._tm_at = 0  # index of tm's first byte in the header
 
     @property
     def next_seqno(self) -> int:
@@ -1196,11 +1204,17 @@ class SensorEncoder:
         v = self._wire(qd_ref, "qd_ref") if qd_ref is not None else None
         if tm_ms is None:
             header = b"\x08" + _varint_bytes(self._next_seqno) + _MTYPE_CORRECTION
+            head: bytes | bytearray = b"\x0a" + _SMALL_VARINTS[len(header)] + header
         else:
             if tm_ms < 0:
                 raise ValueError(f"tm_ms must be >= 0, got {tm_ms}")
-            tm = _varint_bytes(operator.index(tm_ms) & _UINT32)
-            header = b"\x08" + _varint_bytes(self._next_seqno) + b"\x10" + tm + _MTYPE_CORRECTION
+            seqno, tm = self._next_seqno, operator.index(tm_ms) & _UINT32
+            head = self._head
+            if seqno >> 7 == self._seqno_high and tm >> 7 == self._tm_high:
+                head[3] = seqno & 0x7F | self._seqno_more
+                head[self._tm_at] = tm & 0x7F | self._tm_more
+            else:
+                head = self._new_head(seqno, tm)
         if self._n_axes == 7:
             j1, j2, j3, j4, j5, j6, j7 = q
             if v is None:
@@ -1225,4 +1239,15 @@ class SensorEncoder:
                     0x1A, 56, 0x0A, 54, 9, s1, 9, s2, 9, s3, 9, s4, 9, s5, 9, s6,
                 )  # fmt: skip
         self._next_seqno = (self._next_seqno + 1) & _UINT32
-        return b"\x0a" + _SMALL_VARINTS[len(header)] + header + body
+        return b"".join((head, body))
+
+    def _new_head(self, seqno: int, tm: int) -> bytearray:
+        """Write the header field for ``seqno`` and ``tm`` and remember its layout."""
+        seqno_bytes, tm_bytes = _varint_bytes(seqno), _varint_bytes(tm)
+        header = b"\x08" + seqno_bytes + b"\x10" + tm_bytes + _MTYPE_CORRECTION
+        head = self._head = bytearray(b"\x0a" + _SMALL_VARINTS[len(header)] + header)
+        self._seqno_high, self._tm_high = seqno >> 7, tm >> 7
+        self._seqno_more = 0x80 if seqno >> 7 else 0
+        self._tm_more = 0x80 if tm >> 7 else 0
+        self._tm_at = 4 + len(seqno_bytes)
+        return head

@@ -584,6 +584,40 @@ def test_encoder_sequence_is_protobufs() -> None:
         assert encoder.next_seqno == 150
 
 
+@pytest.mark.parametrize(
+    ("seqno", "tm"),
+    [
+        (0, 0),
+        (100, 16_300),
+        (16_350, 2**21 - 300),
+        (2**28 - 40, 2**28 - 200),
+        (2**32 - 60, 2**32 - 90),
+    ],
+)
+def test_encoder_across_varint_boundaries_is_protobufs(seqno: int, tm: int) -> None:
+    """A daemon's stream: seqno +1 and tm +4 per datagram across the points where their
+    varints grow (and wrap at 2³²), with a reset, tm left out and tm going back among them."""
+    rng = random.Random(seqno)
+    for n_axes in (7, 6):
+        encoder = codec.SensorEncoder(n_axes)
+        encoder.reset(seqno)
+        clock = tm
+        for k in range(300):
+            if k == 150:
+                encoder.reset((seqno + 7) % 2**32)
+            expected_seqno = encoder.next_seqno
+            sent: int | None = clock
+            if k % 37 == 5:
+                sent = None
+            elif k % 53 == 7:
+                sent = max(0, clock - 1000)
+            q = [rng.uniform(-3.0, 3.0) for _ in range(n_axes)]
+            qd = [rng.uniform(-2.0, 2.0) for _ in range(n_axes)] if k % 3 else None
+            data = encoder.encode(q, qd, sent)
+            assert data == reference_bytes(n_axes, expected_seqno, sent, q, qd), (k, sent)
+            clock += 4
+
+
 def test_encoder_refusals_consume_no_seqno() -> None:
     encoder = codec.SensorEncoder(7)
     for q, qd, tm, error in (
