@@ -1,11 +1,12 @@
 """The decoder's fast path and its checked path agree on every input.
 
-:class:`~egm_dmp.egm.codec.RobotDecoder` first tries a shortened conversion that only
-accepts, and falls back to the checked one (which names the failure) whenever it
-declines. A bug in the shortcut would accept what the checked path refuses, or return
-other values; these tests run both on the same parsed messages and compare everything:
-the verdict, the reason and detail of every refusal, and each value of every accepted
-message, bit for bit.
+On its protobuf path (datagrams not in the controller's own layout, which
+``test_codec_layout.py`` covers), :class:`~egm_dmp.egm.codec.RobotDecoder` first tries a
+shortened conversion that only accepts, and falls back to the checked one (which names
+the failure) whenever it declines. A bug in the shortcut would accept what the checked
+path refuses, or return other values; these tests run both on the same parsed messages
+and compare everything: the verdict, the reason and detail of every refusal, and each
+value of every accepted message, bit for bit.
 """
 
 from __future__ import annotations
