@@ -14,15 +14,24 @@ Two conditions:
   objects), roughly what the simulator, the writer and the kernel leave behind between
   two datagrams of the running daemon.
 
+With ``--cycle-runs N``, the same comparison inside the control cycle instead:
+``scripts/bench_cycle.py`` runs N times with each codec (alternating, its ``decode`` and
+``encode`` stages reported), optionally ``--idle-ms`` apart as the daemon waits for the
+robot.
+
 Usage::
 
     python scripts/bench_codec.py --baseline REV [--calls 5000] [--json]
+    python scripts/bench_codec.py --baseline REV --cycle-runs 3 [--cycles 4000] [--idle-ms 4]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
+import importlib
+import io
 import json
 import math
 import statistics
@@ -117,14 +126,50 @@ def measure(
     return before, after
 
 
+def in_cycle(old: Any, runs: int, cycles: int, idle_ms: float) -> dict[str, dict[str, Any]]:
+    """Medians over ``runs`` of bench_cycle's decode and encode medians, per codec [µs]."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    bench_cycle: Any = importlib.import_module("bench_cycle")
+
+    current = (bench_cycle.RobotDecoder, bench_cycle.SensorEncoder)
+    medians: dict[str, list[float]] = {}
+    argv = ["--json", "--cycles", str(cycles), "--idle-ms", str(idle_ms)]
+    for _ in range(runs):
+        for side, classes in (
+            ("before", (old.RobotDecoder, old.SensorEncoder)),
+            ("after", current),
+        ):
+            bench_cycle.RobotDecoder, bench_cycle.SensorEncoder = classes
+            out = io.StringIO()
+            with contextlib.redirect_stdout(out):
+                bench_cycle.main(argv)
+            stages = json.loads(out.getvalue())["stages"]
+            for name in ("decode", "encode"):
+                medians.setdefault(f"{name} {side}", []).append(stages[name]["median_us"])
+    bench_cycle.RobotDecoder, bench_cycle.SensorEncoder = current
+    return {name: {"median_us": statistics.median(v), "runs_us": v} for name, v in medians.items()}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--baseline", required=True, help="git revision of the 'before' codec")
     parser.add_argument("--calls", type=int, default=5000)
+    parser.add_argument("--cycle-runs", type=int, default=0, help="compare in bench_cycle")
+    parser.add_argument("--cycles", type=int, default=4000, help="bench_cycle's cycles")
+    parser.add_argument("--idle-ms", type=float, default=0.0, help="bench_cycle's idle time")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
 
     old = load_baseline(args.baseline)
+    if args.cycle_runs > 0:
+        result = in_cycle(old, args.cycle_runs, args.cycles, args.idle_ms)
+        if args.json:
+            print(json.dumps({"baseline": args.baseline, **result}, indent=2))
+        else:
+            print(f"bench_cycle.py, {args.cycle_runs} runs each, medians of the runs [µs]")
+            for name, row in result.items():
+                print(f"{name:14} {row['median_us']:8.2f}   runs: {row['runs_us']}")
+        return 0
     data = datagrams(args.calls)
     old_dec, new_dec = old.RobotDecoder(7), codec.RobotDecoder(7)
     for d in data[:200]:
