@@ -37,9 +37,18 @@ Two passes over the same cycles:
   estimator's ``update``, ``coupling.step`` and ``ik_step``; ``glue`` is the
   cycle minus those stages (the cycle's own work, plus the shims' small overhead).
 
+``--path`` chooses how the cycle computes: ``fused`` (the default: one compiled call
+after the model terms, :data:`egm_dmp.control.compiled.CYCLE`), ``stages`` (a compiled
+kernel per stage with the Python between them, ``ControlCycle.fused = False``) or ``both``
+(passes of each in turn, in the same run). For ``fused`` the stages are the kinematics
+(``fk + jacobian``), the dynamics terms of the contact observer (``mass_matrix``,
+``coriolis_matrix``, ``gravity``: inside ``wrench estimator`` for ``stages``) and the
+kernel.
+
 Usage::
 
-    python scripts/bench_cycle.py [--cycles 5000] [--warmup 500] [--source SOURCE] [--json]
+    python scripts/bench_cycle.py [--cycles 5000] [--warmup 500] [--source SOURCE]
+        [--path fused|stages|both] [--json]
 """
 
 from __future__ import annotations
@@ -61,6 +70,7 @@ import numpy as np
 
 from egm_dmp.config import load_config
 from egm_dmp.control import compiled as control_compiled
+from egm_dmp.control import cycle as control_cycle
 from egm_dmp.control.cycle import NOMINAL_PERIOD, ControlCycle
 from egm_dmp.control.telemetry import Mode
 from egm_dmp.daemon.feedback import feedback_of
@@ -155,7 +165,13 @@ class _Sensor:
 
 
 def _run(
-    cycles: int, warmup: int, seed: int, staged: bool, idle: float = 0.0, source: str = "torque"
+    cycles: int,
+    warmup: int,
+    seed: int,
+    staged: bool,
+    idle: float = 0.0,
+    source: str = "torque",
+    fused: bool = True,
 ) -> dict[str, list[float]]:
     config = _config(source)
     model = ArmModel("right")
@@ -172,8 +188,20 @@ def _run(
     sensor = _Sensor(source, plant)
 
     timers: dict[str, _Timer] = {}
-    restore: list[tuple[Any, str, Any]] = []
-    if staged:
+    restore: list[tuple[Any, str, Any]] = [
+        (control_cycle.ControlCycle, "fused", control_cycle.ControlCycle.fused)
+    ]
+    control_cycle.ControlCycle.fused = fused
+    if staged and fused:
+        timers = {name: _Timer() for name in ("fk_jacobian", "dynamics", "kernel")}
+        kernel = control_compiled.CYCLE
+        restore.append((kernel, "fn", kernel.fn))
+        kernel.fn = timers["kernel"].wrap(kernel.fn)
+        for name in ("fk", "jacobian", "pose_and_jacobian", "pose_and_task_terms"):
+            setattr(model, name, timers["fk_jacobian"].wrap(getattr(model, name)))
+        for name in ("mass_matrix", "coriolis_matrix", "gravity"):
+            setattr(model, name, timers["dynamics"].wrap(getattr(model, name)))
+    elif staged:
         timers = {name: _Timer() for name in ("fk_jacobian", "wrench", "coupling", "ik")}
         restore.append((coupling, "step", coupling.step))
         coupling.step = timers["coupling"].wrap(coupling.step)
@@ -196,7 +224,7 @@ def _run(
             tick = k % EPISODE_CYCLES
             if tick == 0:
                 control = ControlCycle(model, config, params)
-                if staged and control.estimator is not None:
+                if staged and not fused and control.estimator is not None:
                     est = control.estimator
                     est.update = timers["wrench"].wrap(est.update)  # type: ignore[method-assign]
                 q_robot = home.copy()
@@ -278,15 +306,22 @@ def _stats(values: list[float]) -> dict[str, float]:
     }
 
 
+_STAGE_ROWS = (
+    ("fk_jacobian", "fk + jacobian"),
+    ("dynamics", "dynamics (M, C, g)"),
+    ("kernel", "fused kernel (CYCLE)"),
+    ("wrench", "wrench estimator"),
+    ("coupling", "coupling.step"),
+    ("ik", "ik_step"),
+)
+
+
 def _rows(plain: dict[str, list[float]], staged: dict[str, list[float]], source: str) -> Any:
     rows: list[tuple[str, dict[str, float]]] = [("decode", _stats(staged["decode"]))]
     if source == "netft":
         rows.append(("netft poll + latest", _stats(staged["poll"])))
+    rows += [(label, _stats(staged[key])) for key, label in _STAGE_ROWS if key in staged]
     rows += [
-        ("fk + jacobian", _stats(staged["fk_jacobian"])),
-        ("wrench estimator", _stats(staged["wrench"])),
-        ("coupling.step", _stats(staged["coupling"])),
-        ("ik_step", _stats(staged["ik"])),
         ("glue (cycle.py)", _stats(staged["glue"])),
         ("encode", _stats(staged["encode"])),
         ("cycle, shimmed", _stats(staged["cycle"])),
@@ -313,6 +348,12 @@ def main(argv: list[str] | None = None) -> int:
         default="torque",
         help="contact source (wrench.source) and what the robot sends with it",
     )
+    parser.add_argument(
+        "--path",
+        choices=("fused", "stages", "both"),
+        default="fused",
+        help="the fused cycle, the per-stage kernels, or both in turn",
+    )
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
     args = parser.parse_args(argv)
     command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])])
@@ -321,15 +362,21 @@ def main(argv: list[str] | None = None) -> int:
     control_compiled.warm_up()
     idle = args.idle_ms * 1e-3
     sources = SOURCES if args.source == "all" else (args.source,)
+    paths = ("fused", "stages") if args.path == "both" else (args.path,)
     results: dict[str, Any] = {}
     for source in sources:
-        plain = _run(args.cycles, args.warmup, args.seed, staged=False, idle=idle, source=source)
-        staged = _run(args.cycles, args.warmup, args.seed, staged=True, idle=idle, source=source)
-        results[source] = _rows(plain, staged, source)
+        for path in paths:
+            fused = path == "fused"
+            plain, staged = (
+                _run(args.cycles, args.warmup, args.seed, shim, idle, source, fused)
+                for shim in (False, True)
+            )
+            key = source if len(paths) == 1 else f"{source}, {path}"
+            results[key] = _rows(plain, staged, source)
     if args.json:
         stages = {source: dict(rows) for source, rows in results.items()}
         out: dict[str, Any] = {"command": command, "cycles": args.cycles}
-        out["stages"] = stages[args.source] if args.source != "all" else stages
+        out["stages"] = next(iter(stages.values())) if len(stages) == 1 else stages
         print(json.dumps(out))
         return 0
     print(f"command: {command}")

@@ -77,19 +77,21 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from egm_dmp.config import Config
+from egm_dmp.control import compiled
 from egm_dmp.control.brake import Brake
-from egm_dmp.control.contact import ContactSensing
+from egm_dmp.control.contact import ContactSensing, ContactState
 from egm_dmp.control.deviation import MeasuredDeviation
 from egm_dmp.control.feedback import NOMINAL_PERIOD, Feedback, FeedbackEstimator
 from egm_dmp.control.goal import GoalFilter
 from egm_dmp.control.limiter import CommandLimiter
 from egm_dmp.control.telemetry import LAYOUT, Mode
 from egm_dmp.control.views import TelemetryViews
+from egm_dmp.dmp import compiled as dmp_compiled
 from egm_dmp.dmp import coupling, jit
 from egm_dmp.dmp import quaternion as quat
 from egm_dmp.dmp.primitive import DmpParameters
-from egm_dmp.errors import EgmDmpError, SafetyLimitExceeded
-from egm_dmp.robot.ik import IkConfig, JointReference, ik_step
+from egm_dmp.errors import EgmDmpError, ModelError, SafetyLimitExceeded
+from egm_dmp.robot.ik import IkConfig, JointReference, ik_constants, ik_step
 from egm_dmp.robot.kinematics import ArmModel
 from egm_dmp.robot.wrench import ContactEstimator, SensorContactEstimator, WrenchConfig
 
@@ -165,6 +167,12 @@ class ControlCycle:
         last_error_sq: ``(e_pᵀe_p, e_oᵀe_o)`` after the latest cycle [m², rad²].
     """
 
+    #: Whether a running cycle may take the fused kernel
+    #: (:data:`egm_dmp.control.compiled.CYCLE`, ``docs/control-cycle.md``) when the compiled
+    #: kernels are selected (:data:`egm_dmp.dmp.jit.use_compiled`); False: the per-stage
+    #: kernels. Set on an instance to compare the two.
+    fused: bool = True
+
     def __init__(
         self,
         model: ArmModel,
@@ -211,7 +219,11 @@ class ControlCycle:
         self._sent = JointReference.at_rest(np.zeros(7))
         self._q_pref = np.zeros(7)
         self._run_params: DmpParameters | None = None
-        self._state: coupling.LoopState | None = None
+        # The DMP state: an object, or (after a fused cycle) the fused arrays, turned into
+        # an object when asked for (the _state property).
+        self._state_obj: coupling.LoopState | None = None
+        self._obj_stale = False  # the fused arrays hold a newer state than _state_obj
+        self._flat_stale = True  # _state_obj is newer than the fused arrays
         self._session_time = 0.0
         self._resume_check = False
         self.dmp_restarts = 0
@@ -219,11 +231,18 @@ class ControlCycle:
         self._xdd = np.zeros(6)
         self.tau_extra = 0.0
         self._extra_prev = 0.0
-        self.last_error_sq = (0.0, 0.0)
+        self._error_sq = (0.0, 0.0)
         self._norms: list[float] = []
         # (state, measured, output) of the latest step: a plain tuple is the cheapest to keep.
         self._trace: tuple[coupling.LoopState, coupling.Measured, coupling.StepOutput] | None
         self._trace = None
+        # The fused cycle's arrays (None: this configuration always takes the stages), and
+        # whether the trace, ξ's norms and the errors of the latest step are in them.
+        self._fz = _Fused.of(self)
+        self._trace_fused = False
+        self._errors_fused = False
+        self._norms_fused = False
+        self._loop_t = 0.0
         # Commanded motion: the goal filter and the brake (module docstring).
         self._goal = GoalFilter(config.control.goal_time_constant)
         self._brake: Brake | None = None
@@ -238,9 +257,31 @@ class ControlCycle:
         return self._run_params
 
     @property
+    def _state(self) -> coupling.LoopState | None:
+        if self._obj_stale:
+            assert self._fz is not None
+            self._state_obj = self._fz.loop_state(self._loop_t)
+            self._obj_stale = False
+        return self._state_obj
+
+    @_state.setter
+    def _state(self, value: coupling.LoopState | None) -> None:
+        self._state_obj = value
+        self._obj_stale = False
+        self._flat_stale = True
+
+    @property
     def loop_state(self) -> coupling.LoopState | None:
         """Current DMP and filter state (None before the first run)."""
         return self._state
+
+    @property
+    def last_error_sq(self) -> tuple[float, float]:
+        """``(e_pᵀe_p, e_oᵀe_o)`` after the latest cycle [m², rad²]."""
+        if self._errors_fused:
+            assert self._fz is not None
+            return self._fz.error_sq()
+        return self._error_sq
 
     @property
     def session_time(self) -> float:
@@ -255,12 +296,18 @@ class ControlCycle:
     @property
     def last_step(self) -> StepTrace | None:
         """The coupled step of the latest running cycle (None before the first)."""
+        if self._trace_fused:
+            assert self._fz is not None
+            return StepTrace(*self._fz.trace())
         return None if self._trace is None else StepTrace(*self._trace)
 
     @property
     def xi_norms(self) -> tuple[float, ...]:
         """Norms of the ξ components of the latest running cycle, in
         :data:`~egm_dmp.control.telemetry.XI_COMPONENTS` order (empty before the first)."""
+        if self._norms_fused:
+            assert self._fz is not None
+            return self._fz.norms()
         return tuple(self._norms)
 
     def check_plausible(self, q: ArrayLike) -> None:
@@ -356,6 +403,7 @@ class ControlCycle:
         self._run_params = None
         self._brake = None
         self._trace = None
+        self._trace_fused = False
         self._goal.settle()
 
     def _brake_step(self, q: FloatArray, dt: float) -> CycleResult:
@@ -483,7 +531,23 @@ class ControlCycle:
         qd: FloatArray,
         dt: float,
         disturbance: FloatArray | None,
+        aligned: FloatArray | None = None,
     ) -> CycleResult:
+        fz = self._fz
+        if (
+            aligned is None
+            and fz is not None
+            and jit.use_compiled
+            and self.fused
+            and not self._resume_check
+            and (self._obj_stale or self._state_obj is not None)
+            and not self._goal.moving
+            and fz.ready(dt)
+        ):
+            fused = self._run_fused(fz, feedback, q, qd, dt, disturbance)
+            if fused is not None:
+                return fused
+            aligned = fz.aligned
         model = self.model
         torques = feedback.torques if self._torque_source else None
         # One kinematics pass per joint state: the measured pose (and J for the torque
@@ -534,8 +598,10 @@ class ControlCycle:
         v = self._views
         contact = self.contact
         if contact.estimator is not None:
+            if aligned is None and torques is not None:
+                aligned = self.feedback.aligned_torque(torques)
             est = contact.update(
-                None if torques is None else self.feedback.aligned_torque(torques),
+                None if torques is None else aligned,
                 feedback.force,
                 q,
                 qd,
@@ -575,9 +641,11 @@ class ControlCycle:
         new_state = out.state
         self._state = new_state
         self._trace = (state, measured, out)
+        self._trace_fused = False
         ep = new_state.e_p.tolist()
         eo = new_state.e_o.tolist()
-        self.last_error_sq = (
+        self._errors_fused = False
+        self._error_sq = (
             ep[0] * ep[0] + ep[1] * ep[1] + ep[2] * ep[2],
             eo[0] * eo[0] + eo[1] * eo[1] + eo[2] * eo[2],
         )
@@ -598,9 +666,336 @@ class ControlCycle:
         v.saturated[0] = float(limited or ik.saturated)
         v.near_singular[0] = float(out.near_singular or ik.damping > 0.0)
         self._norms = norms
+        self._norms_fused = False
         worst = max(norms)
         tol = self._tol
         return self._finish(worst < tol, worst > 10.0 * tol, norms[0], out.tau_a, limited, False)
+
+    def _run_fused(
+        self,
+        fz: _Fused,
+        feedback: Feedback,
+        q: FloatArray,
+        qd: FloatArray,
+        dt: float,
+        disturbance: FloatArray | None,
+    ) -> CycleResult | None:
+        """:meth:`_run` as one compiled call after the model terms (``docs/control-cycle.md``);
+        None when the per-stage path must take the cycle (the kernel refused it before
+        changing anything; :attr:`_Fused.aligned` is then this cycle's torque)."""
+        model = self.model
+        empty, empty2 = fz.empty, fz.empty2
+        torques = feedback.torques if self._torque_source else None
+        fz.aligned = None
+        if torques is not None:
+            y_m, q_m, jac_m = model.pose_and_jacobian(q)
+            tau = fz.aligned = self.feedback.aligned_torque(torques)
+            mass = model.mass_matrix(q)
+            coriolis = model.coriolis_matrix(q, qd)
+            gravity = model.gravity(q)
+        else:
+            y_m, q_m = model.fk(q)
+            jac_m = mass = coriolis = empty2
+            tau = gravity = empty
+        ref = self._ref
+        y_a, q_a, jac_r, drift = model.pose_and_task_terms(ref.q, ref.qd)
+        params = self._run_params
+        assert params is not None
+        if params is not fz.params:
+            fz.use_params(params)
+        if self._flat_stale:
+            state = self._state_obj
+            assert state is not None
+            fz.pack_state(state)
+            self._loop_t = state.t
+            self._flat_stale = False
+        estimator = fz.estimator
+        if estimator is not None:
+            estimator.deferred_counters(fz.est)
+        ref14 = fz.pack(ref, 0)
+        sent = self._sent
+        sent14 = ref14 if sent is ref else fz.pack(sent, 1)
+        extra = self.tau_extra
+        extra_rate = (extra - self._extra_prev) / dt
+        new = np.empty(14)
+        twist = jac_r @ ref.qd  # NumPy's product, to the bit the per-stage path's
+        pushed = empty if disturbance is None else disturbance
+        status = compiled.CYCLE.call(
+            fz.cfg, fz.joints, fz.ik_settings, fz.dmp, fz.nodes, fz.dev_params, fz.dev_state,
+            fz.dev_ring, q, qd, tau, y_m, q_m, jac_m, mass, coriolis, gravity, y_a, q_a, jac_r,
+            drift, twist, ref14, sent14, self._q_pref, pushed, fz.momentum, fz.residual,
+            fz.lowpass, fz.loop, dt, self._session_time, extra, extra_rate, fz.work,
+            self.telemetry, new,
+        )  # fmt: skip
+        if status is jit.FALLBACK or status == compiled.CYCLE_REJECT:
+            return None
+        if status == compiled.CYCLE_BAD_SHAPE:
+            raise ValueError("a vector of the cycle has the wrong length")
+        deviation = self.deviation
+        if deviation is not None:
+            deviation.take_kernel_state()
+        if status == compiled.CYCLE_TRACKING:
+            value = float(fz.work[compiled.W_TRACKING])
+            raise SafetyLimitExceeded("tracking_error", value, self._max_pose_error)
+        # The contact estimate and the shared-τ rate advanced (as the reference's).
+        self._extra_prev = extra
+        if estimator is not None:
+            if torques is None:
+                self.contact.update(None, feedback.force, q, qd, dt)  # notes the missing input
+            else:
+                self.contact.state = _CONTACT_OK
+                estimator.defer(fz.est)
+        if status == compiled.CYCLE_SINGULAR:
+            raise ModelError("the contact wrench's system is not positive definite")
+        # The DMP advanced (kept in the arrays until asked for), with its trace.
+        fz.t_in = self._loop_t
+        self._loop_t += dt
+        fz.t_out = self._loop_t
+        fz.y_a, fz.q_a = y_a, q_a
+        self._obj_stale = True
+        self._trace_fused = self._errors_fused = True
+        if status == compiled.CYCLE_IK:
+            raise SafetyLimitExceeded("ik.qdd", math.nan, math.inf)
+        if status == compiled.CYCLE_LIMIT:
+            raise SafetyLimitExceeded("joint_reference", math.nan, math.inf)
+        self._norms_fused = True
+        ref = _new_object(JointReference)
+        q_ref = new[:7]
+        qd_ref = new[7:]
+        set_fields = ref.__dict__
+        set_fields["q"] = q_ref
+        set_fields["qd"] = qd_ref
+        self._ref = self._sent = fz.ref_obj = ref
+        fz.ref14 = new
+        limited = status & compiled.CYCLE_LIMITED != 0
+        if limited:
+            self.safety_events += 1
+        work = fz.work
+        return CycleResult(
+            q_ref,
+            qd_ref,
+            status & compiled.CYCLE_CONVERGED != 0,
+            status & compiled.CYCLE_DIVERGED != 0,
+            float(work[compiled.W_NORMS]),
+            float(work[_TICK_TAU]),
+            limited,
+            False,
+        )
+
+
+_new_object = object.__new__
+_CONTACT_OK = ContactState.OK
+_TICK_TAU = compiled.W_TICK + dmp_compiled.TAU_AT
+
+
+class _Fused:
+    """The arrays of one arm's fused cycle (:data:`egm_dmp.control.compiled.CYCLE`).
+
+    Made by :meth:`of` for a configuration the kernel covers: ``daemon.pd_state =
+    "reference"``, ``wrench.source`` ``"torque"`` (without a friction model, λ > 0) or
+    ``"none"``. Everything else, and the cycles that start, resume or re-goal a DMP, takes
+    the per-stage path (:meth:`ControlCycle._run`).
+    """
+
+    __slots__ = (
+        "aligned",
+        "cfg",
+        "dev_params",
+        "dev_ring",
+        "dev_state",
+        "deviation",
+        "dmp",
+        "empty",
+        "empty2",
+        "est",
+        "estimator",
+        "ik_settings",
+        "joints",
+        "loop",
+        "lowpass",
+        "max_gap",
+        "momentum",
+        "nodes",
+        "observer",
+        "params",
+        "q_a",
+        "ref14",
+        "ref_obj",
+        "residual",
+        "scratch",
+        "t_in",
+        "t_out",
+        "work",
+        "y_a",
+    )  # fmt: skip
+
+    def __init__(self, control: ControlCycle, estimator: ContactEstimator | None) -> None:
+        config = control.config
+        limits = config.limits
+        limiter = control.limiter
+        gains = control.gains
+        deviation = control.deviation
+        wrench = estimator.config if estimator is not None else None
+        stages = estimator.stages if estimator is not None else None
+        observer = estimator.observer if estimator is not None else None
+        self.cfg = compiled.cycle_config(
+            gains=(gains.k_c, gains.k_c_o, gains.alpha_e, gains.k_p, gains.k_v, gains.k_p_o,
+                   gains.k_v_o),
+            substeps=control.substeps,
+            tolerance=control._tol,
+            max_pose_error=control._max_pose_error,
+            accel=limits.joint_accel_limit,
+            ramp_time=limits.ramp_in_time,
+            vmax=limiter._vmax,
+            lower=limiter._lower,
+            upper=limiter._upper,
+            torque=estimator is not None,
+            deviation=deviation is not None,
+            damping_sq=0.0 if wrench is None else wrench.damping**2,
+            deadzone=None if wrench is None else wrench.joint_deadzone,
+            observer_gains=None if observer is None else observer._gains,
+            stages=None if stages is None else stages._kernel_config,
+        )  # fmt: skip
+        self.joints, self.ik_settings = ik_constants(control.model, control.ik_config)
+        self.empty = np.zeros(0)
+        self.empty.setflags(write=False)
+        self.empty2 = np.zeros((0, 0))
+        self.empty2.setflags(write=False)
+        self.deviation = deviation
+        if deviation is not None:
+            self.dev_params, self.dev_state, self.dev_ring = deviation.kernel_arrays()
+        else:
+            self.dev_params, self.dev_state, self.dev_ring = (
+                self.empty,
+                np.zeros(0),
+                np.zeros((0, 0)),
+            )
+        self.estimator = estimator
+        self.observer = observer
+        self.max_gap = 0.0 if estimator is None else wrench.max_gap  # type: ignore[union-attr]
+        self.momentum = np.zeros(0) if observer is None else observer._momentum_prev
+        self.residual = np.zeros(0) if observer is None else observer._residual
+        self.lowpass = np.zeros(0) if stages is None else stages._wrench_lowpass
+        self.work = np.zeros(compiled.WORK_SIZE)
+        self.est = self.work[compiled.W_EST : compiled.W_EST + compiled.EST_SIZE]
+        self.loop = np.zeros(compiled.LOOP_SIZE)
+        self.params: DmpParameters | None = None
+        self.dmp = self.empty
+        self.nodes = self.empty2
+        self.ref_obj: JointReference | None = None
+        self.ref14 = np.zeros(14)
+        self.scratch = np.zeros((2, 14))
+        self.aligned: FloatArray | None = None
+        self.t_in = self.t_out = 0.0
+        self.y_a = self.q_a = self.empty
+
+    @staticmethod
+    def of(control: ControlCycle) -> _Fused | None:
+        """The arrays for ``control``'s configuration, or None if the kernel does not cover
+        it (class docstring)."""
+        if not control._reference_pd:
+            return None
+        estimator = control.estimator
+        source = control.contact.source
+        if source == "torque":
+            assert isinstance(estimator, ContactEstimator)
+            wrench = estimator.config
+            if (
+                wrench.damping <= 0.0
+                or any(wrench.friction_viscous)
+                or any(wrench.friction_coulomb)
+            ):
+                return None
+            return _Fused(control, estimator)
+        if source == "none":
+            return _Fused(control, None)
+        return None
+
+    def ready(self, dt: float) -> bool:
+        """Whether this cycle can be fused: the observer anchored and ``dt`` within its
+        ``max_gap``, the measured deviation (if any) on its kernel."""
+        deviation = self.deviation
+        if deviation is not None and not deviation.uses_kernel:
+            return False
+        observer = self.observer
+        return observer is None or (observer.initialised and dt <= self.max_gap)
+
+    def use_params(self, params: DmpParameters) -> None:
+        """Take the DMP ``params``' constants (once per DMP)."""
+        self.dmp, self.nodes = dmp_compiled.constants_of(params.step_constants)
+        self.params = params
+
+    def pack(self, ref: JointReference, which: int) -> FloatArray:
+        """``ref``'s (q, q̇) as one array: the array of the latest fused command if ``ref``
+        is that command, else a copy into scratch row ``which`` (0 the reference, 1 the
+        command sent)."""
+        if ref is self.ref_obj:
+            return self.ref14
+        out: FloatArray = self.scratch[which]
+        out[:7] = ref.q
+        out[7:] = ref.qd
+        return out
+
+    def pack_state(self, state: coupling.LoopState) -> None:
+        """``state`` into the flat DMP state."""
+        loop = self.loop
+        loop[compiled.L_X] = state.x
+        for at, values in (
+            (compiled.L_Y_C, state.y_c),
+            (compiled.L_Z, state.z),
+            (compiled.L_Q_C, state.q_c),
+            (compiled.L_OMEGA_Z, state.omega_z),
+            (compiled.L_E_P, state.e_p),
+            (compiled.L_E_O, state.e_o),
+            (compiled.L_EPS_C, state.eps_c),
+            (compiled.L_ETA, state.eta),
+        ):
+            loop[at : at + len(values)] = values
+
+    def loop_state(self, t: float) -> coupling.LoopState:
+        """The flat DMP state as a LoopState at time ``t`` (read-only copies)."""
+        return _loop_state_of(self.loop, t)
+
+    def trace(self) -> tuple[coupling.LoopState, coupling.Measured, coupling.StepOutput]:
+        """The latest fused step as (state, measured, output)."""
+        work = self.work.copy()
+        work.setflags(write=False)
+        state = _loop_state_of(work[compiled.W_STATE_IN : compiled.W_STATE_IN + compiled.LOOP_SIZE],
+                               self.t_in)  # fmt: skip
+        twist = work[compiled.W_TWIST : compiled.W_TWIST + 6]
+        measured = coupling.Measured(self.y_a, self.q_a, twist[:3], twist[3:])
+        tick = work[compiled.W_TICK : compiled.W_TICK + dmp_compiled.OUT_SIZE]
+        return state, measured, coupling.step_output_of(tick, state, self.t_out)
+
+    def norms(self) -> tuple[float, ...]:
+        """ξ's norms of the latest fused step."""
+        at = compiled.W_NORMS
+        return tuple(self.work[at : at + 10].tolist())
+
+    def error_sq(self) -> tuple[float, float]:
+        """``(e_pᵀe_p, e_oᵀe_o)`` after the latest fused step."""
+        work = self.work
+        return float(work[compiled.W_ERR_SQ_P]), float(work[compiled.W_ERR_SQ_O])
+
+
+def _loop_state_of(flat: FloatArray, t: float) -> coupling.LoopState:
+    values = flat.copy()
+    values.setflags(write=False)
+    return jit.assemble(
+        coupling.LoopState,
+        {
+            "t": t,
+            "x": float(values[compiled.L_X]),
+            "y_c": values[compiled.L_Y_C : compiled.L_Y_C + 3],
+            "z": values[compiled.L_Z : compiled.L_Z + 3],
+            "q_c": values[compiled.L_Q_C : compiled.L_Q_C + 4],
+            "omega_z": values[compiled.L_OMEGA_Z : compiled.L_OMEGA_Z + 3],
+            "e_p": values[compiled.L_E_P : compiled.L_E_P + 3],
+            "e_o": values[compiled.L_E_O : compiled.L_E_O + 3],
+            "eps_c": values[compiled.L_EPS_C : compiled.L_EPS_C + 3],
+            "eta": values[compiled.L_ETA : compiled.L_ETA + 3],
+        },
+    )
 
 
 def _dist3(a: FloatArray, b: FloatArray) -> float:

@@ -156,6 +156,18 @@ class MeasuredDeviation:
             return tuple(e_p), tuple(e_o)
         return tuple(self._e_p), tuple(self._e_o)
 
+    def kernel_arrays(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(params, state, ring)`` of the compiled twin, for a kernel that runs its update
+        itself (``egm_dmp.control.compiled.CYCLE``; then :meth:`take_kernel_state`)."""
+        return self._k_params, self._k_state, self._k_ring
+
+    def take_kernel_state(self) -> None:
+        """The term, its rate and the updates after an update made on :meth:`kernel_arrays`."""
+        state = self._k_state
+        self.term = float(state[compiled.S_TERM])
+        self.term_rate = float(state[compiled.S_RATE])
+        self.updates = int(state[compiled.S_UPDATES])
+
     def restart(self) -> None:
         """Forget the references: the next one fills the whole ring (the arm was held)."""
         self._empty = True

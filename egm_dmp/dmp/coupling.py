@@ -43,6 +43,7 @@ __all__ = [
     "retarget",
     "state_vector",
     "step",
+    "step_output_of",
     "with_coupled_pose",
 ]
 
@@ -373,12 +374,19 @@ def _compiled_step(
     if not ok:
         raise ValueError("a state or measured vector has the wrong length")
     buf.setflags(write=False)
+    return step_output_of(buf, state, state.t + dt)
+
+
+def step_output_of(buf: FloatArray, state: LoopState, t: float) -> StepOutput:
+    """The :class:`StepOutput` of a compiled tick (``buf``: the ``out`` of
+    :data:`egm_dmp.dmp.compiled.TICK`, read only; its arrays are views of it) from
+    ``state``, the advanced state at time ``t``."""
     o = compiled.STATE_AT
     # Assembled without the frozen dataclasses' __init__ (egm_dmp.dmp.jit.assemble).
     new_state = jit.assemble(
         LoopState,
         {
-            "t": state.t + dt,
+            "t": t,
             "x": float(buf[compiled.X_AT]),
             "y_c": buf[o : o + 3],
             "z": buf[o + 3 : o + 6],

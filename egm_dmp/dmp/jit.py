@@ -53,6 +53,7 @@ agree to the last bit or two).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.util
 import json
@@ -177,21 +178,44 @@ class Kernel:
     Args:
         py_func: The function, at module level of its file (the cache needs that).
         signature: A numba signature string, e.g. ``"float64(float64[:], float64)"``.
+        helpers: The module-level functions it calls, compiled with it.
+        depends: Kernels of other modules whose functions it calls as helpers: they are
+            compiled first (so that the helpers' own callees are compiled functions), and
+            their source files count for the cache (below).
+        sources: Further files whose module-level constants it reads.
+
+    numba's cache checks only the source file of the kernel itself. For a kernel with
+    ``depends`` or ``sources``, a hash of those files is kept next to numba's cache index;
+    when it differs (one of them changed), the cached machine code is dropped and the
+    kernel compiled anew.
     """
 
-    __slots__ = ("_helpers", "_py_func", "_signature", "fn")
+    __slots__ = ("_depends", "_helpers", "_py_func", "_signature", "_sources", "fn")
 
     def __init__(
         self,
         py_func: Callable[..., Any],
         signature: str,
         helpers: tuple[Callable[..., Any], ...] = (),
+        depends: tuple[Kernel, ...] = (),
+        sources: tuple[str, ...] = (),
     ) -> None:
         self._py_func = py_func
         self._signature = signature
         self._helpers = helpers
+        self._depends = depends
+        self._sources = sources
         self.fn: Callable[..., Any] = self._first_call
         _REGISTRY.append(self)
+
+    def dependency_files(self) -> tuple[str, ...]:
+        """The other source files the compiled kernel depends on (sorted, no repeats)."""
+        files = set(self._sources)
+        for dep in self._depends:
+            files.add(dep.source_file)
+            files.update(dep.dependency_files())
+        files.discard(self.source_file)
+        return tuple(sorted(files))
 
     @property
     def name(self) -> str:
@@ -244,6 +268,8 @@ class Kernel:
         if not self.compiled:
             import numba  # deferred: the reference path and the tools never pay for it
 
+            for dep in self._depends:
+                dep.compile()
             namespace = self._py_func.__globals__
             for helper in self._helpers:
                 # The kernel calls its helpers by their module-level names; numba needs them
@@ -253,12 +279,43 @@ class Kernel:
                 if not isinstance(current, numba.core.registry.CPUDispatcher):
                     namespace[helper.__name__] = numba.njit(**_OPTIONS)(helper)
             signature = _signature(numba.types, self._signature)
-            try:
-                fn = numba.njit(signature, cache=True, **_OPTIONS)(self._py_func)
-            except RuntimeError:  # "cannot cache function ...: no locator available"
-                fn = numba.njit(signature, cache=False, **_OPTIONS)(self._py_func)
+            if self._depends or self._sources:
+                fn = self._compile_with_dependencies(numba, signature)
+            else:
+                try:
+                    fn = numba.njit(signature, cache=True, **_OPTIONS)(self._py_func)
+                except RuntimeError:  # "cannot cache function ...: no locator available"
+                    fn = numba.njit(signature, cache=False, **_OPTIONS)(self._py_func)
             self.fn = fn
         return self.fn
+
+    def _compile_with_dependencies(self, numba: Any, signature: Any) -> Any:
+        """Load from the cache unless a dependency changed since it was written (class
+        docstring); else compile (and cache)."""
+        try:
+            fn = numba.njit(cache=True, **_OPTIONS)(self._py_func)
+        except RuntimeError:  # no locator: no cache
+            fn = numba.njit(cache=False, **_OPTIONS)(self._py_func)
+        stamp_file: Path | None = None
+        digest = ""
+        index = getattr(
+            getattr(getattr(fn, "_cache", None), "_cache_file", None), "_index_path", None
+        )
+        if index is not None:
+            stamp_file = Path(f"{index}.deps")
+            digest = _files_digest(self.dependency_files())
+            try:
+                current = stamp_file.read_text(encoding="ascii")
+            except OSError:
+                current = ""
+            if current != digest:
+                fn._cache.flush()  # the machine code may hold a changed helper: recompile
+        fn.compile(signature)
+        fn.disable_compile()
+        if stamp_file is not None:
+            with contextlib.suppress(OSError):  # not writable: compiled anew next time
+                stamp_file.write_text(digest, encoding="ascii")
+        return fn
 
     def prime(self) -> None:
         """Call the compiled kernel once per kind of argument it will meet, so that numba's
@@ -302,6 +359,18 @@ class Kernel:
 
 #: Every Kernel created so far, in any module (compile_all).
 _REGISTRY: list[Kernel] = []
+
+
+def _files_digest(paths: tuple[str, ...]) -> str:
+    """A hash of the contents of ``paths`` (a missing file hashes as missing)."""
+    digest = hashlib.sha256()
+    for path in paths:
+        digest.update(path.encode())
+        try:
+            digest.update(Path(path).read_bytes())
+        except OSError:
+            digest.update(b"missing")
+    return digest.hexdigest()
 
 
 def compile_all() -> int:
@@ -364,12 +433,14 @@ def _fingerprint() -> str:
         numba_version = "none"
     parts = [sys.version, numba_version, os.environ.get("NUMBA_CACHE_DIR", "")]
     for kernel in sorted(_REGISTRY, key=lambda k: (k.source_file, k.name)):
-        try:
-            st = os.stat(kernel.source_file)
-            stamp = f"{st.st_mtime_ns}:{st.st_size}"
-        except OSError:
-            stamp = "missing"
-        parts.append(f"{kernel.source_file}:{kernel.name}:{kernel._signature}:{stamp}")
+        stamps = []
+        for path in (kernel.source_file, *kernel.dependency_files()):
+            try:
+                st = os.stat(path)
+                stamps.append(f"{path}:{st.st_mtime_ns}:{st.st_size}")
+            except OSError:
+                stamps.append(f"{path}:missing")
+        parts.append(f"{kernel.name}:{kernel._signature}:{','.join(stamps)}")
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 

@@ -59,7 +59,7 @@ from egm_dmp.errors import ConfigError, SafetyLimitExceeded
 from egm_dmp.robot import compiled
 from egm_dmp.robot.kinematics import ArmModel
 
-__all__ = ["IkConfig", "IkResult", "JointReference", "ik_step"]
+__all__ = ["IkConfig", "IkResult", "JointReference", "ik_constants", "ik_step"]
 
 FloatArray = NDArray[np.float64]
 
@@ -291,7 +291,7 @@ def _compiled_ik_step(
     (``J`` is not modified); None for a reference that is not float64 arrays (the
     reference code takes it)."""
     out = np.empty(compiled.IK_OUT_SIZE)
-    joints, settings = _ik_constants(model, config)
+    joints, settings = ik_constants(model, config)
     status = compiled.IK.call(
         jac,
         drift,
@@ -368,7 +368,7 @@ def _settings_array(config: IkConfig) -> FloatArray:
     )
 
 
-def _ik_constants(model: ArmModel, config: IkConfig) -> tuple[FloatArray, FloatArray]:
+def ik_constants(model: ArmModel, config: IkConfig) -> tuple[FloatArray, FloatArray]:
     """``(joints, settings)`` of :data:`egm_dmp.robot.compiled.IK` for one arm model and
     one IK configuration (built once, then kept)."""
     return _cached(_JOINTS, model, _joint_array), _cached(_SETTINGS, config, _settings_array)

@@ -655,6 +655,9 @@ class ContactEstimator:
         self.rejected_count = 0
         self.resync_count = 0
         self._last = cleared_estimate()
+        # An update made by a fused kernel outside (egm_dmp.control.compiled's CYCLE): its
+        # estimate, kept in that kernel's buffer until someone asks (:meth:`defer`).
+        self._deferred: FloatArray | None = None
 
     @property
     def config(self) -> WrenchConfig:
@@ -664,9 +667,73 @@ class ContactEstimator:
     @property
     def last(self) -> ContactEstimate:
         """The latest estimate (a cleared one before the first update)."""
+        if self._deferred is not None:
+            self._settle()
         return self._last
 
+    @property
+    def observer(self) -> MomentumObserver:
+        """The momentum observer."""
+        return self._observer
+
+    @property
+    def stages(self) -> WrenchStages:
+        """The stages after the wrench."""
+        return self._stages
+
+    @property
+    def fusable(self) -> bool:
+        """Whether an update can be made outside on the observer's and the stages' arrays
+        (:meth:`defer`): no friction model, λ > 0, and the observer anchored."""
+        return not self._has_friction and self._damping_sq > 0.0 and self._observer.initialised
+
+    def defer(self, buffer: FloatArray) -> None:
+        """Take an update made outside, on the observer's and the stages' own arrays, whose
+        estimate is in ``buffer``: the raw wrench (6), the filtered wrench (6), the
+        disturbance (6), τ̂_ext (7), then in contact, the fit residual, saturated, and the
+        hysteresis counters above and below. The estimate (:attr:`last`) and the counters
+        are taken from it when next needed; until then ``buffer`` must not change except
+        by such an update. While deferred, the stages' counters are read from ``buffer``
+        (:meth:`deferred_counters`)."""
+        self._deferred = buffer
+
+    def deferred_counters(self, buffer: FloatArray) -> None:
+        """Write the stages' contact state into ``buffer`` (the layout of :meth:`defer`)
+        unless an update deferred to it is pending (then it is there already)."""
+        if self._deferred is buffer:
+            return
+        if self._deferred is not None:
+            self._settle()
+        st = self._stages
+        buffer[25] = 1.0 if st._in_contact else 0.0
+        buffer[28] = st._above
+        buffer[29] = st._below
+
+    def _settle(self) -> None:
+        """The deferred update's estimate and counters, taken from its buffer."""
+        buf = self._deferred
+        assert buf is not None
+        self._deferred = None
+        values = buf[:30].copy()
+        st = self._stages
+        st._in_contact = bool(values[25] != 0.0)
+        st._above = int(values[28])
+        st._below = int(values[29])
+        values.setflags(write=False)
+        self._last = ContactEstimate(
+            wrench=values[0:6],
+            wrench_filtered=values[6:12],
+            tau_external=values[18:25],
+            in_contact=st._in_contact,
+            residual=float(values[26]),
+            accel_disturbance=values[12:18],
+            saturated=bool(values[27] != 0.0),
+            status=_OK,
+        )
+
     def _clear(self) -> None:
+        if self._deferred is not None:
+            self._settle()
         self._stages.clear()
         self.resync_count += 1
         self._last = cleared_estimate()
@@ -691,6 +758,8 @@ class ContactEstimator:
 
     def _reject(self) -> ContactEstimate:
         self.rejected_count += 1
+        if self._deferred is not None:
+            self._settle()
         if self._last.status is not EstimateStatus.REJECTED:
             self._last = dataclasses.replace(self._last, status=EstimateStatus.REJECTED)
         return self._last
@@ -717,6 +786,8 @@ class ContactEstimator:
         Returns:
             The new estimate, or the previous one flagged ``REJECTED`` on invalid input.
         """
+        if self._deferred is not None:
+            self._settle()
         try:
             q_arr = np.asarray(q, dtype=np.float64)
             qd_arr = np.asarray(qd, dtype=np.float64)

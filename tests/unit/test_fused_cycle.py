@@ -1,0 +1,261 @@
+"""The fused cycle (one compiled call after the model terms) against the readable cycle.
+
+Three controllers answer the same feedback, session by session: the reference (the
+Python/NumPy/Pinocchio code, ``jit.use_compiled`` False), the per-stage kernels
+(``ControlCycle.fused`` False) and the fused cycle. The robot is a simple plant that
+follows the reference controller's command one cycle late, with torques of gravity, noise
+and ``Jᵀ F`` during pushes; it is blocked for a while (the tracking supervision holds the
+arm); the goal is moved; a commanded stop brakes the arm; the next movement runs in a
+resumed session; the daemon's stop ends it. Every output — q_ref, q̇_ref, the telemetry
+vector and the result's flags and values — is held to 1e-12, relative to the signal's peak
+so far in the run (the largest absolute value of that output of the reference up to this
+cycle; absolute below 1). The flags must be equal.
+
+Why the peak and not the value of the cycle: the kernels agree with the reference to the
+last bit or two per call, and the closed loop carries those bits on. After the fault hold
+of the blocked arm, ω̇_r jumps to about 8 rad/s² and back within two cycles; its difference
+(about 4e-12 rad/s², from the per-stage kernels already) is 5e-13 of that peak but 1e-11 of
+the cycle after. The fused cycle runs the per-stage kernels' own helpers in their order and
+takes NumPy's J q̇ for the twist, so it agrees with them to the bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from egm_dmp.config import load_config
+from egm_dmp.control import compiled as control_compiled
+from egm_dmp.control.cycle import NOMINAL_PERIOD, ControlCycle, CycleResult, Feedback
+from egm_dmp.control.telemetry import LAYOUT, Mode
+from egm_dmp.dmp import jit
+from egm_dmp.offline.setups import setup2
+from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
+
+TOLERANCE = 1e-12
+DT = NOMINAL_PERIOD
+MODEL = ArmModel("right")
+PLANT = ArmModel("right")
+PARAMS = setup2().params
+HOME = np.array(HOME_CONFIGURATION["right"])
+
+pytestmark = pytest.mark.skipif(
+    jit.reference_reason() is not None, reason="the compiled kernels are not available"
+)
+
+
+@dataclass
+class Tick:
+    """What happens in one cycle of the script."""
+
+    mode: Mode
+    push: np.ndarray | None = None  # F on the robot at tool0 [N, N·m]
+    blocked: bool = False  # the robot does not move
+    disturbance: np.ndarray | None = None  # injected into the reference
+    command: str = ""  # "goal", "brake", "begin", "session" before the cycle
+
+
+def script() -> Iterator[Tick]:
+    push_a = np.array([0.0, 15.0, 0.0, 0.0, 0.0, 1.0])
+    push_b = np.array([-8.0, 0.0, -10.0, 0.5, 0.0, 0.0])
+    yield Tick(Mode.HOLDING, command="session")
+    for _ in range(49):
+        yield Tick(Mode.HOLDING)
+    for k in range(900):
+        push = push_a if 150 <= k < 200 else push_b if 450 <= k < 500 else None
+        yield Tick(
+            Mode.RUNNING,
+            push=push,
+            blocked=250 <= k < 330,
+            disturbance=np.array([0.0, 0.0, 0.3, 0.0, 0.0, 0.0]) if 600 <= k < 610 else None,
+            command="goal" if k == 650 else "",
+        )
+    yield Tick(Mode.RUNNING, command="brake")
+    for _ in range(150):
+        yield Tick(Mode.RUNNING)
+    yield Tick(Mode.HOLDING, command="session")
+    for _ in range(49):
+        yield Tick(Mode.HOLDING)
+    yield Tick(Mode.RUNNING, command="begin")
+    for k in range(400):
+        yield Tick(Mode.RUNNING, push=push_a if 100 <= k < 130 else None)
+    for _ in range(100):
+        yield Tick(Mode.STOPPING)
+
+
+class Plant:
+    """The robot: follows a command one cycle late unless blocked; torques of gravity, noise
+    and the pushes."""
+
+    def __init__(self, seed: int) -> None:
+        self.q = HOME.copy()
+        self.t = 1000.0
+        self.seqno = 0
+        self.rng = np.random.default_rng(seed)
+
+    def feedback(self, tick: Tick) -> Feedback:
+        tau = PLANT.gravity(self.q) + 0.02 * self.rng.standard_normal(7)
+        if tick.push is not None:
+            tau -= PLANT.jacobian(self.q).T @ tick.push
+        self.seqno += 1
+        return Feedback(self.q.copy(), self.t, self.seqno, tau)
+
+    def follow(self, result: CycleResult, tick: Tick) -> None:
+        if not tick.blocked:
+            self.q = np.array(result.q_ref)
+        self.t += DT
+
+
+class Peaks:
+    """The largest absolute value of each output of the reference so far."""
+
+    def __init__(self) -> None:
+        self.peak: dict[str, float] = {}
+
+    def assert_close(self, what: str, key: str, fast: object, reference: object) -> None:
+        fast_v = np.atleast_1d(np.asarray(fast, dtype=np.float64))
+        ref_v = np.atleast_1d(np.asarray(reference, dtype=np.float64))
+        assert fast_v.shape == ref_v.shape, what
+        if ref_v.size == 0:
+            return
+        peak = max(self.peak.get(key, 1.0), float(np.max(np.abs(ref_v))))
+        self.peak[key] = peak
+        err = float(np.max(np.abs(fast_v - ref_v)))
+        assert err <= TOLERANCE * peak, (
+            f"{what}: |compiled - reference| = {err:.3g}, peak {peak:.3g}"
+        )
+
+
+def _cycle(control: ControlCycle, compiled: bool, tick: Tick, feedback: Feedback) -> CycleResult:
+    saved = jit.use_compiled
+    jit.use_compiled = compiled
+    try:
+        if tick.command == "session":
+            control.start_session(feedback)
+        elif tick.command == "goal":
+            control.move_goal(PARAMS.goal_position + np.array([0.02, -0.03, 0.01]), None)
+        elif tick.command == "brake":
+            control.brake()
+        elif tick.command == "begin":
+            control.begin(PARAMS)
+        return control.cycle(feedback, tick.mode, disturbance=tick.disturbance)
+    finally:
+        jit.use_compiled = saved
+
+
+@pytest.mark.parametrize("source", ["torque", "none"])
+@pytest.mark.parametrize("deviation", [True, False])
+def test_fused_cycle_equals_the_reference_through_whole_sessions(
+    source: str, deviation: bool
+) -> None:
+    config = load_config(
+        data={
+            "wrench": {"source": source},
+            "coupling": {"measured_deviation": deviation},
+            "limits": {"max_pose_error": 0.01},
+        }
+    )
+    reference = ControlCycle(MODEL, config, PARAMS)
+    staged = ControlCycle(MODEL, config, PARAMS)
+    staged.fused = False
+    fused = ControlCycle(MODEL, config, PARAMS)
+    plant = Plant(seed=7)
+    peaks = Peaks()
+    fused_cycles = held = limited = contact = 0
+    for k, tick in enumerate(script()):
+        feedback = plant.feedback(tick)
+        want = _cycle(reference, False, tick, feedback)
+        stage = _cycle(staged, True, tick, feedback)
+        got = _cycle(fused, True, tick, feedback)
+        fused_cycles += fused._trace_fused and tick.mode is Mode.RUNNING
+        for path, control, other in (("per-stage", staged, stage), ("fused", fused, got)):
+            where = f"{path}, cycle {k} ({tick.mode.name})"
+            for key, value, expected in (
+                ("q_ref", other.q_ref, want.q_ref),
+                ("qd_ref", other.qd_ref, want.qd_ref),
+                ("pose_error", other.pose_error, want.pose_error),
+                ("tau_a", other.tau_a, want.tau_a),
+            ):
+                peaks.assert_close(f"{key}, {where}", key, value, expected)
+            flags = (other.converged, other.diverged, other.limited, other.held)
+            assert flags == (want.converged, want.diverged, want.limited, want.held), where
+            for name in LAYOUT.names:
+                sl = LAYOUT.slice(name)
+                peaks.assert_close(
+                    f"telemetry {name}, {where}",
+                    name,
+                    control.telemetry[sl],
+                    reference.telemetry[sl],
+                )
+            # What the cycle keeps for its callers, made from the fused arrays on demand.
+            peaks.assert_close(
+                f"errors, {where}", "error_sq", control.last_error_sq, reference.last_error_sq
+            )
+            peaks.assert_close(f"xi, {where}", "xi", control.xi_norms, reference.xi_norms)
+            state, expected_state = control.loop_state, reference.loop_state
+            assert (state is None) == (expected_state is None), where
+            if state is not None and expected_state is not None:
+                assert state.t == expected_state.t, where
+                for key in ("x", "y_c", "z", "q_c", "omega_z", "e_p", "e_o", "eps_c", "eta"):
+                    peaks.assert_close(
+                        f"state {key}, {where}",
+                        f"state {key}",
+                        getattr(state, key),
+                        getattr(expected_state, key),
+                    )
+            if k % 25 == 0 and reference.last_step is not None:
+                trace, expected_trace = control.last_step, reference.last_step
+                assert trace is not None, where
+                for key in ("ydd_r", "wd_r", "yd_c", "w_c", "d_ac", "d_cg", "tau_a"):
+                    peaks.assert_close(
+                        f"step {key}, {where}",
+                        key + " step",
+                        getattr(trace.output, key),
+                        getattr(expected_trace.output, key),
+                    )
+                assert trace.output.state.t == expected_trace.output.state.t, where
+                peaks.assert_close(
+                    f"measured, {where}", "v_a", trace.measured.v_a, expected_trace.measured.v_a
+                )
+            if control.estimator is not None:
+                est, expected_est = control.estimator.last, reference.estimator.last  # type: ignore[union-attr]
+                peaks.assert_close(
+                    f"estimate, {where}",
+                    "estimate",
+                    est.wrench_filtered,
+                    expected_est.wrench_filtered,
+                )
+                assert est.in_contact == expected_est.in_contact, where
+        held += want.held
+        limited += want.limited
+        contact += bool(reference.telemetry[LAYOUT.index("contact")])
+        plant.follow(want, tick)
+    # The script reached what it is for: fused cycles, holds, clamps, contact.
+    assert fused_cycles > 1000
+    assert held > 0
+    assert limited > 0
+    if source == "torque":
+        assert contact > 20
+    for a, b in ((fused, reference), (staged, reference)):
+        assert a.safety_events == b.safety_events and a.fault_holds == b.fault_holds
+        assert a.dmp_restarts == b.dmp_restarts
+
+
+def test_the_fused_kernel_is_warmed_up_and_its_cache_knows_its_helpers_files() -> None:
+    """warm_up loads CYCLE like every kernel; numba's cache only checks the kernel's own
+    file, so the files of the helpers it calls are hashed beside the cache's index and a
+    change there compiles it anew (egm_dmp.dmp.jit.Kernel)."""
+    control_compiled.warm_up(release=False)
+    kernel = control_compiled.CYCLE
+    assert kernel in control_compiled.KERNELS and kernel.compiled
+    files = {Path(f).name for f in kernel.dependency_files()}
+    assert {"compiled.py", "telemetry.py", "coupling.py"} <= files
+    assert len([f for f in kernel.dependency_files() if f.endswith("compiled.py")]) == 2
+    index = kernel.index_file()
+    if index is not None:  # a writable cache
+        stamp = Path(f"{index}.deps").read_text(encoding="ascii")
+        assert stamp == jit._files_digest(kernel.dependency_files())
