@@ -21,6 +21,7 @@ takes NumPy's J q̇ for the twist, so it agrees with them to the bit.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +34,7 @@ from egm_dmp.control import compiled as control_compiled
 from egm_dmp.control.cycle import NOMINAL_PERIOD, ControlCycle, CycleResult, Feedback
 from egm_dmp.control.telemetry import LAYOUT, Mode
 from egm_dmp.dmp import jit
+from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.offline.setups import setup2
 from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
 
@@ -56,6 +58,7 @@ class Tick:
     push: np.ndarray | None = None  # F on the robot at tool0 [N, N·m]
     blocked: bool = False  # the robot does not move
     disturbance: np.ndarray | None = None  # injected into the reference
+    bad_torque: bool = False  # a torque reading that is not finite (rejected)
     command: str = ""  # "goal", "brake", "begin", "session" before the cycle
 
 
@@ -73,6 +76,7 @@ def script() -> Iterator[Tick]:
             blocked=250 <= k < 330,
             disturbance=np.array([0.0, 0.0, 0.3, 0.0, 0.0, 0.0]) if 600 <= k < 610 else None,
             command="goal" if k == 650 else "",
+            bad_torque=k == 550,
         )
     yield Tick(Mode.RUNNING, command="brake")
     for _ in range(150):
@@ -101,6 +105,8 @@ class Plant:
         tau = PLANT.gravity(self.q) + 0.02 * self.rng.standard_normal(7)
         if tick.push is not None:
             tau -= PLANT.jacobian(self.q).T @ tick.push
+        if tick.bad_torque:
+            tau[3] = np.nan
         self.seqno += 1
         return Feedback(self.q.copy(), self.t, self.seqno, tau)
 
@@ -130,28 +136,44 @@ class Peaks:
         )
 
 
-def _cycle(control: ControlCycle, compiled: bool, tick: Tick, feedback: Feedback) -> CycleResult:
+def _cycle(
+    control: ControlCycle,
+    compiled: bool,
+    tick: Tick,
+    feedback: Feedback,
+    params: DmpParameters,
+) -> CycleResult:
     saved = jit.use_compiled
     jit.use_compiled = compiled
     try:
         if tick.command == "session":
             control.start_session(feedback)
         elif tick.command == "goal":
-            control.move_goal(PARAMS.goal_position + np.array([0.02, -0.03, 0.01]), None)
+            assert control.params is not None
+            control.move_goal(control.params.goal_position + np.array([0.02, -0.03, 0.01]), None)
         elif tick.command == "brake":
             control.brake()
         elif tick.command == "begin":
-            control.begin(PARAMS)
+            assert control.run_params is None  # the brake ended the movement
+            control.begin(params)
         return control.cycle(feedback, tick.mode, disturbance=tick.disturbance)
     finally:
         jit.use_compiled = saved
 
 
-@pytest.mark.parametrize("source", ["torque", "none"])
-@pytest.mark.parametrize("deviation", [True, False])
+@pytest.mark.parametrize(
+    ("source", "deviation", "form"),
+    [
+        ("torque", True, "log_linear"),
+        ("torque", False, "paper"),
+        ("none", True, "paper"),
+        ("none", False, "log_linear"),
+    ],
+)
 def test_fused_cycle_equals_the_reference_through_whole_sessions(
-    source: str, deviation: bool
+    source: str, deviation: bool, form: str
 ) -> None:
+    params = dataclasses.replace(PARAMS, orientation_form=form)
     config = load_config(
         data={
             "wrench": {"source": source},
@@ -159,18 +181,18 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
             "limits": {"max_pose_error": 0.01},
         }
     )
-    reference = ControlCycle(MODEL, config, PARAMS)
-    staged = ControlCycle(MODEL, config, PARAMS)
+    reference = ControlCycle(MODEL, config, params)
+    staged = ControlCycle(MODEL, config, params)
     staged.fused = False
-    fused = ControlCycle(MODEL, config, PARAMS)
+    fused = ControlCycle(MODEL, config, params)
     plant = Plant(seed=7)
     peaks = Peaks()
     fused_cycles = held = limited = contact = 0
     for k, tick in enumerate(script()):
         feedback = plant.feedback(tick)
-        want = _cycle(reference, False, tick, feedback)
-        stage = _cycle(staged, True, tick, feedback)
-        got = _cycle(fused, True, tick, feedback)
+        want = _cycle(reference, False, tick, feedback, params)
+        stage = _cycle(staged, True, tick, feedback, params)
+        got = _cycle(fused, True, tick, feedback, params)
         fused_cycles += fused._trace_fused and tick.mode is Mode.RUNNING
         for path, control, other in (("per-stage", staged, stage), ("fused", fused, got)):
             where = f"{path}, cycle {k} ({tick.mode.name})"
@@ -240,6 +262,8 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
     assert limited > 0
     if source == "torque":
         assert contact > 20
+        rejected = [c.estimator.rejected_count for c in (reference, staged, fused)]  # type: ignore[union-attr]
+        assert rejected[0] > 0 and rejected[1:] == rejected[:1] * 2
     for a, b in ((fused, reference), (staged, reference)):
         assert a.safety_events == b.safety_events and a.fault_holds == b.fault_holds
         assert a.dmp_restarts == b.dmp_restarts
