@@ -40,10 +40,10 @@ Two passes over the same cycles:
 ``--path`` chooses how the cycle computes: ``fused`` (the default: one compiled call
 after the model terms, :data:`egm_dmp.control.compiled.CYCLE`), ``stages`` (a compiled
 kernel per stage with the Python between them, ``ControlCycle.fused = False``) or ``both``
-(passes of each in turn, in the same run). For ``fused`` the stages are the kinematics
-(``fk + jacobian``), the dynamics terms of the contact observer (``mass_matrix``,
-``coriolis_matrix``, ``gravity``: inside ``wrench estimator`` for ``stages``) and the
-kernel.
+(passes of each in turn, in the same run). For ``fused`` the stages are the model terms
+(``ArmModel.cycle_terms``: the kinematics at both joint states and the contact observer's
+dynamics, which ``stages`` counts inside ``wrench estimator``; and ``fk`` in the cycles
+the per-stage path takes) and the kernel.
 
 Usage::
 
@@ -193,14 +193,12 @@ def _run(
     ]
     control_cycle.ControlCycle.fused = fused
     if staged and fused:
-        timers = {name: _Timer() for name in ("fk_jacobian", "dynamics", "kernel")}
+        timers = {name: _Timer() for name in ("model", "kernel")}
         kernel = control_compiled.CYCLE
         restore.append((kernel, "fn", kernel.fn))
         kernel.fn = timers["kernel"].wrap(kernel.fn)
-        for name in ("fk", "jacobian", "pose_and_jacobian", "pose_and_task_terms"):
-            setattr(model, name, timers["fk_jacobian"].wrap(getattr(model, name)))
-        for name in ("mass_matrix", "coriolis_matrix", "gravity"):
-            setattr(model, name, timers["dynamics"].wrap(getattr(model, name)))
+        for name in ("fk", "pose_and_jacobian", "pose_and_task_terms", "cycle_terms"):
+            setattr(model, name, timers["model"].wrap(getattr(model, name)))
     elif staged:
         timers = {name: _Timer() for name in ("fk_jacobian", "wrench", "coupling", "ik")}
         restore.append((coupling, "step", coupling.step))
@@ -308,7 +306,7 @@ def _stats(values: list[float]) -> dict[str, float]:
 
 _STAGE_ROWS = (
     ("fk_jacobian", "fk + jacobian"),
-    ("dynamics", "dynamics (M, C, g)"),
+    ("model", "model terms (cycle_terms)"),
     ("kernel", "fused kernel (CYCLE)"),
     ("wrench", "wrench estimator"),
     ("coupling", "coupling.step"),

@@ -352,7 +352,8 @@ LOOP_SIZE = 26
 #: tick's ``out`` (egm_dmp.dmp.compiled), the IK's ``out`` (egm_dmp.robot.compiled), the
 #: contact estimate (raw wrench, filtered wrench, disturbance, τ̂_ext, in contact, fit
 #: residual, saturated, the hysteresis counters above and below), τ̂_ext scratch, the
-#: incoming DMP state, the twist J q̇_r, the ξ norms, [ÿ_r; ω̇_r] + disturbance, and scalars.
+#: incoming DMP state, the twist J q̇_r, the ξ norms, [ÿ_r; ω̇_r] + disturbance, scalars,
+#: and the measured pose and the reference's.
 W_TICK = 0
 W_IK = W_TICK + dmp_compiled.OUT_SIZE
 W_EST = W_IK + robot_compiled.IK_OUT_SIZE
@@ -364,7 +365,8 @@ W_NORMS = W_TWIST + 6
 W_XDD = W_NORMS + 10
 W_TRACKING = W_XDD + 6
 W_ERR_SQ_P, W_ERR_SQ_O = W_TRACKING + 1, W_TRACKING + 2
-WORK_SIZE = W_TRACKING + 3
+W_POSES = W_TRACKING + 3  # y_m (3), q_m (4), y_a (3), q_a (4): the poses, w-first
+WORK_SIZE = W_POSES + 14
 
 #: Status of :data:`CYCLE` below zero: a wrong shape (nothing changed); a contact input that
 #: is not finite (nothing changed: the per-stage path rejects it); the tracking error above
@@ -523,6 +525,16 @@ def _limit(
     return 1 if limited else 0
 
 
+def _pose(xyzquat: FloatArray, out: FloatArray, at: int) -> None:
+    """:func:`egm_dmp.robot.kinematics.pose_of` into ``out[at : at + 7]``."""
+    for i in range(3):
+        out[at + i] = xyzquat[i]
+    qx, qy, qz, qw = xyzquat[3], xyzquat[4], xyzquat[5], xyzquat[6]
+    if qw < 0.0:
+        qw, qx, qy, qz = -qw, -qx, -qy, -qz
+    out[at + 3], out[at + 4], out[at + 5], out[at + 6] = qw, qx, qy, qz
+
+
 def _norm3(a: float, b: float, c: float) -> float:
     return math.sqrt(a * a + b * b + c * c)
 
@@ -587,9 +599,9 @@ def _record(
 def _cycle(
     cfg: FloatArray, joints: FloatArray, ik_settings: FloatArray, dmp: FloatArray,
     nodes: FloatArray, dev_params: FloatArray, dev_state: FloatArray, dev_ring: FloatArray,
-    q: FloatArray, qd: FloatArray, tau: FloatArray, y_m: FloatArray, q_m: FloatArray,
+    q: FloatArray, qd: FloatArray, tau: FloatArray, pose_m: FloatArray,
     jac_m: FloatArray, mass: FloatArray, coriolis: FloatArray, gravity: FloatArray,
-    y_a: FloatArray, q_a: FloatArray, jac_r: FloatArray, drift: FloatArray, twist: FloatArray,
+    pose_r: FloatArray, jac_r: FloatArray, drift: FloatArray, twist: FloatArray,
     ref: FloatArray, sent: FloatArray, q_pref: FloatArray, disturbance: FloatArray,
     momentum: FloatArray, residual: FloatArray, lowpass: FloatArray, loop: FloatArray,
     dt: float, session_time: float, extra: float, extra_rate: float,
@@ -598,13 +610,16 @@ def _cycle(
     """One running cycle after the model terms (the block comment above): a status
     (``CYCLE_*``); the new command in ``new_ref`` (q, q̇), the state advanced in place.
 
-    ``ref`` and ``sent`` (14 each): the joint reference the cycle integrates and the command
-    sent last (q, q̇). ``tau`` is empty without a torque reading (the estimate is then
-    zero); ``disturbance`` empty or the injected (6,).
+    ``pose_m``, ``pose_r``: the tool's pose at the measured joints and at the reference,
+    as Pinocchio's ``SE3ToXYZQUAT`` (x, y, z, qx, qy, qz, qw); made w-first with w >= 0
+    here (:func:`egm_dmp.robot.kinematics.pose_of`). ``ref`` and ``sent`` (14 each): the
+    joint reference the cycle integrates and the command sent last (q, q̇). ``tau`` is
+    empty without a torque reading (the estimate is then zero); ``disturbance`` empty or
+    the injected (6,).
     """
     if (
-        cfg.size != CYCLE_CONFIG_SIZE or q.size != 7 or qd.size != 7 or y_m.size != 3
-        or q_m.size != 4 or y_a.size != 3 or q_a.size != 4 or drift.size != 6
+        cfg.size != CYCLE_CONFIG_SIZE or q.size != 7 or qd.size != 7 or pose_m.size != 7
+        or pose_r.size != 7 or drift.size != 6
         or jac_r.shape[0] != 6 or jac_r.shape[1] != 7 or ref.size != 14 or sent.size != 14
         or q_pref.size != 7 or loop.size != LOOP_SIZE or work.size != WORK_SIZE
         or new_ref.size != 14 or tele.size != LAYOUT_SIZE or nodes.shape[1] != 12
@@ -627,6 +642,13 @@ def _cycle(
             return CYCLE_REJECT
     q_r = ref[0:7]
     qd_r = ref[7:14]
+    p = W_POSES
+    _pose(pose_m, work, p)
+    _pose(pose_r, work, p + 7)
+    y_m = work[p : p + 3]
+    q_m = work[p + 3 : p + 7]
+    y_a = work[p + 7 : p + 10]
+    q_a = work[p + 10 : p + 14]
 
     # The tracking supervision: the measured deviation, or the plain pose error.
     if cfg[C_DEVIATION] != 0.0:
@@ -753,9 +775,9 @@ def _cycle(
 #: One running cycle of :class:`~egm_dmp.control.cycle.ControlCycle` after the model terms.
 CYCLE = Kernel(
     _cycle,
-    "i8(ro1, ro2, ro1, ro1, ro2, ro1, w1, w2, ro1, ro1, ro1, ro1, ro1, ro2, ro2, ro2, ro1,"
-    " ro1, ro1, ro2, ro1, ro1, ro1, ro1, ro1, ro1, w1, w1, w1, w1, f8, f8, f8, f8, w1, w1, w1)",
-    helpers=(_finite, _limit, _norm3, _record, _update, _tick, _ik, _observer, _contact),
+    "i8(ro1, ro2, ro1, ro1, ro2, ro1, w1, w2, ro1, ro1, ro1, ro1, ro2, ro2, ro2, ro1,"
+    " ro1, ro2, ro1, ro1, ro1, ro1, ro1, ro1, w1, w1, w1, w1, f8, f8, f8, f8, w1, w1, w1)",
+    helpers=(_finite, _limit, _pose, _norm3, _record, _update, _tick, _ik, _observer, _contact),
     depends=(DEVIATION, dmp_compiled.TICK, robot_compiled.IK, robot_compiled.OBSERVER,
              robot_compiled.CONTACT),
     sources=(telemetry.__file__, coupling.__file__),

@@ -92,7 +92,7 @@ from egm_dmp.dmp import quaternion as quat
 from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.errors import EgmDmpError, ModelError, SafetyLimitExceeded
 from egm_dmp.robot.ik import IkConfig, JointReference, ik_constants, ik_step
-from egm_dmp.robot.kinematics import ArmModel
+from egm_dmp.robot.kinematics import ArmModel, pose_of
 from egm_dmp.robot.wrench import ContactEstimator, SensorContactEstimator, WrenchConfig
 
 __all__ = ["NOMINAL_PERIOD", "ControlCycle", "CycleResult", "Feedback", "StepTrace"]
@@ -683,22 +683,19 @@ class ControlCycle:
         """:meth:`_run` as one compiled call after the model terms (``docs/control-cycle.md``);
         None when the per-stage path must take the cycle (the kernel refused it before
         changing anything; :attr:`_Fused.aligned` is then this cycle's torque)."""
-        model = self.model
         empty, empty2 = fz.empty, fz.empty2
         torques = feedback.torques if self._torque_source else None
-        fz.aligned = None
-        if torques is not None:
-            y_m, q_m, jac_m = model.pose_and_jacobian(q)
-            tau = fz.aligned = self.feedback.aligned_torque(torques)
-            mass = model.mass_matrix(q)
-            coriolis = model.coriolis_matrix(q, qd)
-            gravity = model.gravity(q)
-        else:
-            y_m, q_m = model.fk(q)
-            jac_m = mass = coriolis = empty2
-            tau = gravity = empty
         ref = self._ref
-        y_a, q_a, jac_r, drift = model.pose_and_task_terms(ref.q, ref.qd)
+        pose_m, jac_m, mass, coriolis, gravity, pose_r, jac_r, drift = self.model.cycle_terms(
+            q, qd, ref.q, ref.qd, torques is not None
+        )
+        if torques is None:
+            fz.aligned = None
+            tau = empty
+            jac_m = mass = coriolis = empty2
+            gravity = empty
+        else:
+            tau = fz.aligned = self.feedback.aligned_torque(torques)
         params = self._run_params
         assert params is not None
         if params is not fz.params:
@@ -722,7 +719,7 @@ class ControlCycle:
         pushed = empty if disturbance is None else disturbance
         status = compiled.CYCLE.call(
             fz.cfg, fz.joints, fz.ik_settings, fz.dmp, fz.nodes, fz.dev_params, fz.dev_state,
-            fz.dev_ring, q, qd, tau, y_m, q_m, jac_m, mass, coriolis, gravity, y_a, q_a, jac_r,
+            fz.dev_ring, q, qd, tau, pose_m, jac_m, mass, coriolis, gravity, pose_r, jac_r,
             drift, twist, ref14, sent14, self._q_pref, pushed, fz.momentum, fz.residual,
             fz.lowpass, fz.loop, dt, self._session_time, extra, extra_rate, fz.work,
             self.telemetry, new,
@@ -751,7 +748,7 @@ class ControlCycle:
         fz.t_in = self._loop_t
         self._loop_t += dt
         fz.t_out = self._loop_t
-        fz.y_a, fz.q_a = y_a, q_a
+        fz.pose_r = pose_r
         self._obj_stale = True
         self._trace_fused = self._errors_fused = True
         if status == compiled.CYCLE_IK:
@@ -818,7 +815,7 @@ class _Fused:
         "nodes",
         "observer",
         "params",
-        "q_a",
+        "pose_r",
         "ref14",
         "ref_obj",
         "residual",
@@ -826,7 +823,6 @@ class _Fused:
         "t_in",
         "t_out",
         "work",
-        "y_a",
     )  # fmt: skip
 
     def __init__(self, control: ControlCycle, estimator: ContactEstimator | None) -> None:
@@ -887,7 +883,7 @@ class _Fused:
         self.scratch = np.zeros((2, 14))
         self.aligned: FloatArray | None = None
         self.t_in = self.t_out = 0.0
-        self.y_a = self.q_a = self.empty
+        self.pose_r = self.empty
 
     @staticmethod
     def of(control: ControlCycle) -> _Fused | None:
@@ -963,7 +959,8 @@ class _Fused:
         state = _loop_state_of(work[compiled.W_STATE_IN : compiled.W_STATE_IN + compiled.LOOP_SIZE],
                                self.t_in)  # fmt: skip
         twist = work[compiled.W_TWIST : compiled.W_TWIST + 6]
-        measured = coupling.Measured(self.y_a, self.q_a, twist[:3], twist[3:])
+        y_a, q_a = pose_of(self.pose_r)
+        measured = coupling.Measured(y_a, q_a, twist[:3], twist[3:])
         tick = work[compiled.W_TICK : compiled.W_TICK + dmp_compiled.OUT_SIZE]
         return state, measured, coupling.step_output_of(tick, state, self.t_out)
 

@@ -34,6 +34,7 @@ __all__ = [
     "ArmModel",
     "Side",
     "joint_names",
+    "pose_of",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -82,6 +83,15 @@ def _suffix(side: str) -> str:
         return ARMS[side]
     except KeyError:
         raise ConfigError("arm", side, "must be 'right' or 'left'") from None
+
+
+def pose_of(xyzquat: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Position (3,) and w-first quaternion (4,), ``w >= 0``, of a ``SE3ToXYZQUAT`` vector
+    (``x, y, z, qx, qy, qz, qw``), as :meth:`ArmModel.fk` returns them."""
+    x, y, z, qx, qy, qz, qw = xyzquat.tolist()
+    if qw < 0.0:
+        return np.array((x, y, z)), np.array((-qw, -qx, -qy, -qz))
+    return np.array((x, y, z)), np.array((qw, qx, qy, qz))
 
 
 class ArmModel:
@@ -361,6 +371,56 @@ class ArmModel:
         if self._perm is not None:
             jac = jac[:, self._perm]
         return position, quaternion, jac
+
+    def cycle_terms(
+        self, q: FloatArray, v: FloatArray, q_r: FloatArray, v_r: FloatArray, dynamics: bool
+    ) -> tuple[FloatArray, FloatArray | None, FloatArray | None, FloatArray | None,
+               FloatArray | None, FloatArray, FloatArray, FloatArray]:  # fmt: skip
+        """The model terms of one control cycle in one call, by the same Pinocchio calls as
+        :meth:`pose_and_jacobian`, :meth:`mass_matrix`, :meth:`coriolis_matrix`,
+        :meth:`gravity` (with ``dynamics``, else :meth:`fk`) at the measured state
+        ``(q, v)`` and :meth:`pose_and_task_terms` at the joint reference ``(q_r, v_r)``.
+
+        The poses are Pinocchio's ``SE3ToXYZQUAT`` vectors (7,): ``x, y, z, qx, qy, qz,
+        qw`` (:func:`pose_of` turns one into this class's position and w-first
+        quaternion, ``w >= 0``).
+
+        Returns:
+            ``(pose at q, J(q), M(q), C(q, v), g(q), pose at q_r, J(q_r), J̇q̇(q_r, v_r))``;
+            the measured ``J``, ``M``, ``C``, ``g`` are None without ``dynamics``.
+        """
+        m, d, fid = self._model, self._data, self._frame_id
+        try:
+            qp = self._to_pin(q)
+            jac: FloatArray | None = None
+            mass = coriolis = gravity = None
+            if dynamics:
+                jac = pin.computeFrameJacobian(m, d, qp, fid, _LWA)
+                pose_m: FloatArray = pin.SE3ToXYZQUAT(pin.updateFramePlacement(m, d, fid))
+                vp = self._to_pin(v)
+                mass = pin.crba(m, d, qp)
+                coriolis = pin.computeCoriolisMatrix(m, d, qp, vp)
+                gravity = pin.computeGeneralizedGravity(m, d, qp)
+            else:
+                pin.forwardKinematics(m, d, qp)
+                pose_m = pin.SE3ToXYZQUAT(pin.updateFramePlacement(m, d, fid))
+            pin.forwardKinematics(m, d, self._to_pin(q_r), self._to_pin(v_r), self._zero)
+            pin.computeJointJacobians(m, d)
+            jac_r: FloatArray = pin.getFrameJacobian(m, d, fid, _LWA)
+            drift = np.array(pin.getFrameClassicalAcceleration(m, d, fid, _LWA).vector)
+            pose_r: FloatArray = pin.SE3ToXYZQUAT(pin.updateFramePlacement(m, d, fid))
+        except _PIN_ERRORS as exc:
+            raise ModelError(f"cycle_terms failed: {exc}") from exc
+        perm = self._perm
+        if perm is not None:
+            jac_r = jac_r[:, perm]
+            if dynamics:
+                assert jac is not None and mass is not None and coriolis is not None
+                jac = jac[:, perm]
+                mass = mass[np.ix_(perm, perm)]
+                coriolis = coriolis[np.ix_(perm, perm)]
+                gravity = np.asarray(gravity)[perm]
+        return pose_m, jac, mass, coriolis, gravity, pose_r, jac_r, drift
 
     # -- dynamics ----------------------------------------------------------------------------
 

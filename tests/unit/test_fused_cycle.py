@@ -36,7 +36,7 @@ from egm_dmp.control.telemetry import LAYOUT, Mode
 from egm_dmp.dmp import jit
 from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.offline.setups import setup2
-from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
+from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel, pose_of
 
 TOLERANCE = 1e-12
 DT = NOMINAL_PERIOD
@@ -283,3 +283,30 @@ def test_the_fused_kernel_is_warmed_up_and_its_cache_knows_its_helpers_files() -
     if index is not None:  # a writable cache
         stamp = Path(f"{index}.deps").read_text(encoding="ascii")
         assert stamp == jit._files_digest(kernel.dependency_files())
+
+
+@pytest.mark.parametrize("dynamics", [True, False])
+def test_cycle_terms_are_the_separate_calls_to_the_bit(dynamics: bool) -> None:
+    """ArmModel.cycle_terms makes the separate methods' Pinocchio calls in one method."""
+    rng = np.random.default_rng(3)
+    q, qd = HOME + 0.2 * rng.standard_normal(7), rng.standard_normal(7)
+    q_r, qd_r = HOME + 0.2 * rng.standard_normal(7), rng.standard_normal(7)
+    pose_m, jac, mass, coriolis, gravity, pose_r, jac_r, drift = MODEL.cycle_terms(
+        q, qd, q_r, qd_r, dynamics
+    )
+    y_a, q_a, jac_a, drift_a = MODEL.pose_and_task_terms(q_r, qd_r)
+    for got, want in zip(pose_of(pose_r), (y_a, q_a), strict=True):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(jac_r, jac_a)
+    np.testing.assert_array_equal(drift, drift_a)
+    if dynamics:
+        y_m, q_m, jac_m = MODEL.pose_and_jacobian(q)
+        np.testing.assert_array_equal(jac, jac_m)
+        np.testing.assert_array_equal(mass, MODEL.mass_matrix(q))
+        np.testing.assert_array_equal(coriolis, MODEL.coriolis_matrix(q, qd))
+        np.testing.assert_array_equal(gravity, MODEL.gravity(q))
+    else:
+        y_m, q_m = MODEL.fk(q)
+        assert jac is None and mass is None and coriolis is None and gravity is None
+    for got, want in zip(pose_of(pose_m), (y_m, q_m), strict=True):
+        np.testing.assert_array_equal(got, want)
