@@ -1,5 +1,8 @@
 """The compiled twin of :meth:`egm_dmp.control.deviation.MeasuredDeviation.update` (numba;
-see :mod:`egm_dmp.dmp.jit`), and the warm-up of every kernel of the package.
+see :mod:`egm_dmp.dmp.jit`), the fused cycle (:data:`CYCLE`: a running cycle of
+:class:`~egm_dmp.control.cycle.ControlCycle` after the model terms in one call; the block
+comment before it, and ``docs/control-cycle.md``), and the warm-up of every kernel of the
+package.
 
 :data:`DEVIATION` does one whole cycle of the measured deviation in one call: the push
 into the ring of references, the cost of every lag, the lag update (its gates, the
@@ -7,7 +10,8 @@ weighted mean of the costs, the parabola's vertex), the deviation from the refer
 interpolated at the lag, and the filter and the term. It states the reference's
 operations in the reference's order; the reference's dot products (NumPy's, which may
 hand them to BLAS) are plain loops here, which can change the last bit.
-``tests/unit/test_deviation_kernel.py`` holds it to the reference.
+``tests/unit/test_deviation_kernel.py`` holds it to the reference, and
+``tests/unit/test_fused_cycle.py`` the fused cycle to the reference cycle.
 
 Arrays (built by :func:`deviation_params` and :func:`deviation_state`):
 
@@ -330,10 +334,11 @@ DEVIATION = Kernel(
 # :meth:`egm_dmp.control.cycle.ControlCycle.cycle` after the model terms, in one call: the
 # measured deviation (or the plain tracking error), the contact estimate (momentum observer,
 # wrench, stages), the coupled DMP tick, the IK, the command limits and the telemetry. It
-# runs the same helpers as the per-stage kernels (:data:`DEVIATION`,
+# calls the per-stage kernels themselves (:data:`DEVIATION`,
 # :data:`egm_dmp.robot.compiled.OBSERVER` and ``CONTACT``, ``IK``,
-# :data:`egm_dmp.dmp.compiled.TICK`) in the reference's order, and the limiter and the
-# telemetry as :class:`~egm_dmp.control.limiter.CommandLimiter` and
+# :data:`egm_dmp.dmp.compiled.TICK`: ``depends``, so their machine code is reused, not
+# compiled again) in the reference's order, and states the limiter and the telemetry as
+# :class:`~egm_dmp.control.limiter.CommandLimiter` and
 # :class:`~egm_dmp.control.views.TelemetryViews` write them.
 
 #: Offsets in the fused cycle's ``cfg`` (read only, :func:`cycle_config`).
@@ -777,7 +782,7 @@ CYCLE = Kernel(
     _cycle,
     "i8(ro1, ro2, ro1, ro1, ro2, ro1, w1, w2, ro1, ro1, ro1, ro1, ro2, ro2, ro2, ro1,"
     " ro1, ro2, ro1, ro1, ro1, ro1, ro1, ro1, w1, w1, w1, w1, f8, f8, f8, f8, w1, w1, w1)",
-    helpers=(_finite, _limit, _pose, _norm3, _record, _update, _tick, _ik, _observer, _contact),
+    helpers=(_finite, _limit, _pose, _norm3, _record),
     depends=(DEVIATION, dmp_compiled.TICK, robot_compiled.IK, robot_compiled.OBSERVER,
              robot_compiled.CONTACT),
     sources=(telemetry.__file__, coupling.__file__),

@@ -823,7 +823,7 @@ class _Fused:
         "t_in",
         "t_out",
         "work",
-    )  # fmt: skip
+    )
 
     def __init__(self, control: ControlCycle, estimator: ContactEstimator | None) -> None:
         config = control.config
@@ -868,7 +868,7 @@ class _Fused:
             )
         self.estimator = estimator
         self.observer = observer
-        self.max_gap = 0.0 if estimator is None else wrench.max_gap  # type: ignore[union-attr]
+        self.max_gap = 0.0 if wrench is None else wrench.max_gap
         self.momentum = np.zeros(0) if observer is None else observer._momentum_prev
         self.residual = np.zeros(0) if observer is None else observer._residual
         self.lowpass = np.zeros(0) if stages is None else stages._wrench_lowpass
@@ -956,8 +956,8 @@ class _Fused:
         """The latest fused step as (state, measured, output)."""
         work = self.work.copy()
         work.setflags(write=False)
-        state = _loop_state_of(work[compiled.W_STATE_IN : compiled.W_STATE_IN + compiled.LOOP_SIZE],
-                               self.t_in)  # fmt: skip
+        incoming = work[compiled.W_STATE_IN : compiled.W_STATE_IN + compiled.LOOP_SIZE]
+        state = _loop_state_of(incoming, self.t_in)
         twist = work[compiled.W_TWIST : compiled.W_TWIST + 6]
         y_a, q_a = pose_of(self.pose_r)
         measured = coupling.Measured(y_a, q_a, twist[:3], twist[3:])

@@ -179,9 +179,9 @@ class Kernel:
         py_func: The function, at module level of its file (the cache needs that).
         signature: A numba signature string, e.g. ``"float64(float64[:], float64)"``.
         helpers: The module-level functions it calls, compiled with it.
-        depends: Kernels of other modules whose functions it calls as helpers: they are
-            compiled first (so that the helpers' own callees are compiled functions), and
-            their source files count for the cache (below).
+        depends: Kernels it calls (by the name of their function in its module): they are
+            compiled first and called as compiled, and their source files count for the
+            cache (below).
         sources: Further files whose module-level constants it reads.
 
     numba's cache checks only the source file of the kernel itself. For a kernel with
@@ -268,9 +268,11 @@ class Kernel:
         if not self.compiled:
             import numba  # deferred: the reference path and the tools never pay for it
 
-            for dep in self._depends:
-                dep.compile()
             namespace = self._py_func.__globals__
+            for dep in self._depends:
+                # Called by its module-level name: the compiled kernel itself, not a second
+                # compilation of its function.
+                namespace[dep.name] = dep.compile()
             for helper in self._helpers:
                 # The kernel calls its helpers by their module-level names; numba needs them
                 # compiled too. They are compiled as part of the kernel (or not at all when

@@ -113,9 +113,9 @@ def test_a_warm_cache_runs_compiled_from_the_first_message(tmp_path: Path) -> No
     env = _env(NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     warm = subprocess.run(egm_dmp("warm-up"), env=env, capture_output=True, text=True, timeout=300)
     assert warm.returncode == 0, warm.stderr
-    assert "6 kernels compiled" in warm.stdout
+    assert "7 kernels compiled" in warm.stdout
     again = subprocess.run(egm_dmp("warm-up"), env=env, capture_output=True, text=True)
-    assert "6 kernels loaded from the cache" in again.stdout
+    assert "7 kernels loaded from the cache" in again.stdout
     # The daemon first, then the robot.
     port, control = free_udp_port(), free_udp_port()
     proc = subprocess.Popen(
