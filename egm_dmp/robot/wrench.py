@@ -681,12 +681,6 @@ class ContactEstimator:
         """The stages after the wrench."""
         return self._stages
 
-    @property
-    def fusable(self) -> bool:
-        """Whether an update can be made outside on the observer's and the stages' arrays
-        (:meth:`defer`): no friction model, λ > 0, and the observer anchored."""
-        return not self._has_friction and self._damping_sq > 0.0 and self._observer.initialised
-
     def defer(self, buffer: FloatArray) -> None:
         """Take an update made outside, on the observer's and the stages' own arrays, whose
         estimate is in ``buffer``: the raw wrench (6), the filtered wrench (6), the
