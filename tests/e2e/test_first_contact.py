@@ -21,11 +21,16 @@ import pytest
 from processes import egm_dmp
 
 from egm_dmp import Client
+from egm_dmp.control import compiled as control_compiled
+from egm_dmp.dmp import compiled as dmp_compiled
+from egm_dmp.robot import compiled as robot_compiled
 from egm_dmp.tools.first_contact import FirstContact, StandInRobot, measure_first_contact
 from egm_dmp.tools.processes import READY_PREFIX, StartupError, free_udp_port, wait_for_ready
 
 #: The requirement: the robot's first message is answered within this of the start [s].
 FIRST_REPLY_BOUND = 2.0
+#: Every compiled kernel of the package.
+N_KERNELS = sum(len(layer.KERNELS) for layer in (dmp_compiled, robot_compiled, control_compiled))
 
 
 def _run_argv(port: int, control: str = "off") -> list[str]:
@@ -113,9 +118,9 @@ def test_a_warm_cache_runs_compiled_from_the_first_message(tmp_path: Path) -> No
     env = _env(NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     warm = subprocess.run(egm_dmp("warm-up"), env=env, capture_output=True, text=True, timeout=300)
     assert warm.returncode == 0, warm.stderr
-    assert "7 kernels compiled" in warm.stdout
+    assert f"{N_KERNELS} kernels compiled" in warm.stdout
     again = subprocess.run(egm_dmp("warm-up"), env=env, capture_output=True, text=True)
-    assert "7 kernels loaded from the cache" in again.stdout
+    assert f"{N_KERNELS} kernels loaded from the cache" in again.stdout
     # The daemon first, then the robot.
     port, control = free_udp_port(), free_udp_port()
     proc = subprocess.Popen(

@@ -10,10 +10,15 @@ from pathlib import Path
 
 import pytest
 
-import egm_dmp.control.compiled  # noqa: F401  (defines the kernels of every layer)
+from egm_dmp.control import compiled as control_compiled
 from egm_dmp.daemon.kernels import KernelLoader
+from egm_dmp.dmp import compiled as dmp_compiled
 from egm_dmp.dmp import jit
 from egm_dmp.errors import KernelFallbackError
+from egm_dmp.robot import compiled as robot_compiled
+
+#: Every kernel of the package, layer by layer.
+PACKAGE_KERNELS = (*dmp_compiled.KERNELS, *robot_compiled.KERNELS, *control_compiled.KERNELS)
 
 
 @pytest.fixture(autouse=True)
@@ -37,12 +42,13 @@ def marker_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 def test_compile_into_cache_writes_a_marker_that_says_warm(marker_dir: Path) -> None:
     report = jit.compile_into_cache()
-    assert report.kernels == len(jit.kernels()) == 6
+    assert set(jit.kernels()) == set(PACKAGE_KERNELS)
+    assert report.kernels == len(PACKAGE_KERNELS)
     assert report.cached and report.marker is not None
     marker = Path(report.marker)
     assert marker.parent == marker_dir and marker.name.startswith("egm-dmp-kernels-")
     files = json.loads(marker.read_text())["index_files"]
-    assert len(files) == 6 and all(Path(f).is_file() for f in files)
+    assert len(files) == len(PACKAGE_KERNELS) and all(Path(f).is_file() for f in files)
     assert all(f.endswith(".nbi") for f in files)
     assert jit.cache_is_warm()
 
