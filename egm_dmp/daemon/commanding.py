@@ -42,6 +42,7 @@ from egm_dmp.control.telemetry import LAYOUT, Mode
 from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.remote import control_pb2 as pb
 from egm_dmp.remote import wire
+from egm_dmp.remote.server import ControlServer
 from egm_dmp.remote.wire import Refusal
 from egm_dmp.robot.reach import check_reachable
 
@@ -95,6 +96,7 @@ class CommandHandler:
             movement is one name with a DMP for each arm).
         arms: The daemon's arms.
         session_of: The arm's current session index.
+        kernels: The ``"kernels"`` object of the run summary, for a status (None: none).
     """
 
     def __init__(
@@ -102,15 +104,22 @@ class CommandHandler:
         library: Mapping[str, Mapping[str, DmpParameters]],
         arms: Sequence[CommandedArm],
         session_of: Callable[[CommandedArm], int],
+        kernels: Callable[[], Mapping[str, Any]] | None = None,
     ) -> None:
         self.arms = {a.name: a for a in arms}
         self.library = {name: dict(library.get(name, {})) for name in self.arms}
         self._session_of = session_of
+        self._kernels = kernels
         #: Answered commands by kind, and refusals by reason.
         self.handled: dict[str, int] = {}
         self.refused: dict[str, int] = {}
 
     # -- the loop's hooks -----------------------------------------------------------------
+
+    def serve(self, server: ControlServer) -> None:
+        """Act on what the command channel holds; each answer goes back at once."""
+        for incoming in server.receive():
+            server.respond(incoming, self.handle(incoming.request))
 
     def new_motion(self, arm: CommandedArm) -> bool:
         """Whether a movement was commanded for ``arm`` since its last cycle (consumed)."""
@@ -160,6 +169,14 @@ class CommandHandler:
             response = pb.Response(id=request.id, ok=False, reason=exc.reason, detail=exc.detail)
             self.refused[exc.reason] = self.refused.get(exc.reason, 0) + 1
         self.handled[kind or "none"] = self.handled.get(kind or "none", 0) + 1
+        if response.arms and self._kernels is not None:  # a status: the kernels too
+            k = self._kernels()
+            response.kernels.path = k["path"]
+            response.kernels.cycles_compiled = k["cycles_compiled"]
+            response.kernels.cycles_reference = k["cycles_reference"]
+            response.kernels.fallbacks = k["fallbacks"]
+            if k["compile_seconds"] is not None:
+                response.kernels.compile_seconds = k["compile_seconds"]
         return response
 
     def idle(self, arm: CommandedArm) -> bool:

@@ -1,14 +1,16 @@
 """Open the MCAP session log of a daemon run, with what is needed to read it later.
 
-The log carries the configuration (as JSON), the command line, each arm's DMP
-(as metadata and as an attachment) and the URDF, so that a session file can be
-inspected, plotted or learned from without the files it was made with.
+The log carries the configuration (as JSON), the command line, each arm's DMP (as
+metadata and as an attachment) and the URDF, so that a session file can be inspected,
+plotted or learned from without the files it was made with. :func:`close_session_log`
+closes it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -21,7 +23,7 @@ if TYPE_CHECKING:
     from egm_dmp.record.live import LiveSettings
     from egm_dmp.record.recorder import SessionRecorder
 
-__all__ = ["config_json", "live_settings", "open_session_log"]
+__all__ = ["close_session_log", "config_json", "live_settings", "open_session_log"]
 
 
 def config_json(config: Config) -> str:
@@ -89,6 +91,22 @@ def open_session_log(
         capacity=config.recording.capacity,
         live=live_settings(config, control_address),
     )
+
+
+def close_session_log(recorder: SessionRecorder, path: str) -> Any:
+    """Close a log :func:`open_session_log` opened; its final counts, also logged (INFO,
+    ``kind`` ``"log"``, to the daemon's logger)."""
+    stats = recorder.close()
+    logging.getLogger("egm_dmp.daemon").info(
+        "log %s: %d records written, %d dropped, %d lost%s",
+        path,
+        stats.written,
+        stats.dropped,
+        stats.lost,
+        f", error: {stats.last_error}" if stats.last_error else "",
+        extra={"kind": "log"},
+    )
+    return stats
 
 
 def live_settings(

@@ -12,6 +12,7 @@ from test_daemon_loop import DT, FakeTransport
 
 from egm_dmp.config import ArmChannelConfig, load_config
 from egm_dmp.daemon.loop import Daemon
+from egm_dmp.daemon.wake import WakeSchedule
 from egm_dmp.egm.transport import Datagram
 from egm_dmp.errors import ConfigError
 from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel
@@ -58,13 +59,17 @@ def test_sleep_then_awake_then_asleep_again_for_a_late_robot() -> None:
         arm.period_ns = 4_000_000
         early, awake = 200_000, 500_000
 
+        schedule = WakeSchedule(daemon.config.realtime, daemon.arms, 0.05)
+        assert (early, awake) == (200_000, 500_000)
+
         def wait_after(ago_ns: int) -> float:
             """The wait when the last datagram came ``ago_ns`` ago."""
-            arm.last_recv_ns = time.perf_counter_ns() - ago_ns
-            return daemon._hybrid_wait(0.05, early, awake)
+            now = time.perf_counter_ns()
+            arm.last_recv_ns = now - ago_ns
+            return schedule.hybrid_timeout(now)
 
         # Just served: sleep until 0.2 ms before the next datagram (3.8 ms from now).
-        assert 0.0036 <= wait_after(0) <= 0.0038
+        assert wait_after(0) == pytest.approx(0.0038)
         # Within 0.2 ms of the due time, or past it by less than 0.5 ms: awake (0 s).
         assert wait_after(3_900_000) == 0.0
         assert wait_after(4_300_000) == 0.0

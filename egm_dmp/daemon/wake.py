@@ -1,0 +1,169 @@
+"""The wake schedule: how long the loop may sleep before it looks at its sockets again.
+
+Three waits (``[realtime]``): ``busy_poll`` never sleeps; ``wake_early = 0`` sleeps until
+a datagram (or the watchdog's poll period); the hybrid wait sleeps until ``wake_early``
+before an arm's next datagram is due (its period is learned from the stream), then polls
+awake for at most ``awake_limit`` past the due time, so that the CPU is not in an idle
+state when the datagram comes, and sleeps again for a robot later than that.
+"""
+
+from __future__ import annotations
+
+import selectors
+import time
+from collections.abc import Sequence
+
+from egm_dmp.config import RealtimeConfig
+from egm_dmp.daemon.arm import ArmRuntime
+from egm_dmp.sensors.netft import RejectionEvent
+from egm_dmp.system.scheduling import set_timer_slack
+
+__all__ = ["COMMANDS", "COMPILER", "SENSOR", "Waiter", "WakeSchedule", "learn_period"]
+
+# Hybrid wait: the robot periods it believes in, and the timer slack it asks for.
+_MIN_PERIOD_NS = 1_000_000
+_MAX_PERIOD_NS = 100_000_000
+_TIMER_SLACK_NS = 1_000
+
+
+def learn_period(arm: ArmRuntime, recv_ns: int) -> None:
+    """Note the receive time of the datagram a cycle answered, for the arm's period.
+
+    The period is a running mean of the intervals, leaving out gaps (a lost or late
+    datagram) and bursts.
+    """
+    if arm.last_recv_ns:
+        interval = recv_ns - arm.last_recv_ns
+        period = arm.period_ns
+        if not period:
+            if _MIN_PERIOD_NS <= interval <= _MAX_PERIOD_NS:
+                arm.period_ns = interval
+        elif 0.5 * period <= interval <= 1.5 * period:
+            arm.period_ns = period + (interval - period) // 16
+    arm.last_recv_ns = recv_ns
+
+
+class WakeSchedule:
+    """The longest sleep of each ``select`` of the loop, as ``[realtime]`` asks.
+
+    Args:
+        realtime: ``busy_poll``, ``wake_early`` and ``awake_limit``.
+        arms: The arms whose datagrams are waited for.
+        longest: The longest sleep at all [s] (the watchdog's poll period).
+    """
+
+    def __init__(
+        self, realtime: RealtimeConfig, arms: Sequence[ArmRuntime], longest: float
+    ) -> None:
+        self._arms = arms
+        self._longest = longest
+        self._busy = realtime.busy_poll
+        self._hybrid = not self._busy and realtime.wake_early > 0.0
+        self._early_ns = int(realtime.wake_early * 1e9)
+        self._awake_ns = int(realtime.awake_limit * 1e9)
+
+    def start(self) -> None:
+        """Ask for the timer slack the hybrid wait needs (once, before the loop)."""
+        if self._hybrid:
+            set_timer_slack(_TIMER_SLACK_NS)
+
+    def timeout(self) -> float:
+        """How long the next ``select`` may sleep [s]."""
+        if self._busy:
+            return 0.0
+        if self._hybrid:
+            return self.hybrid_timeout(time.perf_counter_ns())
+        return self._longest
+
+    def hybrid_timeout(self, now_ns: int) -> float:
+        """The hybrid wait at ``now_ns`` (``perf_counter_ns``): until ``wake_early`` before
+        the earliest datagram due, 0 (awake) from then until ``awake_limit`` past it, else
+        the longest sleep (an arm whose datagram is later than that is waited for asleep)."""
+        awake_ns = self._awake_ns
+        due = 0
+        for arm in self._arms:
+            period = arm.period_ns
+            if period:
+                d = arm.last_recv_ns + period
+                if now_ns <= d + awake_ns and (not due or d < due):
+                    due = d
+        if not due:
+            return self._longest
+        sleep_ns = due - self._early_ns - now_ns
+        if sleep_ns <= 0:
+            return 0.0
+        return min(sleep_ns * 1e-9, self._longest)
+
+
+class _Mark:
+    """Selector data of a file descriptor that is not an arm's channel."""
+
+    __slots__ = ("name",)
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+
+#: Selector data of the command channel's socket, of an F/T sensor's socket (its
+#: datagrams are read by ``poll`` on every iteration) and of the compiler's output pipe.
+COMMANDS, SENSOR, COMPILER = _Mark("commands"), _Mark("sensor"), _Mark("compiler")
+
+
+class Waiter:
+    """What the loop waits on: the arms' channels, the F/T sensors' sockets, the command
+    channel and the compiler's output pipe, in one selector.
+
+    Attributes:
+        polled: Arms whose channel has no file descriptor (drained on every iteration).
+        sensed: Arms with an F/T sensor (polled on every iteration).
+    """
+
+    def __init__(self) -> None:
+        self._selector = selectors.DefaultSelector()
+        self.polled: list[ArmRuntime] = []
+        self.sensed: list[ArmRuntime] = []
+        self._compiler_fd: int | None = None
+
+    def add_arm(self, arm: ArmRuntime) -> None:
+        """Wait for the arm's channel (or drain it on every iteration without a file)."""
+        fd = arm.channel.fileno()
+        if fd is None:
+            self.polled.append(arm)
+        else:
+            self._selector.register(fd, selectors.EVENT_READ, arm)
+
+    def add_sensor(self, arm: ArmRuntime, fd: int) -> None:
+        """Wake for the arm's F/T sensor too."""
+        self._selector.register(fd, selectors.EVENT_READ, SENSOR)
+        self.sensed.append(arm)
+
+    def add(self, fd: int, mark: _Mark) -> None:
+        """Wake for the command channel (:data:`COMMANDS`) or the compiler (:data:`COMPILER`)."""
+        self._selector.register(fd, selectors.EVENT_READ, mark)
+        if mark is COMPILER:
+            self._compiler_fd = fd
+
+    def remove_compiler(self) -> None:
+        """The compiler's pipe is closed."""
+        fd, self._compiler_fd = self._compiler_fd, None
+        if fd is not None:
+            self._selector.unregister(fd)
+
+    def poll_sensors(self) -> list[tuple[ArmRuntime, list[RejectionEvent]]]:
+        """Poll every F/T sensor, readable or not (``poll`` re-sends the start request when
+        due); the arms whose sensor rejected datagrams, with what it rejected."""
+        out = []
+        for arm in self.sensed:
+            assert arm.sensor is not None
+            events = arm.sensor.poll(time.monotonic())
+            if events:
+                out.append((arm, events))
+        return out
+
+    def select(self, timeout: float) -> list[tuple[selectors.SelectorKey, int]]:
+        """What became readable within ``timeout`` [s]."""
+        return self._selector.select(timeout)
+
+    def close(self) -> None:
+        """Close the selector (not the files)."""
+        self._selector.close()
