@@ -31,23 +31,22 @@ times out (``\\CommTimeout``) where the arm is.
 from __future__ import annotations
 
 import logging
-import math
 import selectors
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from egm_dmp.config import Config
-from egm_dmp.control.excitation import Excitation, ExcitationConfig, plan_excitation
+from egm_dmp.control.excitation import Excitation, plan_excitation
+from egm_dmp.daemon.channels import udp_transport
 from egm_dmp.daemon.feedback import robot_ready
-from egm_dmp.daemon.loop import udp_transport
+from egm_dmp.daemon.identify_data import IdentifyRecording, IdentifyResult, IdentifySettings
 from egm_dmp.egm.codec import RobotDecoder, RobotMessage, SensorEncoder
 from egm_dmp.egm.session import SessionState, observe
-from egm_dmp.egm.transport import UdpChannel
+from egm_dmp.egm.transport import Datagram, UdpChannel
 from egm_dmp.errors import ConfigError, IdentificationError, ProtocolError
-from egm_dmp.robot.friction import FrictionFit, fit_friction, samples_from_stream
+from egm_dmp.robot.friction import fit_friction, samples_from_stream
 from egm_dmp.robot.kinematics import ArmModel
 
 __all__ = [
@@ -76,107 +75,6 @@ NO_TORQUE_HINT = (
     "the robot sends no torqueRef: RobotWare 6, or an External Motion Interface level "
     "other than Raw; the friction fit needs the motor torques"
 )
-
-
-@dataclass(frozen=True)
-class IdentifySettings:
-    """Settings of an identification run (SI units).
-
-    Attributes:
-        excitation: Shape of the motion.
-        settle_time: Part of each constant-speed window left out at its start [s]; longer
-            than the robot's lag plus the servo's settling.
-        connect_timeout: Wait for the first ``EgmRobot`` [s].
-        silence_timeout: Silence of the robot that ends the run [s].
-        max_duration: Bound on the whole run, wall clock [s].
-        return_tolerance: Largest ``|q − q0|`` per joint accepted as "back at the start" [rad].
-        return_timeout: Longest extra hold after the plan to get there [s].
-        relative_tolerance: Accepted fit uncertainty, fraction of the friction torque.
-        absolute_tolerance: Accepted fit uncertainty whatever the friction [N·m].
-    """
-
-    excitation: ExcitationConfig = field(default_factory=ExcitationConfig)
-    settle_time: float = 0.25
-    connect_timeout: float = 10.0
-    silence_timeout: float = 1.0
-    max_duration: float = 110.0
-    return_tolerance: float = 0.005
-    return_timeout: float = 3.0
-    relative_tolerance: float = 0.1
-    absolute_tolerance: float = 0.01
-
-    def __post_init__(self) -> None:
-        for name in (
-            "settle_time",
-            "connect_timeout",
-            "silence_timeout",
-            "max_duration",
-            "return_tolerance",
-            "return_timeout",
-            "relative_tolerance",
-            "absolute_tolerance",
-        ):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
-                raise ConfigError(f"identify.{name}", value, "must be finite and >= 0")
-        for name in ("connect_timeout", "silence_timeout", "max_duration"):
-            if getattr(self, name) <= 0.0:
-                raise ConfigError(f"identify.{name}", getattr(self, name), "must be > 0")
-
-
-@dataclass(frozen=True)
-class IdentifyRecording:
-    """What the robot reported during the excitation, chain order.
-
-    Attributes:
-        arm: The arm.
-        plan: The excitation that was streamed.
-        t: Robot clock since the first message (N,) [s].
-        q: Measured joints (N, 7) [rad].
-        tau: ``torqueRef`` (N, 7) [N·m].
-        q_ref: Reference sent in reply to each sample (N, 7) [rad].
-        window: Window label per sample and joint (N, 7), -1 outside (settle left out).
-        q_final: Measured joints at the end [rad].
-        datagrams: Valid messages received.
-        rejected: Invalid datagrams (no reply).
-        not_current: Duplicate or stale messages (answered, not recorded).
-        missing_torque: Current messages without ``torqueRef`` (not recorded).
-        no_clock: Messages without a robot clock (the nominal period was assumed).
-        wall_time: Wall-clock time from the first message to the end [s].
-    """
-
-    arm: str
-    plan: Excitation
-    t: FloatArray
-    q: FloatArray
-    tau: FloatArray
-    q_ref: FloatArray
-    window: NDArray[np.int64]
-    q_final: FloatArray
-    datagrams: int
-    rejected: int
-    not_current: int
-    missing_torque: int
-    no_clock: int
-    wall_time: float
-
-    @property
-    def return_error(self) -> float:
-        """Largest ``|q_final − q0|`` over the joints [rad]."""
-        return float(np.max(np.abs(self.q_final - self.plan.q0)))
-
-
-@dataclass(frozen=True)
-class IdentifyResult:
-    """A finished identification.
-
-    Attributes:
-        recording: The data.
-        fit: The friction fit.
-    """
-
-    recording: IdentifyRecording
-    fit: FrictionFit
 
 
 def _robot_clock(msg: RobotMessage) -> float | None:
@@ -212,6 +110,8 @@ class _Run:
         self.missing_torque = self.no_clock = 0
         self.done = False
         self.plan_end_time: float | None = None
+        self.first_receive: float | None = None  # of the first valid message [s]
+        self.last_receive = 0.0  # of the newest valid message [s]
 
     def _start(self, msg: RobotMessage) -> None:
         if msg.torques is None:
@@ -332,6 +232,46 @@ class _Run:
         )
 
 
+def _check_time(run: _Run, chan: UdpChannel, start: float) -> None:
+    """End the run (an :class:`IdentificationError`) when the robot did not come, fell
+    silent, or the whole run took too long."""
+    cfg = run.settings
+    now = time.monotonic()
+    if run.first_receive is None and now - start > cfg.connect_timeout:
+        host, port = chan.local_address
+        raise IdentificationError(
+            "no_robot", f"no EgmRobot on {host}:{port} within {cfg.connect_timeout:g} s"
+        )
+    if run.first_receive is not None and now - run.last_receive > cfg.silence_timeout:
+        raise IdentificationError("robot_silent", f"no EgmRobot for {cfg.silence_timeout:g} s")
+    if now - start > cfg.max_duration:
+        raise IdentificationError(
+            "timeout", f"the identification took longer than {cfg.max_duration:g} s"
+        )
+
+
+def _answer(run: _Run, chan: UdpChannel, datagram: Datagram) -> None:
+    """Record one datagram and answer it; a message that ends the run is answered with a
+    hold of the measured joints before its error goes up."""
+    try:
+        msg = run.decoder.decode(datagram.data)
+    except ProtocolError:
+        run.rejected += 1
+        return
+    received = time.monotonic()
+    run.last_receive = received
+    if run.first_receive is None:
+        run.first_receive = received
+        _LOG.info("%s arm: robot at %s:%d", run.arm, *datagram.source)
+    try:
+        run.on_message(msg, received)
+    except IdentificationError:
+        run.q_ref, run.qd_ref = np.array(msg.q), np.zeros(7)
+        chan.send(run.reply(), datagram.source)
+        raise
+    chan.send(run.reply(), datagram.source)
+
+
 def open_channel(config: Config, arm: str) -> UdpChannel:
     """The arm's EGM channel, bound as ``config.arms[arm]`` says.
 
@@ -378,48 +318,17 @@ def record_excitation(
     selector = selectors.DefaultSelector()
     selector.register(chan.fileno(), selectors.EVENT_READ)
     start = time.monotonic()
-    first: float | None = None
-    last_valid = start
     try:
         while not run.done:
-            now = time.monotonic()
-            if first is None and now - start > cfg.connect_timeout:
-                host, port = chan.local_address
-                raise IdentificationError(
-                    "no_robot", f"no EgmRobot on {host}:{port} within {cfg.connect_timeout:g} s"
-                )
-            if first is not None and now - last_valid > cfg.silence_timeout:
-                raise IdentificationError(
-                    "robot_silent", f"no EgmRobot for {cfg.silence_timeout:g} s"
-                )
-            if now - start > cfg.max_duration:
-                raise IdentificationError(
-                    "timeout", f"the identification took longer than {cfg.max_duration:g} s"
-                )
+            _check_time(run, chan, start)
             if not selector.select(0.05):
                 continue
             for datagram in chan.drain():
-                try:
-                    msg = run.decoder.decode(datagram.data)
-                except ProtocolError:
-                    run.rejected += 1
-                    continue
-                received = time.monotonic()
-                last_valid = received
-                if first is None:
-                    first = received
-                    _LOG.info("%s arm: robot at %s:%d", arm, *datagram.source)
-                try:
-                    run.on_message(msg, received)
-                except IdentificationError:
-                    # Answer this one with a hold of the measured joints, then give up.
-                    run.q_ref, run.qd_ref = np.array(msg.q), np.zeros(7)
-                    chan.send(run.reply(), datagram.source)
-                    raise
-                chan.send(run.reply(), datagram.source)
+                _answer(run, chan, datagram)
     finally:
         selector.close()
         chan.close()
+    first = run.first_receive
     recording = run.recording(time.monotonic() - (first if first is not None else start))
     _LOG.info(
         "%s arm: %d samples in %.1f s, back within %.2g rad of the start",
