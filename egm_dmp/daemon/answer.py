@@ -30,9 +30,10 @@ from collections.abc import Sequence
 from egm_dmp.config import Config
 from egm_dmp.control.cycle import CycleResult
 from egm_dmp.control.modes import ModeInputs, next_mode
-from egm_dmp.control.telemetry import LAYOUT, Mode
+from egm_dmp.control.telemetry import Mode
 from egm_dmp.daemon.arm import ArmRuntime, note_latency, set_mode
 from egm_dmp.daemon.commanding import CommandHandler
+from egm_dmp.daemon.cycle_record import CycleRecord
 from egm_dmp.daemon.events import (
     CONTACT,
     REJECT_LOG_INTERVAL,
@@ -91,6 +92,7 @@ class Answerer:
         self._newest = -1  # index of the message the cycle runs on (-1: none current)
         self._start: RobotMessage | None = None  # the first message of a new session
         self._started = SessionStart.NONE
+        self._fields = CycleRecord()
 
     def answer(self, arm: ArmRuntime, batch: list[Datagram]) -> None:
         """Run one cycle from the newest valid message of ``batch``, reply to each valid one;
@@ -226,27 +228,27 @@ class Answerer:
     def _record(
         self, recorder: Recorder, arm: ArmRuntime, latency_ns: int, compute_ns: int, ref: Datagram
     ) -> None:
-        buf = arm.control.telemetry
-        lay = LAYOUT
-        buf[lay.index("cycle")] = arm.cycles
-        buf[lay.index("latency")] = latency_ns * 1e-9
-        buf[lay.index("compute_time")] = compute_ns * 1e-9
-        buf[lay.index("rx_interval")] = (
-            (ref.recv_ns - arm.last_recv_ns) * 1e-9 if arm.last_recv_ns else 0.0
+        row, fields, last = arm.control.telemetry, self._fields, arm.last_recv_ns
+        fields.write(
+            row,
+            cycle=arm.cycles,
+            latency_ns=latency_ns,
+            compute_ns=compute_ns,
+            rx_interval_ns=ref.recv_ns - last if last else 0,
+            rejected=sum(arm.rejections.values()),
+            late=arm.missed + arm.stale,
+            watchdogs=arm.watchdogs,
+            compiled=jit.use_compiled,
+            fallbacks=jit.FALLBACKS.total,
         )
-        buf[lay.index("rejected_count")] = sum(arm.rejections.values())
-        buf[lay.index("late_count")] = arm.missed + arm.stale
-        buf[lay.index("watchdog_count")] = arm.watchdogs
-        buf[lay.index("kernels_compiled")] = 1.0 if jit.use_compiled else 0.0
-        buf[lay.index("kernel_fallbacks")] = jit.FALLBACKS.total
         log_ns = time.monotonic_ns()
-        seq_index = lay.index("seqno")
-        computed_seqno = buf[seq_index]
+        seqno = fields.seqno
+        computed_seqno = row[seqno]  # each reply is recorded with its request's seqno
         record = recorder.record_cycle
         for dgram, msg, reply in zip(self._dgrams, self._msgs, self._replies, strict=True):
-            buf[seq_index] = msg.seqno
-            record(log_ns, dgram.data, reply, buf)
-        buf[seq_index] = computed_seqno
+            row[seqno] = msg.seqno
+            record(log_ns, dgram.data, reply, row)
+        row[seqno] = computed_seqno
 
     def _reject(self, arm: ArmRuntime, exc: ProtocolError, dgram: Datagram) -> None:
         reason = exc.reason

@@ -59,6 +59,7 @@ _Y_A = LAYOUT.slice("y_a")
 _Q_A = LAYOUT.slice("q_a")
 _WRENCH = LAYOUT.slice("wrench")
 _Q_MEAS = LAYOUT.slice("q_meas")
+_TAU_A = LAYOUT.index("tau_a")
 
 
 @dataclass
@@ -343,7 +344,7 @@ class CommandHandler:
             phase, tau, tau_a, tau_ratio = 1.0, params.tau, params.tau, 1.0
         elif params is not None and run is not None and state is not None:
             phase, tau = state.x, run.tau
-            tau_a = float(buf[LAYOUT.index("tau_a")])
+            tau_a = float(buf[_TAU_A])
             tau_ratio = tau_a / tau
         goal_p, goal_q = control.goal if has_motion else (np.zeros(3), np.zeros(4))
         return pb.ArmStatus(
