@@ -34,14 +34,7 @@ from egm_dmp.control.telemetry import Mode
 from egm_dmp.daemon.arm import ArmRuntime, note_latency, set_mode
 from egm_dmp.daemon.commanding import CommandHandler
 from egm_dmp.daemon.cycle_record import CycleRecord
-from egm_dmp.daemon.events import (
-    CONTACT,
-    REJECT_LOG_INTERVAL,
-    REJECTION,
-    SESSION,
-    EventLog,
-    Recorder,
-)
+from egm_dmp.daemon.events import REJECT_LOG_INTERVAL, EventLog, Recorder
 from egm_dmp.daemon.feedback import feedback_of, robot_ready
 from egm_dmp.daemon.kernels import KernelLoader
 from egm_dmp.daemon.supervise import Stop
@@ -51,6 +44,7 @@ from egm_dmp.egm.codec import RobotMessage
 from egm_dmp.egm.session import SessionStart, observe
 from egm_dmp.egm.transport import Datagram
 from egm_dmp.errors import ProtocolError
+from egm_dmp.record.ring import EventKind
 
 __all__ = ["Answerer"]
 
@@ -153,7 +147,7 @@ class Answerer:
             arm.index,
             f"{arm.name}: session {arm.session.index} started ({self._started.name.lower()}, "
             f"seqno {msg.seqno})",
-            SESSION,
+            EventKind.SESSION,
         )
 
     def _cycle(self, arm: ArmRuntime) -> CycleResult:
@@ -261,7 +255,7 @@ class Answerer:
                 arm.index,
                 f"{arm.name}: rejected datagram from {dgram.source[0]}:{dgram.source[1]} "
                 f"({len(dgram.data)} bytes): {reason}: {exc.detail} [{count} so far]",
-                REJECTION,
+                EventKind.REJECTION,
             )
 
     def _contact_events(self, arm: ArmRuntime) -> None:
@@ -271,9 +265,9 @@ class Answerer:
         for notice in contact.take_notices():
             text = f"{arm.name}: {notice.text}"
             if notice.warning:
-                self._events.warning(arm.index, text, CONTACT)
+                self._events.warning(arm.index, text, EventKind.GENERIC)
             else:
-                self._events.info(arm.index, text, CONTACT)
+                self._events.info(arm.index, text, EventKind.GENERIC)
         if not contact.rejections:
             return
         now = time.monotonic()
@@ -289,5 +283,5 @@ class Answerer:
                 arm.index,
                 f"{arm.name}: {contact.sensor_name}: {total - logged} reading(s) rejected: "
                 f"{reason} [{total} so far]",
-                REJECTION,
+                EventKind.REJECTION,
             )

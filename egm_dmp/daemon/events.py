@@ -25,21 +25,9 @@ import time
 from typing import Any, Protocol
 
 from egm_dmp.control.telemetry import Mode
+from egm_dmp.record.ring import EventKind, Level
 
-__all__ = [
-    "CONTACT",
-    "INFO",
-    "KERNELS",
-    "LOGGER_NAME",
-    "MODE",
-    "REJECTION",
-    "REJECT_LOG_INTERVAL",
-    "SESSION",
-    "WARNING",
-    "WATCHDOG",
-    "EventLog",
-    "Recorder",
-]
+__all__ = ["LOGGER_NAME", "LOG_KINDS", "REJECT_LOG_INTERVAL", "EventLog", "Recorder"]
 
 #: Logger of the daemon's events; the status line goes to its child ``.status``.
 LOGGER_NAME = "egm_dmp.daemon"
@@ -48,19 +36,17 @@ _LOG = logging.getLogger(LOGGER_NAME)
 #: Least time between two log lines of one rejection reason [s].
 REJECT_LOG_INTERVAL = 1.0
 
-# Event levels and kinds (numbers of egm_dmp.record.recorder.Level / EventKind).
-INFO, WARNING = 2, 3
-CONTACT, MODE, REJECTION, WATCHDOG, SESSION = 0, 1, 2, 3, 4
-KERNELS = 7
-_LOG_LEVELS = {INFO: logging.INFO, WARNING: logging.WARNING}
-_KIND_NAMES = {
-    CONTACT: "contact",
-    MODE: "mode",
-    REJECTION: "rejection",
-    WATCHDOG: "watchdog",
-    SESSION: "session",
-    KERNELS: "kernels",
+#: The ``kind`` attribute of each event's log record (the daemon's generic events are
+#: what its contact sensing says).
+LOG_KINDS = {
+    EventKind.GENERIC: "contact",
+    EventKind.MODE_CHANGE: "mode",
+    EventKind.REJECTION: "rejection",
+    EventKind.WATCHDOG: "watchdog",
+    EventKind.SESSION: "session",
+    EventKind.KERNELS: "kernels",
 }
+_LOG_LEVELS = {Level.INFO: logging.INFO, Level.WARNING: logging.WARNING}
 
 
 class Recorder(Protocol):
@@ -76,7 +62,7 @@ class Recorder(Protocol):
         level: int,
         text: str,
         *,
-        kind: int = 0,
+        kind: int = EventKind.GENERIC,
         arm: int = -1,
         mode_from: int = 0,
         mode_to: int = 0,
@@ -93,7 +79,7 @@ class EventLog:
     def __init__(self, recorder: Recorder | None = None) -> None:
         self.recorder = recorder
         self._held = False
-        self._deferred: list[tuple[int, int, str, int, Mode | None, Mode | None]] = []
+        self._deferred: list[tuple[int, Level, str, EventKind, Mode | None, Mode | None]] = []
 
     def hold(self) -> None:
         """From now on, keep the events until :meth:`release` (a cycle begins)."""
@@ -108,24 +94,24 @@ class EventLog:
                 self.emit(*event)
             deferred.clear()
 
-    def info(self, arm_index: int, text: str, kind: int) -> None:
+    def info(self, arm_index: int, text: str, kind: EventKind) -> None:
         """An INFO event of ``kind`` (``arm_index`` -1: not arm specific)."""
-        self.emit(arm_index, INFO, text, kind)
+        self.emit(arm_index, Level.INFO, text, kind)
 
-    def warning(self, arm_index: int, text: str, kind: int) -> None:
+    def warning(self, arm_index: int, text: str, kind: EventKind) -> None:
         """A WARNING event of ``kind``."""
-        self.emit(arm_index, WARNING, text, kind)
+        self.emit(arm_index, Level.WARNING, text, kind)
 
     def mode_change(self, arm_index: int, text: str, old: Mode, new: Mode) -> None:
         """An arm's change of mode from ``old`` to ``new``."""
-        self.emit(arm_index, INFO, text, MODE, old, new)
+        self.emit(arm_index, Level.INFO, text, EventKind.MODE_CHANGE, old, new)
 
     def emit(
         self,
         arm_index: int,
-        level: int,
+        level: Level,
         text: str,
-        kind: int,
+        kind: EventKind,
         mode_from: Mode | None = None,
         mode_to: Mode | None = None,
     ) -> None:
@@ -136,11 +122,11 @@ class EventLog:
         if self.recorder is not None:
             self.recorder.record_event(
                 time.monotonic_ns(),
-                level,
+                int(level),
                 text,
-                kind=kind,
+                kind=int(kind),
                 arm=arm_index,
                 mode_from=int(mode_from or 0),
                 mode_to=int(mode_to or 0),
             )
-        _LOG.log(_LOG_LEVELS[level], text, extra={"kind": _KIND_NAMES[kind]})
+        _LOG.log(_LOG_LEVELS[level], text, extra={"kind": LOG_KINDS[kind]})

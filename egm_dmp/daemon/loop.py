@@ -73,7 +73,7 @@ from egm_dmp.daemon.arm import ArmRuntime
 from egm_dmp.daemon.build import command_library, configured_dmps, open_arms, session_index
 from egm_dmp.daemon.channels import TransportFactory, control_server, netft_client, udp_transport
 from egm_dmp.daemon.commanding import CommandHandler
-from egm_dmp.daemon.events import CONTACT, KERNELS, LOGGER_NAME, EventLog
+from egm_dmp.daemon.events import LOGGER_NAME, EventLog
 from egm_dmp.daemon.events import Recorder as _Recorder
 from egm_dmp.daemon.kernels import KernelLoader
 from egm_dmp.daemon.realtime import GcGuard, apply_policy
@@ -88,6 +88,7 @@ from egm_dmp.daemon.session_log import close_session_log, open_session_log
 from egm_dmp.daemon.supervise import Stop, Supervisor
 from egm_dmp.daemon.wake import COMMANDS, COMPILER, Waiter, WakeSchedule
 from egm_dmp.dmp.primitive import DmpParameters
+from egm_dmp.record.ring import EventKind
 from egm_dmp.remote.server import ControlServer
 from egm_dmp.robot.kinematics import ArmModel
 
@@ -345,9 +346,9 @@ class Daemon:
         for refusal in report.refusals:
             _LOG.warning("real-time request not granted: %s", refusal, extra={"kind": "realtime"})
         for arm in self.arms:
-            self.events.info(arm.index, contact_line(arm, self._source), CONTACT)
+            self.events.info(arm.index, contact_line(arm, self._source), EventKind.GENERIC)
         if self._kernel_line:
-            self.events.info(-1, self._kernel_line, KERNELS)
+            self.events.info(-1, self._kernel_line, EventKind.KERNELS)
             self._kernel_line = ""
 
     def _serve_ready(self, timeout: float) -> bool:
@@ -391,4 +392,4 @@ class Daemon:
         if self.kernels.fileno() is None:
             self._waiter.remove_compiler()
         if line:
-            self.events.info(-1, line, KERNELS)
+            self.events.info(-1, line, EventKind.KERNELS)

@@ -14,10 +14,11 @@ import numpy as np
 
 from egm_dmp.daemon.arm import LATENCY_WINDOW, ArmRuntime
 from egm_dmp.daemon.commanding import CommandHandler
-from egm_dmp.daemon.events import REJECT_LOG_INTERVAL, REJECTION, EventLog
+from egm_dmp.daemon.events import REJECT_LOG_INTERVAL, EventLog
 from egm_dmp.daemon.kernels import KernelLoader
 from egm_dmp.daemon.realtime import GcGuard
 from egm_dmp.dmp import jit
+from egm_dmp.record.ring import EventKind
 from egm_dmp.remote.server import ControlServer
 from egm_dmp.sensors.netft import RejectionEvent
 
@@ -95,7 +96,7 @@ def report_drops(arms: Sequence[ArmRuntime], events: EventLog) -> None:
                 arm.index,
                 f"{arm.name}: dropped {new} datagram(s) (foreign {ch.foreign}, oversized "
                 f"{ch.oversized}{where})",
-                REJECTION,
+                EventKind.REJECTION,
             )
 
 
@@ -108,7 +109,7 @@ def report_sensor_rejections(
             arm.index,
             f"{arm.name}: {arm.control.contact.sensor_name}: {event.new} datagram(s) "
             f"rejected: {event.reason} [{event.total} so far], last: {event.detail}",
-            REJECTION,
+            EventKind.REJECTION,
         )
 
 

@@ -12,11 +12,12 @@ from egm_dmp.config import Config
 from egm_dmp.control.modes import ModeInputs, next_mode
 from egm_dmp.control.telemetry import Mode
 from egm_dmp.daemon.arm import ArmRuntime, set_mode
-from egm_dmp.daemon.events import KERNELS, SESSION, WATCHDOG, EventLog
+from egm_dmp.daemon.events import EventLog
 from egm_dmp.daemon.kernels import KernelLoader
 from egm_dmp.daemon.realtime import GcGuard
 from egm_dmp.daemon.reporting import report_drops, status_line
 from egm_dmp.egm.session import is_silent
+from egm_dmp.record.ring import EventKind
 
 __all__ = ["SILENCE_REPORT_INTERVAL", "Stop", "Supervisor"]
 
@@ -120,7 +121,7 @@ class Supervisor:
         if not stop.requested:
             return False
         if stop.reason:
-            self._events.info(-1, f"stopping: {stop.reason}", SESSION)
+            self._events.info(-1, f"stopping: {stop.reason}", EventKind.SESSION)
             stop.reason = ""
         return self._stop_done(now)
 
@@ -149,7 +150,7 @@ class Supervisor:
                 self._events.warning(
                     arm.index,
                     f"{arm.name}: robot silent for {silence * 1e3:.0f} ms (watchdog)",
-                    WATCHDOG,
+                    EventKind.WATCHDOG,
                 )
 
     def _load_kernels_if_idle(self) -> None:
@@ -157,7 +158,7 @@ class Supervisor:
         idle = not self._stop.requested and all(a.mode is Mode.WAITING for a in self._arms)
         line = self._kernels.load_if_idle(idle)
         if line:
-            self._events.info(-1, line, KERNELS)
+            self._events.info(-1, line, EventKind.KERNELS)
 
     def _report_silence(self, now: float) -> None:
         """Every so often, say which arm hears no robot, naming its address."""
@@ -176,5 +177,5 @@ class Supervisor:
                     arm.index,
                     f"{arm.name}: no robot heard on {host}:{port} {since} (is the robot's "
                     "EGM program running and sending to this address?)",
-                    WATCHDOG,
+                    EventKind.WATCHDOG,
                 )

@@ -31,6 +31,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from egm_dmp.record.logschema.egm_dmp_log_pb2 import Event as _Event
+
 if TYPE_CHECKING:
     from egm_dmp.record.live import LiveSettings
 
@@ -114,26 +116,29 @@ KIND_CYCLE, KIND_EVENT = 1, 2
 
 
 class Level(IntEnum):
-    """Event levels; same numbers as ``foxglove.Log.Level`` and ``egm_dmp.log.Event.Level``."""
+    """Event levels: the log schema's ``egm_dmp.log.Event.Level`` (the numbers of
+    ``foxglove.Log.Level``), without its unset ``LEVEL_UNKNOWN``."""
 
-    DEBUG = 1
-    INFO = 2
-    WARNING = 3
-    ERROR = 4
-    FATAL = 5
+    DEBUG = _Event.LEVEL_DEBUG
+    INFO = _Event.LEVEL_INFO
+    WARNING = _Event.LEVEL_WARNING
+    ERROR = _Event.LEVEL_ERROR
+    FATAL = _Event.LEVEL_FATAL
 
 
 class EventKind(IntEnum):
-    """Event kinds; same numbers as ``egm_dmp.log.Event.Kind``."""
+    """Event kinds: the log schema's ``egm_dmp.log.Event.Kind``, the one definition
+    (``proto/egm_dmp_log.proto``), named without its ``KIND_`` prefix; a test holds the
+    two to the same members."""
 
-    GENERIC = 0
-    MODE_CHANGE = 1
-    REJECTION = 2
-    WATCHDOG = 3
-    SESSION = 4
-    SAFETY = 5
-    RECORDER = 6
-    KERNELS = 7
+    GENERIC = _Event.KIND_GENERIC
+    MODE_CHANGE = _Event.KIND_MODE_CHANGE
+    REJECTION = _Event.KIND_REJECTION
+    WATCHDOG = _Event.KIND_WATCHDOG
+    SESSION = _Event.KIND_SESSION
+    SAFETY = _Event.KIND_SAFETY
+    RECORDER = _Event.KIND_RECORDER
+    KERNELS = _Event.KIND_KERNELS
 
 
 def _round_up(n: int, k: int) -> int:
