@@ -38,10 +38,15 @@ import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from egm_dmp.errors import ConfigError
 from egm_dmp.remote.channel import read_key
+
+if TYPE_CHECKING:  # imported when first built: they bring Pinocchio and numba
+    from egm_dmp.dmp.coupling import CouplingGains
+    from egm_dmp.robot.ik import IkConfig
+    from egm_dmp.robot.wrench import WrenchConfig
 
 __all__ = [
     "DEFAULT_LIVE_ADDRESS",
@@ -468,8 +473,9 @@ class ControlConfig:
 class Config:
     """The whole configuration. Sub-sections are built by :func:`load_config`.
 
-    ``coupling``, ``ik`` and ``wrench`` hold the dataclasses of their own
-    modules (typed ``Any`` here so that this module stays import-light).
+    ``coupling``, ``ik`` and ``wrench`` hold the dataclasses of their own modules; their
+    defaults are built (and those modules imported) only when a ``Config`` is made
+    without them, so that importing this module stays light.
     """
 
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
@@ -478,13 +484,22 @@ class Config:
     recording: RecordingConfig = field(default_factory=RecordingConfig)
     live: LiveConfig = field(default_factory=LiveConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
-    coupling: Any = None
-    ik: Any = None
-    wrench: Any = None
+    coupling: CouplingGains = field(default_factory=lambda: _default("coupling"))
+    ik: IkConfig = field(default_factory=lambda: _default("ik"))
+    wrench: WrenchConfig = field(default_factory=lambda: _default("wrench"))
     arms: Mapping[str, ArmChannelConfig] = field(
         default_factory=lambda: {"right": ArmChannelConfig(port=DEFAULT_PORTS["right"])}
     )
     source: str = "<defaults>"
+
+
+def _default(section: str) -> Any:
+    """The documented defaults of ``[coupling]``, ``[ik]`` or ``[wrench]``."""
+    from egm_dmp.dmp.coupling import CouplingGains
+    from egm_dmp.robot.ik import IkConfig
+    from egm_dmp.robot.wrench import WrenchConfig
+
+    return {"coupling": CouplingGains, "ik": IkConfig, "wrench": WrenchConfig}[section]()
 
 
 def _positive(name: str, value: float) -> None:
@@ -664,7 +679,7 @@ def load_config(path: str | Path | None = None, data: Mapping[str, Any] | None =
     )
 
 
-def check_wrench(wrench: Any) -> None:
+def check_wrench(wrench: WrenchConfig) -> None:
     """What :class:`~egm_dmp.robot.wrench.WrenchConfig` cannot check alone (it sits below
     this module): ``wrench.netft.address`` is ``HOST`` or ``HOST:PORT`` and
     ``wrench.netft.bind`` a local IPv4 address.

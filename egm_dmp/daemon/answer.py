@@ -75,7 +75,7 @@ class Answerer:
         self._kernels = kernels
         self._commands = commands
         self._stop = stop
-        self._source = config.wrench.source if config.wrench is not None else "none"
+        self._source = config.wrench.source
         self._watchdog = config.daemon.watchdog_timeout
         self._hold_before_start = config.daemon.hold_before_start
         self._share_tau = config.daemon.shared_tau and len(arms) == 2
@@ -155,7 +155,8 @@ class Answerer:
         msg = self._msgs[self._newest]
         control, last, commands = arm.control, arm.last_result, self._commands
         sample = None if arm.sensor is None else arm.sensor.latest(time.monotonic())
-        feedback = feedback_of(msg, self._source, None if sample is None else sample.wrench)
+        wrench = None if sample is None else sample.wrench
+        feedback = feedback_of(msg, source=self._source, sensor=wrench)
         inputs = ModeInputs(
             message=True,
             session_started=self._start is not None,

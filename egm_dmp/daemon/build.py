@@ -114,7 +114,7 @@ def open_arms(
 ) -> None:
     """Build each configured arm into ``arms`` (one by one, so that a failure leaves the
     channels opened so far there to close), its channel and F/T sensor in ``waiter``."""
-    source = config.wrench.source if config.wrench is not None else "none"
+    source = config.wrench.source
     check_sensors(config, source)
     for name, channel_config in config.arms.items():
         model = models[name] if models and name in models else ArmModel(name)  # type: ignore[arg-type]

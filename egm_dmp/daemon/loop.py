@@ -168,8 +168,8 @@ class Daemon:
         self.kernels = KernelLoader(background=background_kernels)
         self.kernels.select()
         self._kernel_line = ""
-        self._source = config.wrench.source if config.wrench is not None else "none"
-        self._gc = GcGuard(config.realtime.gc_freeze)
+        self._source = config.wrench.source
+        self._gc = GcGuard(enabled=config.realtime.gc_freeze)
         self._rest = Supervisor(config, self.arms, self.events, self.kernels, self._gc, self._stop)
         # What the session log stores: the DMPs given, or (None) the configured files.
         log_dmps: Mapping[str, DmpParameters | None] | None = {} if hold_only else dmps

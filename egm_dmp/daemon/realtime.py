@@ -76,7 +76,12 @@ def apply_policy(config: RealtimeConfig) -> RealtimeReport:
         gc.collect()
         gc.freeze()
         frozen = gc.get_freeze_count()
-    return RealtimeReport(frozen, granted.affinity, granted.fifo_priority, tuple(refusals))
+    return RealtimeReport(
+        gc_frozen=frozen,
+        affinity=granted.affinity,
+        fifo_priority=granted.fifo_priority,
+        refusals=tuple(refusals),
+    )
 
 
 def _rt_throttling(path: str = "/proc/sys/kernel/sched_rt_runtime_us") -> int | None:
@@ -100,7 +105,7 @@ class GcGuard:
         min_interval: Least time between idle collections [s].
     """
 
-    def __init__(self, enabled: bool = True, min_interval: float = 1.0) -> None:
+    def __init__(self, *, enabled: bool = True, min_interval: float = 1.0) -> None:
         self._enabled = enabled
         self._was_enabled = gc.isenabled()
         self._min_interval = min_interval
