@@ -38,7 +38,6 @@ from egm_dmp.daemon.events import REJECT_LOG_INTERVAL, EventLog, Recorder
 from egm_dmp.daemon.feedback import feedback_of, robot_ready
 from egm_dmp.daemon.kernels import KernelLoader
 from egm_dmp.daemon.supervise import Stop
-from egm_dmp.daemon.wake import learn_period
 from egm_dmp.dmp import jit
 from egm_dmp.egm.codec import RobotMessage
 from egm_dmp.egm.session import SessionStart, observe
@@ -142,6 +141,7 @@ class Answerer:
 
     def _start_session(self, arm: ArmRuntime, msg: RobotMessage) -> None:
         arm.sessions += 1
+        arm.period.reset()  # the stream of a session may begin with a pause
         arm.control.start_session(feedback_of(msg))
         self._events.info(
             arm.index,
@@ -215,7 +215,8 @@ class Answerer:
         recorder = self._events.recorder
         if recorder is not None:
             self._record(recorder, arm, latency, t_sent - t_compute, ref)
-        learn_period(arm, ref.recv_ns)
+        arm.last_recv_ns = ref.recv_ns
+        arm.period.note(ref.recv_ns)
         self._contact_events(arm)
         if arm.commands.queue:
             self._commands.after_cycle(arm)

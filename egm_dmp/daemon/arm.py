@@ -13,6 +13,7 @@ from egm_dmp.control.cycle import ControlCycle, CycleResult
 from egm_dmp.control.telemetry import Mode
 from egm_dmp.daemon.commanding import ArmCommandState
 from egm_dmp.daemon.events import EventLog
+from egm_dmp.daemon.period import PeriodLearner
 from egm_dmp.egm.codec import RobotDecoder, SensorEncoder
 from egm_dmp.egm.session import SessionState
 from egm_dmp.egm.transport import Transport
@@ -57,7 +58,8 @@ class ArmRuntime:
     contact_logged: dict[str, int] = field(default_factory=dict)
     contact_log_time: dict[str, float] = field(default_factory=dict)
     commands: ArmCommandState = field(default_factory=ArmCommandState)
-    period_ns: int = 0
+    #: The robot's period, for the hybrid wait.
+    period: PeriodLearner = field(default_factory=PeriodLearner)
     silence_reported: float = 0.0
 
 

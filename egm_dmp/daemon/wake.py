@@ -5,6 +5,13 @@ a datagram (or the watchdog's poll period); the hybrid wait sleeps until ``wake_
 before an arm's next datagram is due (its period is learned from the stream), then polls
 awake for at most ``awake_limit`` past the due time, so that the CPU is not in an idle
 state when the datagram comes, and sleeps again for a robot later than that.
+
+The periods come from :mod:`~egm_dmp.daemon.period`. A sleep of the hybrid wait is a few
+milliseconds with a fraction that matters: it goes to ``select(2)`` (microseconds, the
+timer slack lowered to 1 µs), not to epoll, whose timeout Python rounds up to a whole
+millisecond (a 3.8 ms sleep became 4 ms, past the datagram's due time, and the loop was
+never awake when it came). Longer sleeps, and every sleep once a descriptor is beyond
+``select``'s reach (1024), stay with epoll.
 """
 
 from __future__ import annotations
@@ -18,33 +25,22 @@ from egm_dmp.daemon.arm import ArmRuntime
 from egm_dmp.sensors.netft import RejectionEvent
 from egm_dmp.system.scheduling import set_timer_slack
 
-__all__ = ["COMMANDS", "COMPILER", "SENSOR", "Waiter", "WakeSchedule", "learn_period"]
+__all__ = ["COMMANDS", "COMPILER", "SENSOR", "Waiter", "WakeSchedule"]
 
-# Hybrid wait: the robot periods it believes in, and the timer slack it asks for.
-_MIN_PERIOD_NS = 1_000_000
-_MAX_PERIOD_NS = 100_000_000
+#: The timer slack the hybrid wait asks for [ns] (the kernel's default is 50 µs).
 _TIMER_SLACK_NS = 1_000
-
-
-def learn_period(arm: ArmRuntime, recv_ns: int) -> None:
-    """Note the receive time of the datagram a cycle answered, for the arm's period.
-
-    The period is a running mean of the intervals, leaving out gaps (a lost or late
-    datagram) and bursts.
-    """
-    if arm.last_recv_ns:
-        interval = recv_ns - arm.last_recv_ns
-        period = arm.period_ns
-        if not period:
-            if _MIN_PERIOD_NS <= interval <= _MAX_PERIOD_NS:
-                arm.period_ns = interval
-        elif 0.5 * period <= interval <= 1.5 * period:
-            arm.period_ns = period + (interval - period) // 16
-    arm.last_recv_ns = recv_ns
+#: ``select(2)`` takes descriptors below this only.
+_FD_SETSIZE = 1024
+#: Sleeps shorter than this go to ``select(2)``, whose timeout has microseconds; epoll's
+#: has whole milliseconds (Python rounds a timeout up to the next one) [s].
+_FINE_BELOW = 0.02
 
 
 class WakeSchedule:
     """The longest sleep of each ``select`` of the loop, as ``[realtime]`` asks.
+
+    The due time of an arm's datagram is its period after the last one answered (both
+    from the arm's :class:`~egm_dmp.daemon.period.PeriodLearner`).
 
     Args:
         realtime: ``busy_poll``, ``wake_early`` and ``awake_limit``.
@@ -82,9 +78,9 @@ class WakeSchedule:
         awake_ns = self._awake_ns
         due = 0
         for arm in self._arms:
-            period = arm.period_ns
+            period = arm.period.period_ns
             if period:
-                d = arm.last_recv_ns + period
+                d = arm.period.last_ns + period
                 if now_ns <= d + awake_ns and (not due or d < due):
                     due = d
         if not due:
@@ -119,7 +115,8 @@ class Waiter:
     """
 
     def __init__(self) -> None:
-        self._selector = selectors.DefaultSelector()
+        self._selector = selectors.DefaultSelector()  # epoll: whole milliseconds
+        self._fine: selectors.SelectSelector | None = selectors.SelectSelector()  # µs
         self.polled: list[ArmRuntime] = []
         self.sensed: list[ArmRuntime] = []
         self._compiler_fd: int | None = None
@@ -130,16 +127,16 @@ class Waiter:
         if fd is None:
             self.polled.append(arm)
         else:
-            self._selector.register(fd, selectors.EVENT_READ, arm)
+            self._register(fd, arm)
 
     def add_sensor(self, arm: ArmRuntime, fd: int) -> None:
         """Wake for the arm's F/T sensor too."""
-        self._selector.register(fd, selectors.EVENT_READ, SENSOR)
+        self._register(fd, SENSOR)
         self.sensed.append(arm)
 
     def add(self, fd: int, mark: _Mark) -> None:
         """Wake for the command channel (:data:`COMMANDS`) or the compiler (:data:`COMPILER`)."""
-        self._selector.register(fd, selectors.EVENT_READ, mark)
+        self._register(fd, mark)
         if mark is COMPILER:
             self._compiler_fd = fd
 
@@ -148,6 +145,17 @@ class Waiter:
         fd, self._compiler_fd = self._compiler_fd, None
         if fd is not None:
             self._selector.unregister(fd)
+            if self._fine is not None:
+                self._fine.unregister(fd)
+
+    def _register(self, fd: int, data: object) -> None:
+        self._selector.register(fd, selectors.EVENT_READ, data)
+        fine = self._fine
+        if fine is not None and fd < _FD_SETSIZE:
+            fine.register(fd, selectors.EVENT_READ, data)
+        elif fine is not None:  # beyond select's reach: epoll only, whole milliseconds
+            fine.close()
+            self._fine = None
 
     def poll_sensors(self) -> list[tuple[ArmRuntime, list[RejectionEvent]]]:
         """Poll every F/T sensor, readable or not (``poll`` re-sends the start request when
@@ -161,9 +169,13 @@ class Waiter:
         return out
 
     def select(self, timeout: float) -> list[tuple[selectors.SelectorKey, int]]:
-        """What became readable within ``timeout`` [s]."""
+        """What became readable within ``timeout`` [s] (module docstring: which wait)."""
+        if 0.0 < timeout < _FINE_BELOW and self._fine is not None:
+            return self._fine.select(timeout)
         return self._selector.select(timeout)
 
     def close(self) -> None:
-        """Close the selector (not the files)."""
+        """Close the selectors (not the files)."""
         self._selector.close()
+        if self._fine is not None:
+            self._fine.close()
