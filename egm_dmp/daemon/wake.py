@@ -157,9 +157,11 @@ class Waiter:
             fine.close()
             self._fine = None
 
-    def poll_sensors(self) -> list[tuple[ArmRuntime, list[RejectionEvent]]]:
+    def poll_sensors(self) -> Sequence[tuple[ArmRuntime, list[RejectionEvent]]]:
         """Poll every F/T sensor, readable or not (``poll`` re-sends the start request when
         due); the arms whose sensor rejected datagrams, with what it rejected."""
+        if not self.sensed:
+            return ()  # no list per iteration (the awake wait iterates fast)
         out = []
         for arm in self.sensed:
             assert arm.sensor is not None
