@@ -662,11 +662,46 @@ def _convert_fast(msg: Any, length: int, n_axes: int, tolerance: float) -> Robot
         return None
 
     buf = np.frombuffer(_PACK_DOUBLES[len(values)](*values))
+    return _message(
+        buf,
+        n_axes,
+        header.seqno,
+        header.tm if header.HasField("tm") else None,
+        (at_q_planned, at_pose, at_pose_planned, at_torques, at_force),
+        time_s,
+        planned_time_s,
+        (msg.motorState.state, msg.mciState.state, msg.rapidExecState.state),
+        msg.mciConvergenceMet if msg.HasField("mciConvergenceMet") else None,
+        fc_active,
+        utilization_rate,
+        length,
+    )
+
+
+def _message(
+    buf: FloatArray,
+    n_axes: int,
+    seqno: int,
+    tm: int | None,
+    at: tuple[int, int, int, int, int],
+    time_s: float | None,
+    planned_time_s: float | None,
+    states: tuple[int, int, int],
+    converged: bool | None,
+    fc_active: bool | None,
+    utilization_rate: float | None,
+    length: int,
+) -> RobotMessage:
+    """The :class:`RobotMessage` over ``buf`` (the doubles of one datagram, read-only
+    views): ``at`` holds the offsets of the planned joints, the pose, the planned pose, the
+    torques and the force in it (-1: absent), ``states`` the motor, MCI and RAPID codes.
+    Both decode paths end here, so that they cannot build different messages."""
+    at_q_planned, at_pose, at_pose_planned, at_torques, at_force = at
     return _new_tuple(
         RobotMessage,
         (
-            header.seqno,
-            header.tm if header.HasField("tm") else None,
+            seqno,
+            tm,
             _MSGTYPE_DATA,
             buf[:n_axes],
             None if at_q_planned < 0 else buf[at_q_planned : at_q_planned + n_axes],
@@ -684,10 +719,10 @@ def _convert_fast(msg: Any, length: int, n_axes: int, tolerance: float) -> Robot
             ),
             time_s,
             planned_time_s,
-            _MOTOR_STATES[msg.motorState.state],
-            _MCI_STATES[msg.mciState.state],
-            _RAPID_STATES[msg.rapidExecState.state],
-            msg.mciConvergenceMet if msg.HasField("mciConvergenceMet") else None,
+            _MOTOR_STATES[states[0]],
+            _MCI_STATES[states[1]],
+            _RAPID_STATES[states[2]],
+            converged,
             None if at_torques < 0 else buf[at_torques : at_torques + n_axes],
             None if at_force < 0 else buf[at_force : at_force + 6],
             fc_active,
@@ -931,38 +966,23 @@ def _read_layout(data: bytes, n_axes: int, tolerance: float) -> RobotMessage | N
     if total - total != 0.0:
         return None  # NaN or Inf somewhere (or an overflow of finite ones): let _convert say
     buf = np.frombuffer(_PACK_DOUBLES[len(values)](*values))
-    return _new_tuple(
-        RobotMessage,
+    return _message(
+        buf,
+        n_axes,
+        _varint(seqno),
+        None if tm is None else _varint(tm),
+        (at_q_planned, at_pose, at_pose_planned, at_torques, at_force),
+        time_s,
+        planned_time_s,
         (
-            _varint(seqno),
-            None if tm is None else _varint(tm),
-            _MSGTYPE_DATA,
-            buf[:n_axes],
-            None if at_q_planned < 0 else buf[at_q_planned : at_q_planned + n_axes],
-            None
-            if at_pose < 0
-            else _new_tuple(TcpPose, (buf[at_pose : at_pose + 3], buf[at_pose + 3 : at_pose + 7])),
-            None
-            if at_pose_planned < 0
-            else _new_tuple(
-                TcpPose,
-                (
-                    buf[at_pose_planned : at_pose_planned + 3],
-                    buf[at_pose_planned + 3 : at_pose_planned + 7],
-                ),
-            ),
-            time_s,
-            planned_time_s,
-            _MOTOR_STATES[0 if motor is None else motor[0]],
-            _MCI_STATES[0 if mci is None else mci[0]],
-            _RAPID_STATES[0 if rapid is None else rapid[0]],
-            None if conv is None else conv == b"\x01",
-            None if at_torques < 0 else buf[at_torques : at_torques + n_axes],
-            None if at_force < 0 else buf[at_force : at_force + 6],
-            None if fc is None else fc == b"\x01",
-            utilization_rate,
-            len(data),
+            0 if motor is None else motor[0],
+            0 if mci is None else mci[0],
+            0 if rapid is None else rapid[0],
         ),
+        None if conv is None else conv == b"\x01",
+        None if fc is None else fc == b"\x01",
+        utilization_rate,
+        len(data),
     )
 
 
