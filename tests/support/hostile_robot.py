@@ -276,10 +276,11 @@ def oversized(rng: random.Random, valid: bytes, limit: int = MAX_DATAGRAM) -> by
     size = rng.randint(limit + 1, min(65000, 4 * limit))
     pad = b"\x00" * size
     # Field 999, wire type 2: unknown, so the message stays well formed and only the size is bad.
-    return valid + _encode_varint((999 << 3) | 2) + _encode_varint(len(pad)) + pad
+    return valid + encode_varint((999 << 3) | 2) + encode_varint(len(pad)) + pad
 
 
-def _encode_varint(value: int) -> bytes:
+def encode_varint(value: int) -> bytes:
+    """A protobuf base-128 varint."""
     out = bytearray()
     while True:
         byte = value & 0x7F

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 from hostile_robot import Q_HOME, mutated, robot_message, structured_hostile, truncated
+from hostile_robot import encode_varint as varint
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -39,18 +40,6 @@ _DOUBLE = struct.Struct("<d")
 
 
 # -- helpers -------------------------------------------------------------------------------
-
-
-def varint(value: int) -> bytes:
-    out = bytearray()
-    while True:
-        byte = value & 0x7F
-        value >>= 7
-        if value:
-            out.append(byte | 0x80)
-        else:
-            out.append(byte)
-            return bytes(out)
 
 
 def read_varint(data: bytes, pos: int) -> tuple[int, int]:
