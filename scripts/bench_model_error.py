@@ -3,7 +3,7 @@
 Each run is what ``egm-dmp demo --setup N --lockstep --model-error F`` runs (Setups 1-3:
 the friction identified first by ``egm-dmp identify`` against the same perturbed plant,
 then the setup with its pushes, the contact from ``torqueRef``), or what the blocked-arm
-end-to-end test runs (``tests/unit/test_deviation.py``: Setup 2 without pushes, no contact
+end-to-end test runs (``tests/unit/control/test_deviation.py``: Setup 2 without pushes, no contact
 estimate, a wall at x = 0.35 m until 5 s, 20 ms transport delay). egm-sim in lock-step,
 seed 0. Per run, from the daemon's session log:
 

@@ -10,8 +10,8 @@ weighted mean of the costs, the parabola's vertex), the deviation from the refer
 interpolated at the lag, and the filter and the term. It states the reference's
 operations in the reference's order; the reference's dot products (NumPy's, which may
 hand them to BLAS) are plain loops here, which can change the last bit.
-``tests/unit/test_deviation_kernel.py`` holds it to the reference, and
-``tests/unit/test_fused_cycle.py`` the fused cycle to the reference cycle.
+``tests/unit/control/test_deviation_kernel.py`` holds it to the reference, and
+``tests/unit/control/test_fused_cycle.py`` the fused cycle to the reference cycle.
 
 Arrays (built by :func:`deviation_params` and :func:`deviation_state`):
 

@@ -26,7 +26,7 @@ The whole of :meth:`MeasuredDeviation.update` also exists compiled
 (:data:`egm_dmp.control.compiled.DEVIATION`, one call per cycle on state held in NumPy
 arrays); a deviation uses it unless ``EGM_DMP_KERNELS=reference`` (:mod:`egm_dmp.dmp.jit`)
 when it is constructed. The Python code below is the reference it is held to
-(``tests/unit/test_deviation_kernel.py``).
+(``tests/unit/control/test_deviation_kernel.py``).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ The same equations, the same operations in the same order, on scalars and small
 float64 arrays instead of Python floats and tuples: one call per control tick runs the
 right-hand side 2 (midpoint) or 4 (RK4) times per sub-step, the feedforward, the PD
 references and the LoopState's derived fields. :func:`egm_dmp.dmp.coupling.step` calls
-it unless ``EGM_DMP_KERNELS=reference``; ``tests/unit/test_compiled_kernels.py`` holds it
+it unless ``EGM_DMP_KERNELS=reference``; ``tests/unit/dmp/test_compiled_kernels.py`` holds it
 to the Python kernel and to the NumPy reference.
 
 Arrays passed in:

@@ -572,7 +572,7 @@ def assemble(cls: type[_T], fields: dict[str, Any]) -> _T:
     A frozen dataclass's ``__init__`` sets each field through ``object.__setattr__``,
     which costs more than a compiled kernel's whole arithmetic; the results of the
     kernels are assembled this way instead. Only for dataclasses without
-    ``__post_init__`` and with every field given (``tests/unit/test_compiled_kernels.py``
+    ``__post_init__`` and with every field given (``tests/unit/dmp/test_compiled_kernels.py``
     checks both for the classes built so).
     """
     obj = _new(cls)

@@ -5,10 +5,10 @@ public types and converts to and from them. The equations are those of
 ``docs/coupled-loop.md``; here they are written with scalar floats and inlined
 quaternion products, because for 3-vectors a NumPy call or an extra Python call
 costs more than the arithmetic. ``tests/support/coupling_reference.py`` states the
-same equations plainly with NumPy, and ``tests/unit/test_kernel_reference.py`` holds
+same equations plainly with NumPy, and ``tests/unit/dmp/test_kernel_reference.py`` holds
 the two together. :mod:`egm_dmp.dmp.compiled` is this module's compiled twin (the
 same operations in the same order, the same results); ``coupling.step`` runs it unless
-``EGM_DMP_KERNELS=reference``, and ``tests/unit/test_compiled_kernels.py`` compares them.
+``EGM_DMP_KERNELS=reference``, and ``tests/unit/dmp/test_compiled_kernels.py`` compares them.
 
 Flat state. Both orientation forms share one layout; only the length of the
 last block differs:

@@ -12,7 +12,7 @@ Each states the reference's operations in the reference's order, with exceptions
 change only the last bits: matrix products are plain loops (NumPy hands them to BLAS),
 σ_min² comes from a Householder tridiagonalisation and the QL iteration, and the solves
 from a Cholesky factorisation written here (the reference uses Eigen's for both).
-``tests/unit/test_compiled_kernels.py`` holds each to its reference. Pinocchio still
+``tests/unit/dmp/test_compiled_kernels.py`` holds each to its reference. Pinocchio still
 computes J, J̇q̇, M, C and g; the kernels start from them.
 
 :func:`warm_up` compiles (or loads from the cache) every kernel of the package, this

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 #: The repository's top-level folders whose paths the docs name.
 TOP = (
@@ -116,7 +116,8 @@ def test_the_checks_find_what_they_look_for() -> None:
     path (not a repository path), counts and numbers that are not counts."""
     text = (
         "See `tests/test_daemon_e2e.py`, PYTHONPATH=tests/unit:tests/support and"
-        " tests/unit/test_docs.py::test_no_doc_states_a_test_count, `tests/unit/test_d*.py`,"
+        " tests/unit/project/test_docs.py::test_no_doc_states_a_test_count,"
+        " `tests/unit/daemon/test_d*.py`,"
         " https://docs.foxglove.dev/docs/visualization, and "
         "(`scripts/bench_cycle.py --json`). 1140 tests, 1 007 passed, 3 unit tests."
     )
@@ -124,15 +125,15 @@ def test_the_checks_find_what_they_look_for() -> None:
         "tests/test_daemon_e2e.py",
         "tests/unit",
         "tests/support",
-        "tests/unit/test_docs.py::test_no_doc_states_a_test_count",
-        "tests/unit/test_d*.py",
+        "tests/unit/project/test_docs.py::test_no_doc_states_a_test_count",
+        "tests/unit/daemon/test_d*.py",
         "scripts/bench_cycle.py",
     ]
     assert _missing("tests/test_daemon_e2e.py") is not None
-    assert _missing("tests/unit/test_docs.py::test_no_doc_states_a_test_count") is None
-    assert _missing("tests/unit/test_docs.py::test_that_is_not_there") is not None
-    assert _missing("tests/unit/test_d*.py") is None
-    assert _missing("tests/unit/test_zz*.py") is not None
+    assert _missing("tests/unit/project/test_docs.py::test_no_doc_states_a_test_count") is None
+    assert _missing("tests/unit/project/test_docs.py::test_that_is_not_there") is not None
+    assert _missing("tests/unit/daemon/test_d*.py") is None
+    assert _missing("tests/unit/daemon/test_zz*.py") is not None
     assert [m.group(0) for m in _COUNT.finditer(text)] == [
         "1140 tests",
         "1 007 passed",

@@ -278,7 +278,7 @@ def test_sensor_config_reaches_the_estimator() -> None:
 
 
 def test_the_readmes_sensor_example_is_a_valid_configuration() -> None:
-    text = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    text = (Path(__file__).resolve().parents[3] / "README.md").read_text(encoding="utf-8")
     start = text.index("\n## Contact sensing on your controller\n")
     section = text[start : text.index("\n## ", start + 1)]
     (block,) = re.findall(r"^```toml\n(.*?)^```$", section, flags=re.DOTALL | re.MULTILINE)

@@ -14,7 +14,7 @@ from test_daemon_commands import FAST, Bench
 from egm_dmp.control.telemetry import Mode
 from egm_dmp.record.live import LiveServer, LiveSettings
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 LAYOUT = REPO / "examples" / "egm-dmp.foxglove-layout.json"
 
 

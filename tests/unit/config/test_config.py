@@ -26,7 +26,7 @@ from egm_dmp.errors import ConfigError
 from egm_dmp.robot.ik import IkConfig
 from egm_dmp.robot.wrench import NetFtConfig, WrenchConfig, WrenchSensorConfig
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 #: TOML table path -> the dataclass it builds.
 SECTIONS: dict[str, type[Any]] = {

@@ -21,7 +21,7 @@ from google.protobuf.message import EncodeError
 
 from egm_dmp.egm import egm_pb2
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 GENERATED = [
     REPO / "egm_dmp" / package / f"{stem}_pb2.{suffix}"
     for package, stem in (

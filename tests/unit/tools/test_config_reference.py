@@ -7,7 +7,7 @@ from pathlib import Path
 
 from egm_dmp.tools import config_reference
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+README = Path(__file__).resolve().parents[3] / "README.md"
 
 
 def test_readme_reference_is_current() -> None:
