@@ -559,9 +559,15 @@ def _telemetry(log: Path) -> tuple[LatencySummary, LatencySummary, float, dict[s
 def _daemon_phase(
     settings: BenchSettings, plan: _Plan, *, client: bool = False, name: str = "daemon"
 ) -> PhaseResult:
-    from egm_dmp.daemon.kernels import compile_report
-
-    compile_report()  # the daemon measured runs compiled from its first cycle
+    # The daemon measured runs compiled from its first cycle: fill the kernel cache first,
+    # in a process of its own (numba loaded in this one would keep LLVM's pages shared,
+    # and resident in the daemon's RSS, however the daemon releases them).
+    subprocess.run(
+        [sys.executable, "-m", "egm_dmp.daemon.kernels"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        check=False,
+    )
     ports = {arm: free_udp_port() for arm in settings.arms}
     log = plan.workdir / f"{'session' if name == 'daemon' else name}.mcap"
     gc_log = plan.workdir / "gc.json"
