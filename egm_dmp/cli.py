@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("egm_dmp.commands.plot", "paper-style figures from a session log"),
     "inspect": ("egm_dmp.commands.inspect", "summary of a session log"),
     "recover": ("egm_dmp.commands.recover", "recover a truncated session log"),
+    "export": ("egm_dmp.commands.export", "write a session log as a rosbag2 (--rosbag2)"),
     "replay": ("egm_dmp.commands.replay", "serve a session log to Foxglove (--live)"),
     "bench-loop": ("egm_dmp.commands.bench_loop", "real-time latency benchmark against egm-sim"),
     "ctl": ("egm_dmp.commands.ctl", "send a command to a running daemon (start, goal, stop...)"),
