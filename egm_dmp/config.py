@@ -21,6 +21,7 @@ Layout of the file (all sections and keys optional)::
     [limits]        joint speed scale, ramp-in, acceleration bounds
     [recording]     flush interval, ring capacity
     [live]          the live Foxglove view's address (served by the log's writer process)
+    [ros]           the ROS 2 bridge: namespace, domain id, rates (fed by the writer process)
     [control]       the run-time command channel: address, key file, allowed clients
     [arms.right]    port, bind address, allowed robot address, DMP file
     [arms.left]     same for the left arm
@@ -58,6 +59,7 @@ __all__ = [
     "LiveConfig",
     "RealtimeConfig",
     "RecordingConfig",
+    "RosConfig",
     "build_dataclass",
     "check_ports",
     "check_wrench",
@@ -378,6 +380,44 @@ class LiveConfig:
         return parse_live_address(self.address, "address")[1]
 
 
+@dataclass(frozen=True)
+class RosConfig:
+    """The ROS 2 bridge (``egm-dmp run --ros``, the ``ros`` extra): a process of its own fed
+    by the session log's writer process, never by the control loop; its commands go
+    through the command channel.
+
+    Attributes:
+        enabled: Start the bridge (``--ros`` sets it). Needs a session log.
+        namespace: ``NS`` of the per-arm topics ``/NS/ARM/...`` and of ``/NS/events``.
+        domain_id: ROS_DOMAIN_ID of the bridge's node (-1 = the environment's, else 0).
+        localhost_only: Discover peers on this host only (ROS_AUTOMATIC_DISCOVERY_RANGE).
+        joint_states_rate: Most ``/joint_states`` messages per second and arm [Hz]; 250
+            publishes every cycle.
+        pose_rate: Most messages per second and arm on ``joint_reference``, ``tcp_pose``,
+            ``goal_pose`` and ``wrench`` [Hz].
+        diagnostics_rate: ``/diagnostics`` rate [Hz], 1 to 10.
+    """
+
+    enabled: bool = False
+    namespace: str = "egm_dmp"
+    domain_id: int = -1
+    localhost_only: bool = True
+    joint_states_rate: float = 250.0
+    pose_rate: float = 50.0
+    diagnostics_rate: float = 2.0
+
+    def __post_init__(self) -> None:
+        name = self.namespace.strip("/")
+        if not name or not all(part.isidentifier() for part in name.split("/")):
+            raise ConfigError("namespace", self.namespace, "must be a ROS name such as egm_dmp")
+        if not -1 <= self.domain_id <= 232:
+            raise ConfigError("domain_id", self.domain_id, "must be -1 or in 0..232")
+        _positive("joint_states_rate", self.joint_states_rate)
+        _positive("pose_rate", self.pose_rate)
+        if not 1.0 <= self.diagnostics_rate <= 10.0:
+            raise ConfigError("diagnostics_rate", self.diagnostics_rate, "must be in 1..10 Hz")
+
+
 #: Address of ``--live`` given without a value.
 DEFAULT_LIVE_ADDRESS = "127.0.0.1:8765"
 
@@ -483,6 +523,7 @@ class Config:
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
     live: LiveConfig = field(default_factory=LiveConfig)
+    ros: RosConfig = field(default_factory=RosConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
     coupling: CouplingGains = field(default_factory=lambda: _default("coupling"))
     ik: IkConfig = field(default_factory=lambda: _default("ik"))
@@ -611,6 +652,7 @@ _SECTIONS = (
     "limits",
     "recording",
     "live",
+    "ros",
     "control",
     "coupling",
     "ik",
@@ -670,6 +712,7 @@ def load_config(path: str | Path | None = None, data: Mapping[str, Any] | None =
         limits=build_dataclass(LimitsConfig, data.get("limits", {}), "limits"),
         recording=build_dataclass(RecordingConfig, data.get("recording", {}), "recording"),
         live=build_dataclass(LiveConfig, data.get("live", {}), "live"),
+        ros=build_dataclass(RosConfig, data.get("ros", {}), "ros"),
         control=build_dataclass(ControlConfig, data.get("control", {}), "control"),
         coupling=build_dataclass(CouplingGains, data.get("coupling", {}), "coupling"),
         ik=build_dataclass(IkConfig, data.get("ik", {}), "ik"),

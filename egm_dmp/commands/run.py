@@ -76,6 +76,11 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--log", type=Path, default=None, help="MCAP session log to write")
     add_live_argument(parser)
+    parser.add_argument(
+        "--ros",
+        action="store_true",
+        help="ROS 2 bridge in a process of its own ([ros]; needs a log and the ros extra)",
+    )
 
 
 def add_live_argument(parser: argparse.ArgumentParser) -> None:
@@ -139,6 +144,10 @@ def build_config(args: argparse.Namespace) -> Config:
         config = dataclasses.replace(config, live=live)
     if live.address and not (log_flag or config.daemon.log):
         raise ConfigError("live.address", live.address, "the live view needs a log (--log)")
+    if getattr(args, "ros", False):
+        config = dataclasses.replace(config, ros=dataclasses.replace(config.ros, enabled=True))
+    if config.ros.enabled and not (log_flag or config.daemon.log):
+        raise ConfigError("ros.enabled", True, "the ROS 2 bridge needs a log (--log)")
     try:
         daemon = dataclasses.replace(daemon, **daemon_changes)
     except ConfigError as exc:
@@ -203,12 +212,15 @@ def open_recorder(
     path: str,
     extra: dict[str, str] | None = None,
     control_address: tuple[str, int] | None = None,
+    ros_feed: tuple[str, int] | None = None,
 ) -> Any:
     """A :class:`~egm_dmp.record.recorder.SessionRecorder` with config, DMP files and URDF;
     its live view's services (``[live]``) go to ``control_address``."""
     from egm_dmp.daemon.session_log import open_session_log
 
-    return open_session_log(config, path, extra=extra, control_address=control_address)
+    return open_session_log(
+        config, path, extra=extra, control_address=control_address, ros_feed=ros_feed
+    )
 
 
 class _Quiet(logging.Filter):
@@ -248,7 +260,7 @@ def serve(config: Config, *, hold_only: bool, library: dict[str, Any] | None = N
 
 
 def _serve(config: Config, *, hold_only: bool, library: dict[str, Any] | None = None) -> int:
-    from egm_dmp.daemon.loop import Daemon, control_server
+    from egm_dmp.daemon.loop import control_server
     from egm_dmp.dmp.primitive import load
 
     dmps = {}
@@ -260,17 +272,46 @@ def _serve(config: Config, *, hold_only: bool, library: dict[str, Any] | None = 
     command_socket = None
     if not hold_only and config.control.address != "off":
         command_socket = control_server(config)
+    bridge = None
     try:
         bound = None if command_socket is None else command_socket.local_address
+        if config.ros.enabled and config.daemon.log:
+            from egm_dmp.ros.process import BridgeProcess
+
+            bridge = BridgeProcess(config, bound)
         recorder = (
-            open_recorder(config, config.daemon.log, control_address=bound)
+            open_recorder(
+                config,
+                config.daemon.log,
+                control_address=bound,
+                ros_feed=None if bridge is None else bridge.feed,
+            )
             if config.daemon.log
             else None
         )
     except BaseException:
         if command_socket is not None:
             command_socket.close()
+        if bridge is not None:
+            bridge.close()
         raise
+    try:
+        return _serve_with(config, hold_only, library, dmps, command_socket, recorder)
+    finally:
+        if bridge is not None:
+            bridge.close()
+
+
+def _serve_with(
+    config: Config,
+    hold_only: bool,
+    library: dict[str, Any] | None,
+    dmps: dict[str, Any],
+    command_socket: Any,
+    recorder: Any,
+) -> int:
+    from egm_dmp.daemon.loop import Daemon
+
     if recorder is not None and recorder.live_port is not None:
         print(
             f"egm-dmp: live view on ws://{config.live.host}:{recorder.live_port} "
@@ -385,6 +426,13 @@ def run(args: argparse.Namespace) -> int:
     """Execute ``egm-dmp run``; returns the exit code."""
     try:
         config = build_config(args)
+        if config.ros.enabled:
+            from egm_dmp.ros.process import missing_extra
+
+            problem = missing_extra()
+            if problem is not None:
+                print(f"egm-dmp run: {problem}", file=sys.stderr)
+                return 2
         library = load_library(args.library)
         return serve(config, hold_only=False, library=library)
     except BrokenPipeError:

@@ -48,6 +48,7 @@ def open_session_log(
     dmps: Mapping[str, DmpParameters | None] | None = None,
     extra: Mapping[str, str] | None = None,
     control_address: tuple[str, int] | None = None,
+    ros_feed: tuple[str, int] | None = None,
 ) -> SessionRecorder:
     """A :class:`~egm_dmp.record.recorder.SessionRecorder` with config, DMPs and URDF attached.
 
@@ -59,6 +60,7 @@ def open_session_log(
         extra: More metadata entries.
         control_address: The command channel's bound address, for the live view's
             services (None: ``[control] address``, unless it is "off" or port 0).
+        ros_feed: Where the writer process forwards the records for the ROS 2 bridge.
 
     Raises:
         OSError: when a configured DMP file cannot be read.
@@ -90,6 +92,7 @@ def open_session_log(
         flush_interval=config.recording.flush_interval,
         capacity=config.recording.capacity,
         live=live_settings(config, control_address),
+        ros_feed=ros_feed,
     )
 
 

@@ -179,6 +179,8 @@ class SessionRecorder:
         start_timeout: How long the constructor waits for the writer to open the file [s].
         live: Serve the session live to Foxglove from the writer process
             (:mod:`egm_dmp.record.live`); None = no live view.
+        ros_feed: ``(host, port)`` of the ROS 2 bridge the writer process forwards each
+            cycle's telemetry and each event to (UDP, never waited for); None = none.
 
     Raises:
         ConfigError: If an argument is invalid (the only exception, at construction).
@@ -205,6 +207,7 @@ class SessionRecorder:
         start_method: str = "subprocess",
         start_timeout: float = 30.0,
         live: LiveSettings | None = None,
+        ros_feed: tuple[str, int] | None = None,
     ) -> None:
         meta = dict(metadata or {})
         for key, value in meta.items():
@@ -252,6 +255,7 @@ class SessionRecorder:
             cpus=None if writer_cpus is None else tuple(writer_cpus),
             nice=int(writer_nice),
             live=live,
+            ros_feed=ros_feed,
         )
         self._process: _WriterProcess | BaseProcess
         if start_method == "subprocess":

@@ -291,6 +291,8 @@ class WriterConfig:
         nice: Niceness increment of the writer.
         poll_interval: Sleep of the writer when the ring is empty [s].
         live: The live view the writer serves (None = none), see :mod:`egm_dmp.record.live`.
+        ros_feed: ``(host, port)`` the writer sends each cycle's telemetry and each event
+            to, one UDP datagram each, for the ROS 2 bridge (None = none).
     """
 
     path: str
@@ -310,3 +312,4 @@ class WriterConfig:
     nice: int = 0
     poll_interval: float = 0.002
     live: LiveSettings | None = None
+    ros_feed: tuple[str, int] | None = None

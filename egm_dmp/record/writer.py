@@ -28,9 +28,11 @@ from __future__ import annotations
 
 import contextlib
 import importlib.metadata
+import json
 import os
 import platform
 import signal
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -221,6 +223,10 @@ class _Writer:
         self.pose_msg = PoseInFrame()
         self.pose_msg.frame_id = config.base_frame
         self.live: LiveServer | None = None
+        self.feed: socket.socket | None = None
+        if config.ros_feed is not None:
+            self.feed = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.feed.setblocking(False)
 
     # --- storage -----------------------------------------------------------------------------
     def open(self) -> None:
@@ -430,6 +436,13 @@ class _Writer:
             self.add(TF_TOPIC, "foxglove.FrameTransforms", t, self.transforms(t))
         if self.live is not None:
             self.live.cycle(t, arm, telemetry)
+        self.forward(b"C" + telemetry.tobytes())
+
+    def forward(self, data: bytes) -> None:
+        """One datagram to the ROS 2 bridge; never waits (a slow or absent bridge loses it)."""
+        if self.feed is not None and self.config.ros_feed is not None:
+            with contextlib.suppress(OSError):
+                self.feed.sendto(data, self.config.ros_feed)
 
     def pose(self, t: int, y: npt.NDArray[np.float64], q: npt.NDArray[np.float64]) -> bytes:
         msg = self.pose_msg
@@ -472,6 +485,11 @@ class _Writer:
             event.mode_from = mode_from  # type: ignore[assignment]
             event.mode_to = mode_to  # type: ignore[assignment]
         self.add(EVENTS_TOPIC, "egm_dmp.log.Event", t, event.SerializeToString())
+        if self.feed is not None:
+            fields = {"t_ns": t, "level": level, "kind": kind, "arm": arm, "text": text}
+            if kind == EventKind.MODE_CHANGE:
+                fields.update(mode_from=mode_from, mode_to=mode_to)
+            self.forward(b"E" + json.dumps(fields).encode())
         name = "egm_dmp" if arm < 0 else self.arm_name(arm)
         log = Log(level=level, message=text, name=name)  # type: ignore[arg-type]
         log.timestamp.FromNanoseconds(t)

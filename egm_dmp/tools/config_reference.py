@@ -43,6 +43,7 @@ def sections() -> list[tuple[str, type[Any]]]:
         ("limits", config.LimitsConfig),
         ("recording", config.RecordingConfig),
         ("live", config.LiveConfig),
+        ("ros", config.RosConfig),
         ("control", config.ControlConfig),
         ("arms.right / arms.left", config.ArmChannelConfig),
     ]
