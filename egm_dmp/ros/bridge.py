@@ -18,6 +18,7 @@ The bridge exits on SIGTERM/SIGINT or when the process that started it is gone.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import select
@@ -46,6 +47,8 @@ from egm_dmp.ros.naming import (
 __all__ = ["BridgeSettings", "main", "ros_environment"]
 
 WRONG_FRAME = "wrong_frame"
+#: Niceness increment of the bridge process (the log's writer runs at 10 as well).
+NICE = 10
 
 
 @dataclass(frozen=True)
@@ -327,6 +330,10 @@ def main() -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    # Below the loop like the log's writer (DDS's threads inherit it): on a machine with
+    # few cores the bridge yields the CPU to the 250 Hz loop.
+    with contextlib.suppress(OSError):
+        os.nice(NICE)
     try:
         bridge = _Bridge(settings)
     except ImportError as exc:
