@@ -123,7 +123,10 @@ class _Bridge:
             DiagnosticStatus,
             KeyValue,
         )
-        rclpy.init(args=[])
+        from rclpy.signals import SignalHandlerOptions
+
+        # The bridge handles SIGTERM/SIGINT itself (a clean stop, no traceback).
+        rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
         self.rclpy = rclpy
         self.node = rclpy.create_node("egm_dmp_bridge")
         node = self.node

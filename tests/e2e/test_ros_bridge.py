@@ -139,3 +139,8 @@ def test_no_jump_when_the_bridge_starts_or_a_node_comes_and_goes(run: dict[str, 
     assert np.max(np.abs(q_ref[hold] - q_ref[0])) < 1e-9
     assert np.max(np.abs(q_ref[0] - q_meas[0])) < 1e-6
     assert seen["joint_states"]
+
+
+def test_the_bridge_starts_and_stops_cleanly(run: dict[str, Any]) -> None:
+    assert "ROS 2 bridge up" in run["stderr"]
+    assert "Traceback" not in run["stderr"] and "rcl" not in run["stderr"].lower(), run["stderr"]
