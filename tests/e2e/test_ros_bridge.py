@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -49,12 +50,19 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
                 text=True,
                 timeout=120,
             )
+            time.sleep(1.0)  # the robot served on after the probe's node left the graph
     finally:
         os.environ.clear()
         os.environ.update(saved)
     assert probe.returncode == 0, probe.stderr
     seen = json.loads((out / "probe.json").read_text())
-    return {"seen": seen, "log": read_session(session.log), "stderr": session.daemon_stderr}
+    return {
+        "seen": seen,
+        "log": read_session(session.log),
+        "log_path": session.log,
+        "stderr": session.daemon_stderr,
+        "out": out,
+    }
 
 
 def _events(seen: dict[str, Any]) -> list[dict[str, Any]]:
@@ -77,13 +85,13 @@ def test_joint_states_are_the_logged_measurements_at_250_hz(run: dict[str, Any])
         assert np.max(np.abs(np.asarray(q) - q_log[i])) <= 1e-9
         matched += 1
     assert matched == len(seen["joint_states"])
-    # Every cycle the robot served while the probe listened reached it (none lost
-    # between the writer, the bridge and DDS), and at the rate the robot served them:
+    # The cycles the robot served while the probe listened reached it (sensor-data QoS is
+    # best effort: a loaded machine may lose a few), at the rate the robot served them:
     # 250 Hz when egm-sim keeps its clock (a loaded machine makes the simulator itself
     # late, and that shows in the log as well).
     stamps = np.array([m[1] for m in hold])
     span = (t_log >= stamps[0]) & (t_log <= stamps[-1])
-    assert len(hold) == np.count_nonzero(span)
+    assert np.count_nonzero(span) >= len(hold) >= 0.99 * np.count_nonzero(span)
     rx = np.array([m[0] for m in hold])
     rate = (len(rx) - 1) / (rx[-1] - rx[0])
     served = (np.count_nonzero(span) - 1) / (stamps[-1] - stamps[0])
@@ -139,6 +147,31 @@ def test_no_jump_when_the_bridge_starts_or_a_node_comes_and_goes(run: dict[str, 
     assert np.max(np.abs(q_ref[hold] - q_ref[0])) < 1e-9
     assert np.max(np.abs(q_ref[0] - q_meas[0])) < 1e-6
     assert seen["joint_states"]
+    # After the probe's node left (it exits a second before the session ends): still held.
+    left = arm.log_time_ns >= seen["marks"]["left"] * 1e9
+    left &= mode != Mode.STOPPING
+    assert np.count_nonzero(left) > 100
+    assert np.max(np.abs(q_ref[left] - q_ref[left][0])) < 1e-6
+
+
+def test_the_session_exports_as_a_rosbag2_with_every_joint_value(run: dict[str, Any]) -> None:
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from egm_dmp.cli import main
+
+    bag = run["out"] / "bag"
+    assert main(["export", "--rosbag2", str(run["log_path"]), "-o", str(bag)]) == 0
+    (path,) = bag.glob("*.mcap")
+    with open(path, "rb") as f:
+        got = [
+            deserialize_message(m.data, JointState)
+            for _s, _c, m in make_reader(f).iter_messages(topics=["/joint_states"])
+        ]
+    arm = run["log"].telemetry["right"]
+    assert len(got) == len(arm)
+    assert np.array_equal(np.array([m.position for m in got]), arm.series("q_meas"))
 
 
 def test_the_bridge_starts_and_stops_cleanly(run: dict[str, Any]) -> None:

@@ -106,11 +106,12 @@ def main() -> int:
     world.pose.orientation.w = 1.0
     set_goal.publish(world)
     spin(1.5)
+    node.destroy_node()
+    rclpy.shutdown()
+    marks["left"] = time.monotonic()
     seen["marks"] = marks  # type: ignore[assignment]
     with open(out, "w", encoding="utf-8") as f:
         json.dump(seen, f)
-    node.destroy_node()
-    rclpy.shutdown()
     return 0
 
 
