@@ -47,6 +47,8 @@ from egm_dmp.ros.naming import (
 __all__ = ["BridgeSettings", "main", "ros_environment"]
 
 WRONG_FRAME = "wrong_frame"
+#: How often the bridge serves its ROS subscriptions and service [s].
+SPIN_PERIOD = 0.01
 #: Niceness increment of the bridge process (the log's writer runs at 10 as well).
 NICE = 10
 
@@ -304,12 +306,17 @@ class _Bridge:
     def run(self, stop: dict[str, bool]) -> None:
         executor = self.rclpy.executors.SingleThreadedExecutor()
         executor.add_node(self.node)
+        next_spin = 0.0
         while not stop["now"] and os.getppid() == self.s.parent_pid:
-            ready, _, _ = select.select([self.sock], [], [], 0.002)
+            # Woken by the feed's datagrams; the ROS side (commands, discovery) is served
+            # every SPIN_PERIOD, not once per datagram: fewer wake-ups on a busy machine.
+            ready, _, _ = select.select([self.sock], [], [], SPIN_PERIOD)
             if ready:
                 self.drain()
-            executor.spin_once(timeout_sec=0.0)
             now = time.monotonic()
+            if now >= next_spin:
+                executor.spin_once(timeout_sec=0.0)
+                next_spin = now + SPIN_PERIOD
             if now >= self.next_diag:
                 self.next_diag = now + self.diag_period
                 self.diagnose()
