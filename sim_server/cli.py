@@ -18,6 +18,8 @@ Contract (later tools rely on it)::
             [--egm-force] [--robotware 6|7]
             [--obstacle plane:PX,PY,PZ,NX,NY,NZ[:K,D] | box:CX,CY,CZ,HX,HY,HZ[:K,D]]...
             [--obstacle-until S] [--transport-delay S] [--friction-scale F]
+            [--rws HOST:PORT [--rws-version 1|2] [--opmode AUTO|MANR]
+             [--rws-user USER] [--rws-password-file FILE]]
             [--model-error FRACTION]
             [--stream-only] [--lead-through CSV] [--lead-through-arm left|right]
             [--lead-through-start S]
@@ -83,6 +85,7 @@ from .leadthrough import JointPath, load_lead_through
 from .model_error import check_fraction
 from .obstacle import parse_obstacle
 from .robot import SimRobot
+from .rws import Controller, FaultTimer, RwsServer, drive_channels, split_fault_spec
 from .scenarios import SCENARIOS, Scenario
 
 _DEFAULT_PUSH_RAMP = 0.25
@@ -371,7 +374,21 @@ def _parser() -> argparse.ArgumentParser:
         metavar="S",
         help="simulated time at which the arm leaves the path's first pose [s] (1)",
     )
+    _rws_arguments(p)
     return p
+
+
+def _rws_arguments(p: argparse.ArgumentParser) -> None:
+    rws = p.add_argument_group(
+        "Robot Web Services",
+        "serve RWS like the controller: RAPID start starts the EGM stream, stop ends it; "
+        "controller faults in --faults: supervision@T, collision@T, joint_range@T, egm_timeout@T",
+    )
+    rws.add_argument("--rws", metavar="HOST:PORT", help="serve RWS here (sessions wait for it)")
+    rws.add_argument("--rws-version", type=int, choices=(1, 2), default=1, help="1 (HTTP) or 2")
+    rws.add_argument("--opmode", choices=("AUTO", "MANR"), default="AUTO", help="operating mode")
+    rws.add_argument("--rws-user", default="Default User", help="the RWS user")
+    rws.add_argument("--rws-password-file", metavar="FILE", help="its password (default: robotics)")
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -502,6 +519,9 @@ def build_config(args: argparse.Namespace) -> SimConfig:
         raise ConfigError("obstacle_until", args.obstacle_until, "needs --obstacle")
     obstacles = tuple(parse_obstacle(text, args.obstacle_until) for text in args.obstacle)
     lead = _lead_through(args, order, home)
+    datagram_faults, controller_faults = split_fault_spec(args.faults)
+    if controller_faults and not args.rws:
+        raise ConfigError("faults", args.faults, "controller faults (KIND@T) need --rws")
     return SimConfig(
         arms=tuple(
             ArmConfig(arm, sensors[arm], home=home, lead_through=lead.get(arm)) for arm in order
@@ -512,12 +532,13 @@ def build_config(args: argparse.Namespace) -> SimConfig:
         ideal=args.ideal,
         seed=args.seed,
         scenario=args.scenario,
-        faults=parse_fault_spec(args.faults),
+        faults=parse_fault_spec(datagram_faults),
         truth_log=args.truth_log,
         session=SessionConfig(
             comm_timeout=args.comm_timeout,
             cond_time=args.cond_time,
             retry_after=_session_retry(args.session_retry),
+            auto_start=not args.rws,
         ),
         servo=ServoConfig(max_speed_deviation_deg_s=args.max_speed_deviation),
         epoch=args.epoch,
@@ -529,6 +550,27 @@ def build_config(args: argparse.Namespace) -> SimConfig:
         obstacles=obstacles,
         transport_delay=args.transport_delay,
         stream_only=args.stream_only,
+    )
+
+
+def _rws_server(args: argparse.Namespace, sim: SimRobot) -> RwsServer | None:
+    """The RWS server of ``--rws`` (not started yet), or None."""
+    if not args.rws:
+        return None
+    password = "robotics"
+    if args.rws_password_file:
+        with open(args.rws_password_file, encoding="utf-8") as f:
+            password = f.read().strip()
+    controller = Controller(
+        opmode=args.opmode,
+        on_rapid=drive_channels([sim.channel(arm) for arm in sim.arms]),
+    )
+    return RwsServer(
+        controller,
+        _bind_address(args.rws, "rws"),
+        version=args.rws_version,
+        user=args.rws_user,
+        password=password,
     )
 
 
@@ -598,6 +640,7 @@ def _main(args: argparse.Namespace) -> int:
         sim = SimRobot(
             config, scenario, on_event=lambda text: print(f"egm-sim: {text}", file=sys.stderr)
         )
+        rws = _rws_server(args, sim)
     except (ConfigError, OSError) as exc:
         print(f"egm-sim: error: {exc}", file=sys.stderr)
         return 2
@@ -607,8 +650,15 @@ def _main(args: argparse.Namespace) -> int:
         sim.stop(timeout=0.0)
 
     previous = {sig: signal.signal(sig, _stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    faults = None
     try:
-        print(_startup_line(sim), flush=True)
+        line = _startup_line(sim)
+        if rws is not None:
+            faults = FaultTimer(rws.controller, lambda: sim.time, split_fault_spec(args.faults)[1])
+            rws.start()
+            faults.start()
+            line += f"; rws {rws.version} {rws.url} {rws.controller.opmode}"
+        print(line, flush=True)
         if config.lockstep:
             if args.seconds is None:
                 while not sim._stop.is_set():
@@ -619,6 +669,10 @@ def _main(args: argparse.Namespace) -> int:
             sim.run(args.seconds)
         print(sim.summary(), flush=True)
     finally:
+        if faults is not None:
+            faults.stop()
+        if rws is not None:
+            rws.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         sim.close()
