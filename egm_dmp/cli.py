@@ -37,6 +37,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench-loop": ("egm_dmp.commands.bench_loop", "real-time latency benchmark against egm-sim"),
     "ctl": ("egm_dmp.commands.ctl", "send a command to a running daemon (start, goal, stop...)"),
     "warm-up": ("egm_dmp.commands.warm_up", "compile the numba kernels into the cache now"),
+    "rws": ("egm_dmp.commands.rws", "run the controller over Robot Web Services (RAPID, motors)"),
 }
 
 

@@ -377,14 +377,16 @@ class RwsServer:
             )
         else:
             expected = md5(f"{ha1}:{fields['nonce']}:{ha2}")
-        return secrets.compare_digest(expected, fields.get("response", ""))
+        return secrets.compare_digest(expected.encode(), fields.get("response", "").encode())
 
     def check_basic(self, header: str) -> bool:
         try:
             user, _, password = b64decode(header.split(" ", 1)[1]).decode().partition(":")
         except (ValueError, IndexError, UnicodeDecodeError):
             return False
-        return user == self.user and secrets.compare_digest(password, self.password)
+        return user == self.user and secrets.compare_digest(
+            password.encode(), self.password.encode()
+        )
 
 
 def _parse_digest(header: str) -> dict[str, str]:
