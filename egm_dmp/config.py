@@ -22,6 +22,8 @@ Layout of the file (all sections and keys optional)::
     [recording]     flush interval, ring capacity
     [live]          the live Foxglove view's address (served by the log's writer process)
     [control]       the run-time command channel: address, key file, allowed clients
+    [rws]           Robot Web Services: the controller's URL, user, password file, version,
+                    tasks and the restart policy of the session supervisor
     [arms.right]    port, bind address, allowed robot address, DMP file
     [arms.left]     same for the left arm
 """
@@ -58,6 +60,7 @@ __all__ = [
     "LiveConfig",
     "RealtimeConfig",
     "RecordingConfig",
+    "RwsConfig",
     "build_dataclass",
     "check_ports",
     "check_wrench",
@@ -470,6 +473,54 @@ class ControlConfig:
 
 
 @dataclass(frozen=True)
+class RwsConfig:
+    """The controller session over Robot Web Services (``egm-dmp run --rws``, ``docs/rws.md``).
+
+    Attributes:
+        url: ``http://HOST[:PORT]`` (RWS 1.0) or ``https://HOST[:PORT]`` (RWS 2.0); "" runs
+            no supervisor.
+        user: The RWS user.
+        password_file: File whose first line is the password; "" = ``$EGM_DMP_RWS_PASSWORD``,
+            else the factory default. The password itself is never a key here.
+        version: 1, 2, or 0 (from the URL's scheme: https means 2).
+        tasks: The motion tasks started together.
+        restart: ``"never"``, ``"always"`` or ``"on_error"`` after a session ends.
+        max_restarts: At most this many restarts ...
+        window_minutes: ... in this many minutes.
+        backoff: Wait before a restart [s], doubled per restart in the window.
+        timeout: Seconds per RWS call.
+    """
+
+    url: str = ""
+    user: str = "Default User"
+    password_file: str = ""
+    version: int = 0
+    tasks: tuple[str, ...] = ("T_ROB_L", "T_ROB_R")
+    restart: Literal["never", "always", "on_error"] = "on_error"
+    max_restarts: int = 5
+    window_minutes: float = 10.0
+    backoff: float = 0.5
+    timeout: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.url and not re.fullmatch(r"https?://[^/\s]+/?", self.url):
+            raise ConfigError("url", self.url, "expected http://HOST[:PORT] or https://HOST[:PORT]")
+        if self.version not in (0, 1, 2):
+            raise ConfigError("version", self.version, "must be 0 (from the URL), 1 or 2")
+        if self.restart not in ("never", "always", "on_error"):
+            raise ConfigError("restart", self.restart, "must be never, always or on_error")
+        if not self.tasks:
+            raise ConfigError("tasks", self.tasks, "at least one task")
+        if self.max_restarts < 0:
+            raise ConfigError("max_restarts", self.max_restarts, "must be >= 0")
+        _positive("window_minutes", self.window_minutes)
+        _non_negative("backoff", self.backoff)
+        if self.backoff > 10.0:
+            raise ConfigError("backoff", self.backoff, "must be <= 10 s")
+        _positive("timeout", self.timeout)
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration. Sub-sections are built by :func:`load_config`.
 
@@ -484,6 +535,7 @@ class Config:
     recording: RecordingConfig = field(default_factory=RecordingConfig)
     live: LiveConfig = field(default_factory=LiveConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
+    rws: RwsConfig = field(default_factory=RwsConfig)
     coupling: CouplingGains = field(default_factory=lambda: _default("coupling"))
     ik: IkConfig = field(default_factory=lambda: _default("ik"))
     wrench: WrenchConfig = field(default_factory=lambda: _default("wrench"))
@@ -612,6 +664,7 @@ _SECTIONS = (
     "recording",
     "live",
     "control",
+    "rws",
     "coupling",
     "ik",
     "wrench",
@@ -671,6 +724,7 @@ def load_config(path: str | Path | None = None, data: Mapping[str, Any] | None =
         recording=build_dataclass(RecordingConfig, data.get("recording", {}), "recording"),
         live=build_dataclass(LiveConfig, data.get("live", {}), "live"),
         control=build_dataclass(ControlConfig, data.get("control", {}), "control"),
+        rws=build_dataclass(RwsConfig, data.get("rws", {}), "rws"),
         coupling=build_dataclass(CouplingGains, data.get("coupling", {}), "coupling"),
         ik=build_dataclass(IkConfig, data.get("ik", {}), "ik"),
         wrench=wrench,

@@ -44,6 +44,7 @@ def sections() -> list[tuple[str, type[Any]]]:
         ("recording", config.RecordingConfig),
         ("live", config.LiveConfig),
         ("control", config.ControlConfig),
+        ("rws", config.RwsConfig),
         ("arms.right / arms.left", config.ArmChannelConfig),
     ]
 
