@@ -126,6 +126,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     queue.add_argument("names", nargs="+", metavar="NAME", help="DMP names")
     arm_option(queue)
 
+    sub.add_parser("restart-session", help="ask the daemon's RWS supervisor to start RAPID again")
+
     wait = sub.add_parser("wait", help="wait until the arm has converged with nothing queued")
     arm_option(wait)
     wait.add_argument(
@@ -176,6 +178,13 @@ def format_status(status: dict[str, Any]) -> list[str]:
             f"reference {kernels['cycles_reference']}, fallbacks {kernels['fallbacks']}"
             + (f", compiled in {seconds:.1f} s" if seconds is not None else "")
         )
+    rws = status.get("rws")
+    if rws:
+        cause = rws["last_cause"]
+        lines.append(
+            f"rws: {rws['state']}, restarts {rws['restarts']}"
+            + (f", last cause: {cause}" if cause else "")
+        )
     return lines
 
 
@@ -225,6 +234,9 @@ def _execute(client: Client, args: argparse.Namespace) -> list[str]:
         answer = client.stop(args.arm)
     elif command == "queue":
         answer = client.queue(args.names, arm=args.arm)
+    elif command == "restart-session":
+        rws = client.restart_session()["rws"]
+        return [f"restart requested (rws: {rws.get('state', '?')})"]
     elif args.ready:
         status = client.wait_ready(args.arm, timeout=args.timeout)
         modes = ", ".join(f"{name} {a['mode']}" for name, a in status["arms"].items())

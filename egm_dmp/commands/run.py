@@ -75,6 +75,12 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="command channel address (default control.address, 127.0.0.1:6600)",
     )
     parser.add_argument("--log", type=Path, default=None, help="MCAP session log to write")
+    parser.add_argument(
+        "--rws",
+        default=None,
+        metavar="URL",
+        help="run the controller's RAPID session over Robot Web Services (rws.url)",
+    )
     add_live_argument(parser)
 
 
@@ -152,7 +158,15 @@ def build_config(args: argparse.Namespace) -> Config:
             control = dataclasses.replace(control, address=control_flag)
         except ConfigError as exc:
             raise ConfigError(f"--control ({exc.field})", exc.value, exc.reason) from None
-    return dataclasses.replace(config, arms=arms, daemon=daemon, control=control)
+    rws = config.rws
+    if getattr(args, "rws", None) is not None:
+        try:
+            rws = dataclasses.replace(rws, url=args.rws)
+        except ConfigError as exc:
+            raise ConfigError(f"--rws (rws.{exc.field})", exc.value, exc.reason) from None
+    if rws.password_file and not Path(rws.password_file).is_absolute():
+        rws = dataclasses.replace(rws, password_file=str(base / rws.password_file))
+    return dataclasses.replace(config, arms=arms, daemon=daemon, control=control, rws=rws)
 
 
 def check_log_path(path: str, field: str) -> None:

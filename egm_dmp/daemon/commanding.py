@@ -106,11 +106,15 @@ class CommandHandler:
         arms: Sequence[CommandedArm],
         session_of: Callable[[CommandedArm], int],
         kernels: Callable[[], Mapping[str, Any]] | None = None,
+        rws: Callable[[], Mapping[str, Any]] | None = None,
+        restart_session: Callable[[], bool] | None = None,
     ) -> None:
         self.arms = {a.name: a for a in arms}
         self.library = {name: dict(library.get(name, {})) for name in self.arms}
         self._session_of = session_of
         self._kernels = kernels
+        self._rws = rws
+        self._restart_session = restart_session
         #: Answered commands by kind, and refusals by reason.
         self.handled: dict[str, int] = {}
         self.refused: dict[str, int] = {}
@@ -164,7 +168,14 @@ class CommandHandler:
                 self._queue(arms, list(request.queue.names))
             elif kind == "wait":
                 response.done = all(self.idle(a) for a in arms)
-            if kind in ("status", "wait", "start", "goal", "stop", "queue"):
+            elif kind == "restart_session":
+                if self._restart_session is None:
+                    raise Refusal(
+                        wire.NO_RWS, "the daemon runs no RWS supervisor (egm-dmp run --rws)"
+                    )
+                if not self._restart_session():
+                    raise Refusal(wire.BUSY, "the RWS supervisor did not take the request")
+            if kind in ("status", "wait", "start", "goal", "stop", "queue", "restart_session"):
                 self._status(arms, response)
         except Refusal as exc:
             response = pb.Response(id=request.id, ok=False, reason=exc.reason, detail=exc.detail)
@@ -178,6 +189,11 @@ class CommandHandler:
             response.kernels.fallbacks = k["fallbacks"]
             if k["compile_seconds"] is not None:
                 response.kernels.compile_seconds = k["compile_seconds"]
+        if response.arms and self._rws is not None:
+            r = self._rws()
+            response.rws.state = str(r["state"])
+            response.rws.restarts = int(r["restarts"])
+            response.rws.last_cause = str(r["last_cause"] or "")
         return response
 
     def idle(self, arm: CommandedArm) -> bool:
@@ -193,7 +209,7 @@ class CommandHandler:
         names = _ARMS.get(arm)
         if names is None:
             raise Refusal(wire.WRONG_ARM, f"unknown arm code {arm}")
-        if kind in ("status", "list") and arm == pb.ARM_BOTH:
+        if kind in ("status", "list", "restart_session") and arm == pb.ARM_BOTH:
             return list(self.arms.values())
         missing = [n for n in names if n not in self.arms]
         if missing:

@@ -84,9 +84,10 @@ from egm_dmp.daemon.reporting import (
     report_sensor_rejections,
     summarize,
 )
+from egm_dmp.daemon.rws_link import RwsLink
 from egm_dmp.daemon.session_log import close_session_log, open_session_log
 from egm_dmp.daemon.supervise import Stop, Supervisor
-from egm_dmp.daemon.wake import COMMANDS, COMPILER, Waiter, WakeSchedule
+from egm_dmp.daemon.wake import COMMANDS, COMPILER, SUPERVISOR, Waiter, WakeSchedule
 from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.record.ring import EventKind
 from egm_dmp.remote.server import ControlServer
@@ -168,6 +169,9 @@ class Daemon:
         self.kernels = KernelLoader(background=background_kernels)
         self.kernels.select()
         self._kernel_line = ""
+        #: The RWS supervisor's process (``[rws] url``), None without one.
+        self.rws = RwsLink(config.rws) if config.rws.url else None
+        self._rws_line = ""
         self._source = config.wrench.source
         self._gc = GcGuard(enabled=config.realtime.gc_freeze)
         self._rest = Supervisor(config, self.arms, self.events, self.kernels, self._gc, self._stop)
@@ -179,8 +183,14 @@ class Daemon:
                 config, self.arms, self._waiter, dmps=run, models=models, factory=transport_factory
             )
             known = command_library(config, self.arms, library)
+            rws = self.rws
             self.commands = CommandHandler(
-                known, self.arms, session_index, kernels=self.kernels.summary
+                known,
+                self.arms,
+                session_index,
+                kernels=self.kernels.summary,
+                rws=None if rws is None else rws.snapshot,
+                restart_session=None if rws is None else lambda: rws.request("restart"),
             )
             self._answerer = Answerer(
                 config, self.arms, self.events, self.kernels, self.commands, self._stop
@@ -193,6 +203,10 @@ class Daemon:
             self._kernel_line = self.kernels.begin()
             if (fd := self.kernels.fileno()) is not None:
                 self._waiter.add(fd, COMPILER)
+            if rws is not None:
+                self._rws_line = rws.begin()
+                if (fd := rws.fileno()) is not None:
+                    self._waiter.add(fd, SUPERVISOR)
         except BaseException:
             self.close()
             raise
@@ -278,6 +292,8 @@ class Daemon:
             if arm.sensor is not None:
                 arm.sensor.close()
         self.kernels.close()
+        if self.rws is not None:  # after the arms were braked: now RAPID stops
+            self.rws.close()
         if self.control_server is not None:
             self.control_server.close()
         self._waiter.close()
@@ -350,6 +366,9 @@ class Daemon:
         if self._kernel_line:
             self.events.info(-1, self._kernel_line, EventKind.KERNELS)
             self._kernel_line = ""
+        if self._rws_line:
+            self.events.info(-1, self._rws_line, EventKind.SESSION)
+            self._rws_line = ""
 
     def _serve_ready(self, timeout: float) -> bool:
         """Wait up to ``timeout`` for a readable channel; serve every arm that has data.
@@ -371,6 +390,8 @@ class Daemon:
                 commands = True
             elif data is COMPILER:
                 self._kernel_output()
+            elif data is SUPERVISOR:
+                self._rws_output()
         for arm in self._waiter.polled:
             ready = self._serve(arm) or ready
         if commands and self.commands is not None and self.control_server is not None:
@@ -393,3 +414,15 @@ class Daemon:
             self._waiter.remove_compiler()
         if line:
             self.events.info(-1, line, EventKind.KERNELS)
+
+    def _rws_output(self) -> None:
+        """The RWS supervisor wrote a state (or ended); each change is a session event."""
+        rws = self.rws
+        if rws is None:
+            return
+        fd = rws.fileno()
+        lines = rws.on_readable()
+        if fd is not None and rws.fileno() is None:
+            self._waiter.remove(fd)
+        for line in lines:
+            self.events.info(-1, line, EventKind.SESSION)

@@ -25,7 +25,7 @@ from egm_dmp.daemon.arm import ArmRuntime
 from egm_dmp.sensors.netft import RejectionEvent
 from egm_dmp.system.scheduling import set_timer_slack
 
-__all__ = ["COMMANDS", "COMPILER", "SENSOR", "Waiter", "WakeSchedule"]
+__all__ = ["COMMANDS", "COMPILER", "SENSOR", "SUPERVISOR", "Waiter", "WakeSchedule"]
 
 #: The timer slack the hybrid wait asks for [ns] (the kernel's default is 50 µs).
 _TIMER_SLACK_NS = 1_000
@@ -101,8 +101,10 @@ class _Mark:
 
 
 #: Selector data of the command channel's socket, of an F/T sensor's socket (its
-#: datagrams are read by ``poll`` on every iteration) and of the compiler's output pipe.
+#: datagrams are read by ``poll`` on every iteration), of the compiler's output pipe and of
+#: the RWS supervisor's output pipe.
 COMMANDS, SENSOR, COMPILER = _Mark("commands"), _Mark("sensor"), _Mark("compiler")
+SUPERVISOR = _Mark("supervisor")
 
 
 class Waiter:
@@ -139,6 +141,12 @@ class Waiter:
         self._register(fd, mark)
         if mark is COMPILER:
             self._compiler_fd = fd
+
+    def remove(self, fd: int) -> None:
+        """Stop waking for ``fd`` (a pipe that reached its end)."""
+        self._selector.unregister(fd)
+        if self._fine is not None:
+            self._fine.unregister(fd)
 
     def remove_compiler(self) -> None:
         """The compiler's pipe is closed."""

@@ -36,6 +36,7 @@ __all__ = [
     "arm_status_dict",
     "dmp_info_dict",
     "kernels_dict",
+    "rws_dict",
 ]
 
 #: The keys of one arm's status dict, in display order.
@@ -157,6 +158,15 @@ def kernels_dict(response: control_pb2.Response) -> dict[str, Any]:
         "fallbacks": k.fallbacks,
         "compile_seconds": k.compile_seconds if k.HasField("compile_seconds") else None,
     }
+
+
+def rws_dict(response: control_pb2.Response) -> dict[str, Any]:
+    """The ``"rws"`` object of a status answer (``state``, ``restarts``, ``last_cause``);
+    empty when the daemon runs no RWS supervisor."""
+    if not response.HasField("rws"):
+        return {}
+    r = response.rws
+    return {"state": r.state, "restarts": r.restarts, "last_cause": r.last_cause or None}
 
 
 def _answer_dict(response: control_pb2.Response) -> dict[str, Any]:
@@ -296,15 +306,32 @@ class Client:
             {...}}``; each arm's dict has the keys :data:`STATUS_KEYS`; ``counters`` are
             the channel's; ``kernels`` says which path the cycles run (``path``,
             ``cycles_compiled``, ``cycles_reference``, ``fallbacks``,
-            ``compile_seconds``), as in the run summary.
+            ``compile_seconds``), as in the run summary. A daemon with an RWS supervisor
+            (``egm-dmp run --rws``) adds ``"rws": {"state", "restarts", "last_cause"}``.
         """
         response = self._call(arm, status=control_pb2.Status())
         answer = _answer_dict(response)
-        return {
+        status = {
             "arms": answer["arms"],
             "counters": answer["counters"],
             "kernels": kernels_dict(response),
         }
+        if rws := rws_dict(response):
+            status["rws"] = rws
+        return status
+
+    def restart_session(self) -> dict[str, Any]:
+        """Ask the daemon's RWS supervisor to start RAPID again (stop, PP to main, start).
+
+        Returns:
+            ``{"rws": {...}}``: the supervisor's state when the request was taken (the
+            restart itself follows; poll :meth:`status`).
+
+        Raises:
+            Refused: ``no_rws`` when the daemon runs no supervisor.
+        """
+        response = self._call("both", restart_session=control_pb2.RestartSession())
+        return {"rws": rws_dict(response)}
 
     def list(self) -> list[dict[str, Any]]:
         """The DMPs the daemon can run: name, arm, tau, start and goal poses (one entry

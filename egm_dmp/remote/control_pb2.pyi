@@ -25,7 +25,7 @@ class Envelope(_message.Message):
     def __init__(self, payload: _Optional[bytes] = ..., mac: _Optional[bytes] = ...) -> None: ...
 
 class Request(_message.Message):
-    __slots__ = ("id", "counter", "arm", "status", "list", "start", "goal", "stop", "queue", "wait")
+    __slots__ = ("id", "counter", "arm", "status", "list", "start", "goal", "stop", "queue", "wait", "restart_session")
     ID_FIELD_NUMBER: _ClassVar[int]
     COUNTER_FIELD_NUMBER: _ClassVar[int]
     ARM_FIELD_NUMBER: _ClassVar[int]
@@ -36,6 +36,7 @@ class Request(_message.Message):
     STOP_FIELD_NUMBER: _ClassVar[int]
     QUEUE_FIELD_NUMBER: _ClassVar[int]
     WAIT_FIELD_NUMBER: _ClassVar[int]
+    RESTART_SESSION_FIELD_NUMBER: _ClassVar[int]
     id: int
     counter: int
     arm: Arm
@@ -46,9 +47,14 @@ class Request(_message.Message):
     stop: Stop
     queue: Queue
     wait: Wait
-    def __init__(self, id: _Optional[int] = ..., counter: _Optional[int] = ..., arm: _Optional[_Union[Arm, str]] = ..., status: _Optional[_Union[Status, _Mapping]] = ..., list: _Optional[_Union[List, _Mapping]] = ..., start: _Optional[_Union[Start, _Mapping]] = ..., goal: _Optional[_Union[Goal, _Mapping]] = ..., stop: _Optional[_Union[Stop, _Mapping]] = ..., queue: _Optional[_Union[Queue, _Mapping]] = ..., wait: _Optional[_Union[Wait, _Mapping]] = ...) -> None: ...
+    restart_session: RestartSession
+    def __init__(self, id: _Optional[int] = ..., counter: _Optional[int] = ..., arm: _Optional[_Union[Arm, str]] = ..., status: _Optional[_Union[Status, _Mapping]] = ..., list: _Optional[_Union[List, _Mapping]] = ..., start: _Optional[_Union[Start, _Mapping]] = ..., goal: _Optional[_Union[Goal, _Mapping]] = ..., stop: _Optional[_Union[Stop, _Mapping]] = ..., queue: _Optional[_Union[Queue, _Mapping]] = ..., wait: _Optional[_Union[Wait, _Mapping]] = ..., restart_session: _Optional[_Union[RestartSession, _Mapping]] = ...) -> None: ...
 
 class Status(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
+class RestartSession(_message.Message):
     __slots__ = ()
     def __init__(self) -> None: ...
 
@@ -152,7 +158,7 @@ class DmpInfo(_message.Message):
     def __init__(self, name: _Optional[str] = ..., tau: _Optional[float] = ..., start_position: _Optional[_Iterable[float]] = ..., start_orientation: _Optional[_Iterable[float]] = ..., goal_position: _Optional[_Iterable[float]] = ..., goal_orientation: _Optional[_Iterable[float]] = ..., arm: _Optional[str] = ...) -> None: ...
 
 class Response(_message.Message):
-    __slots__ = ("id", "ok", "reason", "detail", "arms", "library", "done", "counters", "kernels")
+    __slots__ = ("id", "ok", "reason", "detail", "arms", "library", "done", "counters", "kernels", "rws")
     class CountersEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -169,6 +175,7 @@ class Response(_message.Message):
     DONE_FIELD_NUMBER: _ClassVar[int]
     COUNTERS_FIELD_NUMBER: _ClassVar[int]
     KERNELS_FIELD_NUMBER: _ClassVar[int]
+    RWS_FIELD_NUMBER: _ClassVar[int]
     id: int
     ok: bool
     reason: str
@@ -178,7 +185,18 @@ class Response(_message.Message):
     done: bool
     counters: _containers.ScalarMap[str, int]
     kernels: Kernels
-    def __init__(self, id: _Optional[int] = ..., ok: _Optional[bool] = ..., reason: _Optional[str] = ..., detail: _Optional[str] = ..., arms: _Optional[_Iterable[_Union[ArmStatus, _Mapping]]] = ..., library: _Optional[_Iterable[_Union[DmpInfo, _Mapping]]] = ..., done: _Optional[bool] = ..., counters: _Optional[_Mapping[str, int]] = ..., kernels: _Optional[_Union[Kernels, _Mapping]] = ...) -> None: ...
+    rws: Rws
+    def __init__(self, id: _Optional[int] = ..., ok: _Optional[bool] = ..., reason: _Optional[str] = ..., detail: _Optional[str] = ..., arms: _Optional[_Iterable[_Union[ArmStatus, _Mapping]]] = ..., library: _Optional[_Iterable[_Union[DmpInfo, _Mapping]]] = ..., done: _Optional[bool] = ..., counters: _Optional[_Mapping[str, int]] = ..., kernels: _Optional[_Union[Kernels, _Mapping]] = ..., rws: _Optional[_Union[Rws, _Mapping]] = ...) -> None: ...
+
+class Rws(_message.Message):
+    __slots__ = ("state", "restarts", "last_cause")
+    STATE_FIELD_NUMBER: _ClassVar[int]
+    RESTARTS_FIELD_NUMBER: _ClassVar[int]
+    LAST_CAUSE_FIELD_NUMBER: _ClassVar[int]
+    state: str
+    restarts: int
+    last_cause: str
+    def __init__(self, state: _Optional[str] = ..., restarts: _Optional[int] = ..., last_cause: _Optional[str] = ...) -> None: ...
 
 class Kernels(_message.Message):
     __slots__ = ("path", "cycles_compiled", "cycles_reference", "fallbacks", "compile_seconds")

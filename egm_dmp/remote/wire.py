@@ -38,6 +38,7 @@ __all__ = [
     "MALFORMED",
     "MAX_DATAGRAM",
     "NO_ROBOT",
+    "NO_RWS",
     "OVERSIZED",
     "REFUSALS",
     "REJECTIONS",
@@ -86,6 +87,8 @@ EMPTY = "empty_request"
 """The request names no command (or one this daemon does not know)."""
 TOO_LARGE = "too_large"
 """The answer would not fit in one datagram (:data:`MAX_DATAGRAM`)."""
+NO_RWS = "no_rws"
+"""``restart_session`` to a daemon that runs no Robot Web Services supervisor."""
 REFUSALS: tuple[str, ...] = (
     UNKNOWN_DMP,
     BAD_VALUE,
@@ -96,6 +99,7 @@ REFUSALS: tuple[str, ...] = (
     NO_ROBOT,
     EMPTY,
     TOO_LARGE,
+    NO_RWS,
 )
 
 # Rejections: counted, never answered.

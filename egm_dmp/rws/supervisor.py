@@ -208,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--window", type=float, default=600.0)
     p.add_argument("--backoff", type=float, default=0.5)
     p.add_argument("--poll", type=float, default=0.2)
+    p.add_argument("--timeout", type=float, default=2.0)
     args = p.parse_args(argv)
     client = RwsClient(
         args.url,
@@ -215,6 +216,7 @@ def main(argv: list[str] | None = None) -> int:
         password=os.environ.get("EGM_DMP_RWS_PASSWORD", "robotics"),
         version=args.version,
         tasks=[t for t in args.tasks.split(",") if t],
+        timeout=args.timeout,
     )
     sup = SessionSupervisor(
         client,

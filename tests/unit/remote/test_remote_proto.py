@@ -29,8 +29,10 @@ FIELDS: dict[str, list[tuple[int, str, str, str]]] = {
         (14, ONE, "Stop", "stop"),
         (15, ONE, "Queue", "queue"),
         (16, ONE, "Wait", "wait"),
+        (17, ONE, "RestartSession", "restart_session"),
     ],
     "Status": [],
+    "RestartSession": [],
     "List": [],
     "Start": [
         (1, ONE, S, "name"),
@@ -79,7 +81,9 @@ FIELDS: dict[str, list[tuple[int, str, str, str]]] = {
         (7, ONE, B, "done"),
         (8, REP, COUNTERS, "counters"),
         (9, ONE, "Kernels", "kernels"),
+        (10, ONE, "Rws", "rws"),
     ],
+    "Rws": [(1, ONE, S, "state"), (2, ONE, U32, "restarts"), (3, ONE, S, "last_cause")],
     "Kernels": [
         (1, ONE, S, "path"),
         (2, ONE, U64, "cycles_compiled"),
@@ -140,7 +144,7 @@ def test_compile_seconds_has_presence() -> None:
 def test_commands_are_one_oneof() -> None:
     oneof = control_pb2.Request.DESCRIPTOR.oneofs_by_name["command"]
     assert sorted(f.name for f in oneof.fields) == sorted(
-        ["status", "list", "start", "goal", "stop", "queue", "wait"]
+        ["status", "list", "start", "goal", "stop", "queue", "wait", "restart_session"]
     )
 
 
