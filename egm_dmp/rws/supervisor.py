@@ -17,6 +17,7 @@ States: ``starting`` → ``running`` → (RAPID stopped by a fault) ``recovering
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import select
@@ -209,7 +210,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backoff", type=float, default=0.5)
     p.add_argument("--poll", type=float, default=0.2)
     p.add_argument("--timeout", type=float, default=2.0)
+    p.add_argument("--nice", type=int, default=10, help="lower this process's priority by N")
     args = p.parse_args(argv)
+    if args.nice > 0:
+        # Beside a 250 Hz loop on the same machine: never compete with it for a core.
+        with contextlib.suppress(OSError):
+            os.nice(args.nice)
     client = RwsClient(
         args.url,
         user=args.user,
