@@ -1,7 +1,8 @@
 """``egm-dmp run --rws`` against ``egm-sim --rws``: the supervisor starts RAPID, a
-supervision fault ends the session, the supervisor reads the cause and restarts RAPID,
-the daemon serves the new session; ``ctl status --json`` shows ``"rws"``; manual mode is
-refused with the operator's instruction and nothing is started."""
+supervision fault in the middle of a movement ends the session, the supervisor reads the
+cause and restarts RAPID, the daemon serves the new session and the next movement (from
+``ctl start``) converges; ``ctl status --json`` shows ``"rws"``; manual mode is refused with
+the operator's instruction and nothing is started."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from processes import egm_dmp, egm_sim, free_udp_port, running
+from processes import REPO, egm_dmp, egm_sim, free_udp_port, running
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -61,13 +62,21 @@ def test_a_supervision_fault_is_recovered_by_the_daemons_supervisor(tmp_path: Pa
         f'password_file = "{password}"\n',
         encoding="utf-8",
     )
+    library = tmp_path / "library"
+    library.mkdir()
+    learn = subprocess.run(
+        egm_dmp("learn", str(REPO / "examples" / "handover.csv"), "-o", str(library / "h.json")),
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert learn.returncode == 0, learn.stderr
     robot = egm_sim(
         "--sensor", f"127.0.0.1:{port}", "--rws", f"127.0.0.1:{rws_port}",
-        "--rws-password-file", str(password), "--faults", "supervision@4", "--real-period",
+        "--rws-password-file", str(password), "--faults", "supervision@5", "--real-period",
     )  # fmt: skip
     daemon = egm_dmp(
         "run", "--config", str(config), "--arm", "right", "--port", str(port),
         "--control", control, "--rws", f"http://127.0.0.1:{rws_port}",
+        "--library", str(library),
     )  # fmt: skip
     assert "e2e-secret" not in " ".join(robot + daemon)
     with running(robot) as sim, running(daemon) as served:
@@ -81,18 +90,31 @@ def test_a_supervision_fault_is_recovered_by_the_daemons_supervisor(tmp_path: Pa
             30.0,
         )
         assert first["rws"]["restarts"] == 0
+        started = _ctl(control, "start", "h")  # 4 s long: the fault at 5 s cuts it short
+        assert started.returncode == 0, started.stderr
+        moving = _status(control)
+        assert moving["arms"]["right"]["mode"] in ("holding", "running"), moving
         recovered = _until(control, lambda s: s["rws"]["restarts"] >= 1, 30.0)
         assert recovered["rws"]["last_cause"] == "50204 Motion supervision"
         again = _until(
             control,
             lambda s: (
                 s["rws"]["state"] == "running"
-                and s["arms"]["right"]["mode"] == "holding"
+                and s["arms"]["right"]["mode"] in ("holding", "running", "converged")
                 and s["arms"]["right"]["session"] >= 2
             ),
             30.0,
         )
         assert again["rws"]["restarts"] == 1
+        # The movement cut short goes on in the new session (daemon.restart_tolerance);
+        # once it is done, the next one from ctl start converges too.
+        assert _ctl(control, "wait", "--timeout", "60").returncode == 0
+        started = _ctl(control, "start", "h")
+        assert started.returncode == 0, started.stderr
+        waited = _ctl(control, "wait", "--timeout", "60")
+        assert waited.returncode == 0, waited.stderr
+        done = _status(control)["arms"]["right"]
+        assert done["mode"] == "converged" and done["dmp"] == "h"
         table = _ctl(control, "status")
         assert "rws: running, restarts 1, last cause: 50204 Motion supervision" in table.stdout
         restart = _ctl(control, "restart-session")
