@@ -45,6 +45,7 @@ def sections() -> list[tuple[str, type[Any]]]:
         ("live", config.LiveConfig),
         ("ros", config.RosConfig),
         ("control", config.ControlConfig),
+        ("rws", config.RwsConfig),
         ("arms.right / arms.left", config.ArmChannelConfig),
     ]
 
