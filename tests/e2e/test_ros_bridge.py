@@ -90,11 +90,13 @@ def test_joint_states_are_the_logged_measurements_at_250_hz(run: dict[str, Any])
     # 250 Hz when egm-sim keeps its clock (a loaded machine makes the simulator itself
     # late, and that shows in the log as well).
     stamps = np.array([m[1] for m in hold])
-    span = (t_log >= stamps[0]) & (t_log <= stamps[-1])
+    # Best effort may also deliver out of order: the span is from the earliest to the
+    # latest stamp received, not the first to the last message.
+    span = (t_log >= stamps.min()) & (t_log <= stamps.max())
     assert np.count_nonzero(span) >= len(hold) >= 0.99 * np.count_nonzero(span)
     rx = np.array([m[0] for m in hold])
     rate = (len(rx) - 1) / (rx[-1] - rx[0])
-    served = (np.count_nonzero(span) - 1) / (stamps[-1] - stamps[0])
+    served = (np.count_nonzero(span) - 1) / (stamps.max() - stamps.min())
     assert rate == pytest.approx(served, rel=0.01), (rate, served)
     assert served == pytest.approx(250.0, rel=0.03), served
 
