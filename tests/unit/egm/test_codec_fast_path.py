@@ -19,6 +19,7 @@ import pytest
 from hostile_robot import Q_HOME, mutated, robot_bytes, robot_message, structured_hostile
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_codec_layout import same
 
 from egm_dmp.egm import codec, egm_pb2
 from egm_dmp.errors import ProtocolError
@@ -44,23 +45,6 @@ def _outcome(convert: Any, data: bytes, n_axes: int) -> Any:
         return (exc.reason, str(exc))
 
 
-def _same(a: Any, b: Any) -> bool:
-    """Equal, with arrays compared bit for bit (NaN never appears in an accepted one)."""
-    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        return (
-            isinstance(a, np.ndarray)
-            and isinstance(b, np.ndarray)
-            and a.dtype == b.dtype
-            and a.shape == b.shape
-            and not a.flags.writeable
-            and not b.flags.writeable
-            and a.tobytes() == b.tobytes()
-        )
-    if isinstance(a, tuple) and isinstance(b, tuple):
-        return type(a) is type(b) and len(a) == len(b) and all(map(_same, a, b))
-    return type(a) is type(b) and a == b
-
-
 def check(data: bytes, n_axes: int = 7) -> None:
     """``decode`` (fast path first) equals the checked path alone, for this datagram."""
     checked = _outcome(codec._convert, data, n_axes)
@@ -68,14 +52,14 @@ def check(data: bytes, n_axes: int = 7) -> None:
     if fast is not None and not isinstance(fast, str):
         # The shortcut may only accept, and only what the checked path accepts, equally.
         assert isinstance(fast, codec.RobotMessage), fast
-        assert _same(fast, checked), (fast, checked, data.hex())
+        assert same(fast, checked), (fast, checked, data.hex())
     if checked != "unparsable":
         decoder = codec.RobotDecoder(n_axes, max_datagram=codec.MAX_UDP_PAYLOAD)
         try:
             decoded: Any = decoder.decode(data)
         except ProtocolError as exc:
             decoded = (exc.reason, str(exc))
-        assert _same(decoded, checked), (decoded, checked, data.hex())
+        assert same(decoded, checked), (decoded, checked, data.hex())
 
 
 def test_typical_messages_take_the_fast_path() -> None:
