@@ -465,6 +465,7 @@ class ControlCycle:
         v.seqno[0] = feedback.seqno
         v.mode[0] = int(mode)
         v.q_meas[:] = q
+        v.torque[:] = math.nan if feedback.torques is None else feedback.torques
         if mode is Mode.STOPPING:
             return self._stopping_step(q, dt)
         if mode not in (Mode.RUNNING, Mode.CONVERGED) or self.params is None:

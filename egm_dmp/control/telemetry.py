@@ -114,6 +114,7 @@ DEFAULT_FIELDS: tuple[TelemetryField, ...] = (
     TelemetryField("watchdog_count", 1, "", "watchdog expiries so far (cumulative)"),
     TelemetryField("kernels_compiled", 1, "", "1 if the cycle ran the compiled kernels"),
     TelemetryField("kernel_fallbacks", 1, "", "compiled-kernel fallbacks so far (cumulative)"),
+    TelemetryField("torque", 7, "N m", "joint torques the controller reports, NaN if none"),
 )
 
 #: Slices that form the paper's state vector ξ, in the paper's order.

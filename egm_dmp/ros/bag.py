@@ -120,6 +120,17 @@ def export_rosbag2(
         QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
         never, never, QosLiveliness.AUTOMATIC, never, False,
     )  # fmt: skip
+
+    def volatile(depth: int, reliability: Any) -> Any:
+        return Qos(
+            QosHistory.KEEP_LAST, depth, reliability, QosDurability.VOLATILE,
+            never, never, QosLiveliness.AUTOMATIC, never, False,
+        )  # fmt: skip
+
+    # The QoS the live bridge offers, so that ``ros2 bag play`` offers the same.
+    sensor = volatile(5, QosReliability.BEST_EFFORT)  # rclpy's qos_profile_sensor_data
+    reliable = volatile(50, QosReliability.RELIABLE)
+    diagnostics_qos = volatile(10, QosReliability.RELIABLE)
     counts: dict[str, int] = {}
     urdf = next((a.data.decode() for a in session.attachments if a.name == "yumi.urdf"), None)
     if urdf is None:
@@ -158,7 +169,7 @@ def export_rosbag2(
             for t_ns, arm, i in rows:
                 while ev < len(events) and events[ev].log_time_ns <= t_ns:
                     write(ns_events, "std_msgs/msg/String", events[ev].log_time_ns,
-                          String(data=_event_text(events[ev])))  # fmt: skip
+                          String(data=_event_text(events[ev])), reliable)  # fmt: skip
                     ev += 1
                 tel = session.telemetry[arm]
                 row = tel.data[i]
@@ -166,21 +177,21 @@ def export_rosbag2(
                 topics = ArmTopics(namespace, s.arm)
                 write(JOINT_STATES, "sensor_msgs/msg/JointState", t_ns, JointState(
                     header=header(s.t_robot), name=list(s.names), position=s.q_meas,
-                    velocity=velocity(s), effort=np.zeros(0)))  # fmt: skip
+                    velocity=velocity(s), effort=s.effort), sensor)  # fmt: skip
                 write(topics.joint_reference, "sensor_msgs/msg/JointState", t_ns, JointState(
                     header=header(s.t_robot), name=list(s.names), position=s.q_ref,
-                    velocity=s.qd_ref, effort=np.zeros(0)))  # fmt: skip
+                    velocity=s.qd_ref, effort=np.zeros(0)), sensor)  # fmt: skip
                 if s.tcp is not None:
                     write(topics.tcp_pose, "geometry_msgs/msg/PoseStamped", t_ns,
-                          pose(s.t_robot, s.tcp))  # fmt: skip
+                          pose(s.t_robot, s.tcp), sensor)  # fmt: skip
                 if s.goal is not None:
                     write(topics.goal_pose, "geometry_msgs/msg/PoseStamped", t_ns,
-                          pose(s.t_robot, s.goal))  # fmt: skip
+                          pose(s.t_robot, s.goal), sensor)  # fmt: skip
                 w = [float(v) if np.isfinite(v) else 0.0 for v in s.wrench]
                 write(topics.wrench, "geometry_msgs/msg/WrenchStamped", t_ns, WrenchStamped(
                     header=header(s.t_robot, BASE_FRAME),
                     wrench=Wrench(force=Vector3(x=w[0], y=w[1], z=w[2]),
-                                  torque=Vector3(x=w[3], y=w[4], z=w[5]))))  # fmt: skip
+                                  torque=Vector3(x=w[3], y=w[4], z=w[5]))), sensor)  # fmt: skip
                 if t_ns >= next_diag.get(s.arm, 0):
                     next_diag[s.arm] = t_ns + diag_period
                     values = convert.diagnostic_values(row, tel.layout, contact_source)
@@ -192,10 +203,11 @@ def export_rosbag2(
                         values=[KeyValue(key=k, value=v) for k, v in values.items()],
                     )
                     write(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", t_ns,
-                          DiagnosticArray(header=header(s.t_robot), status=[status]))  # fmt: skip
+                          DiagnosticArray(header=header(s.t_robot), status=[status]),
+                          diagnostics_qos)  # fmt: skip
             for e in events[ev:]:
                 write(ns_events, "std_msgs/msg/String", e.log_time_ns,
-                      String(data=_event_text(e)))  # fmt: skip
+                      String(data=_event_text(e)), reliable)  # fmt: skip
     except OSError as exc:
         raise SessionLogError(str(out), exc.strerror or str(exc)) from exc
     return ExportReport(str(out), counts)

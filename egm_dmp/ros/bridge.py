@@ -199,7 +199,7 @@ class _Bridge:
         velocity = self.velocity(s)
         if n % self.js_every == 0:
             msg = self.JointState(name=list(s.names), position=s.q_meas.tolist(),
-                                  velocity=velocity.tolist())  # fmt: skip
+                                  velocity=velocity.tolist(), effort=s.effort.tolist())  # fmt: skip
             msg.header.stamp = stamp
             self.joint_states.publish(msg)
         if n % self.pose_every != 0:

@@ -7,8 +7,9 @@ and a live graph carry the same numbers.
 * Joint names are the URDF's, in chain order; positions are the measured ones
   (``q_meas``), velocities the backward difference of consecutive measured positions
   over the robot's clock (EGM feedback carries no joint velocity; the first sample of a
-  stream, and a sample after a gap of the clock, report 0). Effort stays empty: the
-  controller sends position and velocity references, never torques.
+  stream, and a sample after a gap of the clock, report 0). Effort is the joint torques
+  the controller reports (EGM ``torqueRef``, telemetry ``torque``) where it sends them,
+  and empty where it does not (RobotWare 6, or a 6-value ``torqueRef`` on a 7-axis arm).
 * Quaternions are ROS's (x, y, z, w); the telemetry's are (w, x, y, z).
 """
 
@@ -65,6 +66,8 @@ class ArmSample:
         tcp: Measured TCP pose (x, y, z, qx, qy, qz, qw), or None if unknown.
         goal: Goal pose (same layout), or None if no DMP state.
         wrench: Estimated contact wrench (fx, fy, fz, mx, my, mz).
+        effort: The joint torques the controller reported [N·m], or an empty array if it
+            sent none this cycle.
     """
 
     arm: str
@@ -76,6 +79,14 @@ class ArmSample:
     tcp: FloatArray | None
     goal: FloatArray | None
     wrench: FloatArray
+    effort: FloatArray
+
+
+def _effort(row: FloatArray, layout: TelemetryLayout) -> FloatArray:
+    if "torque" not in layout.names:  # a log written before the field existed
+        return np.zeros(0)
+    torque = row[layout.slice("torque")]
+    return torque.copy() if bool(np.all(np.isfinite(torque))) else np.zeros(0)
 
 
 def _is_unit(q: FloatArray) -> bool:
@@ -107,6 +118,7 @@ def sample(row: FloatArray, layout: TelemetryLayout) -> ArmSample:
         tcp=_pose(row[layout.slice("y_a")], row[layout.slice("q_a")]),
         goal=goal,
         wrench=row[layout.slice("wrench")].copy(),
+        effort=_effort(row, layout),
     )
 
 

@@ -1,11 +1,13 @@
-"""``python -m egm_dmp.tools.ros_bench [--seconds S] [--out DIR]``: what the ROS 2 bridge
-costs the loop, and the rates a subscriber sees.
+"""``python -m egm_dmp.tools.ros_bench [--seconds S] [--pairs N] [--out DIR]``: what the
+ROS 2 bridge costs the loop, and the rates a subscriber sees.
 
 Two holding sessions of egm-sim and ``egm-dmp run`` on loopback, S seconds each: one
 without the bridge, one with ``--ros`` and a ROS 2 subscriber in a process of its own
 (every topic of one arm, plus ``/joint_states`` and ``/diagnostics``). Prints the loop's
 reply latency (robot datagram in, reply out: the telemetry's ``latency``) p50/p99/max of
-both sessions from their logs, and the subscriber's message rate per topic. The ROS graph
+both sessions from their logs, and the subscriber's message rate per topic. With
+``--pairs N``, N such pairs in alternating order and the medians over pairs, including the
+paired p99 difference. The ROS graph
 is localhost only, on ``ROS_DOMAIN_ID`` (default here 91). Needs the ``ros`` extra.
 """
 
@@ -23,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SUBSCRIBER", "main", "measure"]
+__all__ = ["SUBSCRIBER", "main", "measure", "measure_pairs"]
 
 #: The subscriber, run as ``python -c SUBSCRIBER SECONDS NS``; prints topic -> rate [Hz].
 SUBSCRIBER = r"""
@@ -106,15 +108,52 @@ def measure(out: Path, seconds: float) -> dict[str, Any]:
     }
 
 
+def measure_pairs(out: Path, seconds: float, pairs: int) -> dict[str, Any]:
+    """``pairs`` pairs of sessions, the order alternating (the machine's drift falls on
+    both sides), and the median over pairs of each figure and of the paired p99
+    difference (with minus without)."""
+    runs = []
+    for k in range(pairs):
+        first = k % 2 == 1  # the odd pairs start with the bridge
+        one = _session(out / f"pair{k}" / ("ros" if first else "plain"), seconds, ros=first)
+        two = _session(out / f"pair{k}" / ("plain" if first else "ros"), seconds, ros=not first)
+        plain, ros = (two, one) if first else (one, two)
+        runs.append({"without_bridge": plain, "with_bridge": ros})
+
+    def median(side: str, key: str) -> float:
+        return float(np.median([r[side]["latency"][key] for r in runs]))
+
+    diff = [r["with_bridge"]["latency"]["p99_ms"] - r["without_bridge"]["latency"]["p99_ms"]
+            for r in runs]  # fmt: skip
+    return {
+        "pairs": runs,
+        "median": {
+            side: {key: median(side, key) for key in ("p50_ms", "p99_ms", "max_ms")}
+            for side in ("without_bridge", "with_bridge")
+        },
+        "p99_difference_ms": {"per_pair": diff, "median": float(np.median(diff))},
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m egm_dmp.tools.ros_bench")
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument(
+        "--pairs", type=int, default=1, help="pairs of sessions, order alternating (default 1)"
+    )
     args = parser.parse_args(argv)
+    if args.pairs < 1:
+        parser.error("--pairs must be at least 1")
     os.environ.setdefault("ROS_DOMAIN_ID", "91")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     out = args.out or Path(tempfile.mkdtemp(prefix="egm-dmp-ros-bench-"))
-    print(json.dumps(measure(out, args.seconds), indent=1))
+    if args.pairs == 1:
+        print(json.dumps(measure(out, args.seconds), indent=1))
+    else:
+        print(json.dumps(measure_pairs(out, args.seconds, args.pairs), indent=1))
+    print(f"command: python -m egm_dmp.tools.ros_bench --seconds {args.seconds:g} "
+          f"--pairs {args.pairs}", file=sys.stderr)  # fmt: skip
     return 0
 
 

@@ -78,13 +78,21 @@ def test_joint_states_are_the_logged_measurements_at_250_hz(run: dict[str, Any])
     assert all(m[2] == names for m in hold)
     t_log, q_log = arm.series("t_robot"), arm.series("q_meas")
     index = {round(t * 1e6): i for i, t in enumerate(t_log)}
-    matched = 0
-    for _rx, stamp, _names, q in seen["joint_states"]:
+    torque_log = arm.series("torque")
+    matched = with_effort = 0
+    for _rx, stamp, _names, q, effort in seen["joint_states"]:
         i = index.get(round(stamp * 1e6))
         assert i is not None, f"stamp {stamp} is not a logged robot time"
         assert np.max(np.abs(np.asarray(q) - q_log[i])) <= 1e-9
+        # Effort: the torques the controller reported that cycle, empty if it sent none.
+        if np.all(np.isfinite(torque_log[i])):
+            assert np.max(np.abs(np.asarray(effort) - torque_log[i])) <= 1e-9
+            with_effort += 1
+        else:
+            assert effort == []
         matched += 1
     assert matched == len(seen["joint_states"])
+    assert with_effort > 0.9 * matched  # egm-sim, like RobotWare 7, sends torqueRef
     # The cycles the robot served while the probe listened reached it (sensor-data QoS is
     # best effort: a loaded machine may lose a few), at the rate the robot served them:
     # 250 Hz when egm-sim keeps its clock (a loaded machine makes the simulator itself

@@ -31,7 +31,9 @@ def main() -> int:
 
     def on_js(m: JointState) -> None:
         t = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
-        seen["joint_states"].append([time.monotonic(), t, list(m.name), list(m.position)])
+        seen["joint_states"].append(
+            [time.monotonic(), t, list(m.name), list(m.position), list(m.effort)]
+        )
 
     latest_goal: list[PoseStamped] = []
 

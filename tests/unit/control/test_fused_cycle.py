@@ -126,6 +126,9 @@ class Peaks:
         fast_v = np.atleast_1d(np.asarray(fast, dtype=np.float64))
         ref_v = np.atleast_1d(np.asarray(reference, dtype=np.float64))
         assert fast_v.shape == ref_v.shape, what
+        missing = np.isnan(ref_v)  # e.g. no torques reported: NaN in both, in the same places
+        assert np.array_equal(np.isnan(fast_v), missing), what
+        fast_v, ref_v = fast_v[~missing], ref_v[~missing]
         if ref_v.size == 0:
             return
         peak = max(self.peak.get(key, 1.0), float(np.max(np.abs(ref_v))))

@@ -44,6 +44,8 @@ def _cycle(i: int, arm: int) -> npt.NDArray[np.float64]:
     v[LAYOUT.slice("y_a")] = [0.4, -0.1 + 1e-3 * i, 0.3]
     v[LAYOUT.slice("wrench")] = [5.0, -2.0, 1.0, 0.1, 0.0, -0.2]
     v[LAYOUT.index("tau_a")] = 3.0
+    # The right arm's controller reports joint torques, the left's none (NaN).
+    v[LAYOUT.slice("torque")] = 2.0 * np.cos(0.02 * i + np.arange(7)) if arm == 0 else np.nan
     return v
 
 
@@ -109,6 +111,11 @@ def test_every_joint_value_survives_the_export(session: Path, tmp_path: Path) ->
         expected_v = np.diff(tel.series("q_meas"), axis=0) / np.diff(tel.series("t_robot"))[:, None]
         assert np.allclose(v[1:], expected_v, rtol=1e-6)
         assert np.all(v[0] == 0.0)
+        effort = [np.asarray(m.effort) for m in mine]
+        if name == "right":  # the reported torques, bit for bit
+            assert np.array_equal(np.array(effort), tel.series("torque"))
+        else:  # no torques reported: effort empty, never NaN
+            assert all(e.size == 0 for e in effort)
         ref = [
             rclpy_serialization.deserialize_message(d, JointState)
             for _t, d, _s in topics[f"/egm_dmp/{name}/joint_reference"]
@@ -149,3 +156,56 @@ def test_rosbags_reads_the_bag_with_its_metadata(session: Path, tmp_path: Path) 
 
 def test_export_refuses_an_existing_output(session: Path, tmp_path: Path) -> None:
     assert main(["export", "--rosbag2", str(session), "-o", str(tmp_path)]) == 2
+
+
+def test_the_bag_has_what_rosbag2_reads(session: Path, tmp_path: Path) -> None:
+    """The fields rosbag2's own reader (``ros2 bag play``/``info``, metadata version 9, MCAP
+    storage plugin) requires: the metadata.yaml keys it decodes, a statistics record with
+    per-channel counts, a ``ros2msg`` schema named like the type for every channel, CDR
+    messages, and per-channel offered QoS in version 9's form, the same as the live
+    bridge offers (best effort for the 250 Hz topics)."""
+    import yaml
+    from mcap.reader import make_reader
+
+    bag = tmp_path / "bag"
+    assert main(["export", "--rosbag2", str(session), "-o", str(bag)]) == 0
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 9 and info["storage_identifier"] == "mcap"
+    for key in ("duration", "starting_time", "message_count", "topics_with_message_count",
+                "relative_file_paths", "compression_format", "compression_mode", "files",
+                "custom_data", "ros_distro"):  # fmt: skip
+        assert key in info, key
+    assert isinstance(info["duration"]["nanoseconds"], int)
+    assert isinstance(info["starting_time"]["nanoseconds_since_epoch"], int)
+    (file,) = info["files"]
+    assert (bag / file["path"]).is_file() and info["relative_file_paths"] == [file["path"]]
+    offered: dict[str, list[dict[str, object]]] = {}
+    for entry in info["topics_with_message_count"]:
+        meta = entry["topic_metadata"]
+        assert meta["serialization_format"] == "cdr" and "/msg/" in meta["type"]
+        assert str(meta["type_description_hash"]).startswith("RIHS01_")
+        offered[meta["name"]] = meta["offered_qos_profiles"]
+    with open(bag / file["path"], "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        counts = summary.statistics.channel_message_counts
+        for channel_id, channel in summary.channels.items():
+            schema = summary.schemas[channel.schema_id]
+            assert schema.encoding == "ros2msg" and schema.data
+            assert channel.message_encoding == "cdr"
+            assert counts[channel_id] > 0
+            on_channel = yaml.safe_load(channel.metadata["offered_qos_profiles"])
+            assert on_channel == offered[channel.topic]
+    qos_keys = {
+        "history", "depth", "reliability", "durability", "deadline", "lifespan",
+        "liveliness", "liveliness_lease_duration", "avoid_ros_namespace_conventions",
+    }  # fmt: skip
+    for topic, profiles in offered.items():
+        (profile,) = profiles  # every topic says what it offers
+        assert set(profile) == qos_keys, topic
+    assert offered["/joint_states"][0]["reliability"] == "best_effort"
+    assert offered["/egm_dmp/right/joint_reference"][0]["reliability"] == "best_effort"
+    assert offered["/robot_description"][0]["durability"] == "transient_local"
+    assert offered["/egm_dmp/events"][0]["reliability"] == "reliable"
