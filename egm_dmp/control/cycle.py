@@ -85,6 +85,7 @@ from egm_dmp.control.feedback import NOMINAL_PERIOD, Feedback, FeedbackEstimator
 from egm_dmp.control.goal import GoalFilter
 from egm_dmp.control.limiter import CommandLimiter
 from egm_dmp.control.telemetry import LAYOUT, Mode
+from egm_dmp.control.timescale import LimitTimeScale
 from egm_dmp.control.views import TelemetryViews
 from egm_dmp.dmp import compiled as dmp_compiled
 from egm_dmp.dmp import coupling, jit
@@ -202,6 +203,10 @@ class ControlCycle:
         cutoff = daemon.velocity_cutoff if velocity_cutoff is None else velocity_cutoff
         self.feedback = FeedbackEstimator(cutoff, daemon.torque_alignment)
         self.limiter = CommandLimiter(model, config.limits)
+        # Limit-aware time scaling (coupling.limits = "time_scale"; None: clip only).
+        self.time_scale: LimitTimeScale | None = None
+        if self.gains.limits == "time_scale":
+            self.time_scale = LimitTimeScale(self.limiter._vmax, config.limits.joint_accel_limit)
         self.telemetry = LAYOUT.new_buffer()
         self.telemetry[LAYOUT.index("arm")] = arm_index
         self._views = TelemetryViews(self.telemetry)
@@ -432,6 +437,8 @@ class ControlCycle:
     def _restart_dmp(self, y_a: FloatArray, q_a: FloatArray, q: FloatArray) -> None:
         assert self.params is not None
         self._extra_prev = self.tau_extra
+        if self.time_scale is not None:
+            self.time_scale.reset()
         # Starting from the pose: the DMP runs to the commanded goal itself, no filter.
         self._goal.reset(self.params.goal_position, self.params.goal_orientation)
         if self.config.daemon.start_converged:
@@ -628,6 +635,10 @@ class ControlCycle:
         if self.deviation is not None:  # the measured deviation adds to the shared term
             extra += self.deviation.term
             extra_rate += self.deviation.term_rate
+        scale = self.time_scale
+        if scale is not None:  # and the limits' time scaling
+            extra += scale.term
+            extra_rate += scale.term_rate
         out = coupling.step(
             params,
             self.gains,
@@ -658,6 +669,8 @@ class ControlCycle:
         ref, limited = self.limiter.limit(ik.ref, self._sent, self._session_time, dt)
         if limited:
             self.safety_events += 1
+        if scale is not None:
+            scale.update(ref.qd, self._sent.qd, out.tau_a / params.tau, dt)
         self._ref = ref
         self._sent = ref
 
@@ -712,8 +725,13 @@ class ControlCycle:
         ref14 = fz.pack(ref, 0)
         sent = self._sent
         sent14 = ref14 if sent is ref else fz.pack(sent, 1)
-        extra = self.tau_extra
+        prev_qd = sent.qd.tolist()  # before the kernel (it may reuse the command arrays)
+        shared = extra = self.tau_extra
         extra_rate = (extra - self._extra_prev) / dt
+        scale = self.time_scale
+        if scale is not None:  # the limits' time scaling, as in the per-stage path
+            extra += scale.term
+            extra_rate += scale.term_rate
         new = np.empty(14)
         twist = jac_r @ ref.qd  # NumPy's product, to the bit the per-stage path's
         pushed = empty if disturbance is None else disturbance
@@ -735,7 +753,7 @@ class ControlCycle:
             value = float(fz.work[compiled.W_TRACKING])
             raise SafetyLimitExceeded("tracking_error", value, self._max_pose_error)
         # The contact estimate and the shared-τ rate advanced (as the reference's).
-        self._extra_prev = extra
+        self._extra_prev = shared
         if estimator is not None:
             if torques is None:
                 self.contact.update(None, feedback.force, q, qd, dt)  # notes the missing input
@@ -756,6 +774,8 @@ class ControlCycle:
         if status == compiled.CYCLE_LIMIT:
             raise SafetyLimitExceeded("joint_reference", math.nan, math.inf)
         self._norms_fused = True
+        if scale is not None:
+            scale.update(new[7:], prev_qd, float(fz.work[_TICK_TAU]) / params.tau, dt)
         ref = _new_object(JointReference)
         q_ref = new[:7]
         qd_ref = new[7:]
@@ -789,7 +809,8 @@ class _Fused:
     """The arrays of one arm's fused cycle (:data:`egm_dmp.control.compiled.CYCLE`).
 
     Made by :meth:`of` for a configuration the kernel covers: ``daemon.pd_state =
-    "reference"``, ``wrench.source`` ``"torque"`` (without a friction model, λ > 0) or
+    "reference"``, ``coupling.limits = "clip"``, ``wrench.source`` ``"torque"`` (without a
+    friction model, λ > 0) or
     ``"none"``. Everything else, and the cycles that start, resume or re-goal a DMP, takes
     the per-stage path (:meth:`ControlCycle._run`).
     """
@@ -889,8 +910,8 @@ class _Fused:
     def of(control: ControlCycle) -> _Fused | None:
         """The arrays for ``control``'s configuration, or None if the kernel does not cover
         it (class docstring)."""
-        if not control._reference_pd:
-            return None
+        if not control._reference_pd or control.time_scale is not None:
+            return None  # the kernel does not take the limits' time scaling yet
         estimator = control.estimator
         source = control.contact.source
         if source == "torque":

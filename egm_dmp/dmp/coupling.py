@@ -77,6 +77,10 @@ class CouplingGains:
         deviation_deadband: Dead band ``[m, rad]`` of the measured deviation:
             the servo's tracking error that is not a blocked arm.
         max_lag: Largest controller lag the estimate considers [s], 0.01-0.2.
+        limits: How the joint speed and acceleration limits are kept: ``"time_scale"``
+            slows the DMP (τ_a) so that its reference stays within them, the path kept
+            (``egm_dmp.control.timescale``), with the joint-space clamps as the last net;
+            ``"clip"``: the clamps alone.
     """
 
     k_v: float = 10.0
@@ -91,8 +95,11 @@ class CouplingGains:
     k_dev_o: float = 1e5
     deviation_deadband: tuple[float, float] = (0.002, 0.01)
     max_lag: float = 0.05
+    limits: Literal["time_scale", "clip"] = "time_scale"
 
     def __post_init__(self) -> None:
+        if self.limits not in ("time_scale", "clip"):
+            raise ConfigError("coupling.limits", self.limits, 'must be "time_scale" or "clip"')
         if not isinstance(self.measured_deviation, bool):
             raise ConfigError(
                 "coupling.measured_deviation", self.measured_deviation, "must be true or false"
@@ -112,7 +119,7 @@ class CouplingGains:
             )
         object.__setattr__(self, "deviation_deadband", (float(band[0]), float(band[1])))
         for f in fields(self):
-            if f.name in ("measured_deviation", "deviation_deadband"):
+            if f.name in ("measured_deviation", "deviation_deadband", "limits"):
                 continue
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, int | float):

@@ -187,7 +187,7 @@ def test_injected_disturbance_is_added_to_the_reference_and_recorded() -> None:
 def test_telemetry_xi_is_the_papers_state_vector() -> None:
     """ξ written by the cycle equals coupling.state_vector at the step's incoming state,
     and the cycle's norms are those of the telemetry slices."""
-    control = ControlCycle(MODEL, load_config(), PARAMS)
+    control = ControlCycle(MODEL, load_config(data={"coupling": {"limits": "clip"}}), PARAMS)
     _run(control, HOME, 0.0, 200, disturbance=np.array([0.0, 0.5, 0.0, 0.0, 0.0, 0.2]))
     trace = control.last_step
     assert trace is not None and control.run_params is not None

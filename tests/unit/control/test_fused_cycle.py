@@ -177,7 +177,7 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
     config = load_config(
         data={
             "wrench": {"source": source},
-            "coupling": {"measured_deviation": deviation},
+            "coupling": {"measured_deviation": deviation, "limits": "clip"},
             "limits": {"max_pose_error": 0.01},
         }
     )

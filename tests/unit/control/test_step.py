@@ -95,7 +95,9 @@ def test_ramp_in_bounds_the_acceleration_after_a_session_start(model: ArmModel, 
 
 
 def test_speed_and_position_clamps(model: ArmModel, setup2) -> None:
-    config = load_config(data={"limits": {"joint_speed_scale": 0.05}})
+    config = load_config(
+        data={"limits": {"joint_speed_scale": 0.05}, "coupling": {"limits": "clip"}}
+    )
     control = ControlCycle(model, config, setup2.params)
     results, _qs = _drive(control, setup2.q_start, 500, hold=10)
     vmax = 0.05 * np.asarray(model.velocity_limit)
@@ -107,6 +109,23 @@ def test_speed_and_position_clamps(model: ArmModel, setup2) -> None:
     refs = np.array([r.q_ref for r in results])
     assert np.all(refs >= lower - 1e-12) and np.all(refs <= upper + 1e-12)
     assert control.safety_events > 0
+
+
+def test_time_scaling_keeps_the_reference_within_the_speed_limit(model: ArmModel, setup2) -> None:
+    """The same tight speed limit with the time scaling: the DMP slows down instead, the
+    clamps rarely act, and the reference stays within the limit."""
+    clip = load_config(data={"limits": {"joint_speed_scale": 0.05}, "coupling": {"limits": "clip"}})
+    clipped = ControlCycle(model, clip, setup2.params)
+    _drive(clipped, setup2.q_start, 500, hold=10)
+    config = load_config(data={"limits": {"joint_speed_scale": 0.05}})
+    control = ControlCycle(model, config, setup2.params)
+    results, _qs = _drive(control, setup2.q_start, 500, hold=10)
+    assert control.time_scale is not None and control.time_scale.term > 0.0
+    assert max(r.tau_a for r in results) > 1.5 * setup2.params.tau
+    assert control.safety_events <= 0.1 * clipped.safety_events
+    vmax = 0.05 * np.asarray(model.velocity_limit)
+    speeds = np.array([r.qd_ref for r in results])
+    assert np.all(np.abs(speeds) <= vmax * (1 + 1e-9))
 
 
 def test_converged_hold_stays_at_the_goal(model: ArmModel) -> None:

@@ -190,7 +190,9 @@ def test_joint_arm_runs_the_control_cycle_with_its_limits(arm_setup) -> None:  #
     from egm_dmp.control.telemetry import Mode
 
     model, params, q0 = arm_setup
-    config = load_config(data={"limits": {"joint_speed_scale": 0.1}})
+    config = load_config(
+        data={"limits": {"joint_speed_scale": 0.1}, "coupling": {"limits": "clip"}}
+    )
     series = offline.simulate(
         params, 3.0, substeps=1, arm=offline.JointArm(model, q0, config=config)
     )
