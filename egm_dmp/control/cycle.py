@@ -203,10 +203,14 @@ class ControlCycle:
         cutoff = daemon.velocity_cutoff if velocity_cutoff is None else velocity_cutoff
         self.feedback = FeedbackEstimator(cutoff, daemon.torque_alignment)
         self.limiter = CommandLimiter(model, config.limits)
-        # Limit-aware time scaling (coupling.limits = "time_scale"; None: clip only).
-        self.time_scale: LimitTimeScale | None = None
-        if self.gains.limits == "time_scale":
-            self.time_scale = LimitTimeScale(self.limiter._vmax, config.limits.joint_accel_limit)
+        # Limit-aware time scaling (coupling.limits = "time_scale"); with "clip" the limit
+        # ratios are only measured.
+        self.time_scale = LimitTimeScale(
+            self.limiter._vmax,
+            config.limits.joint_accel_limit,
+            adapts=self.gains.limits == "time_scale",
+        )
+        self._scaling = self.time_scale.adapts
         self.telemetry = LAYOUT.new_buffer()
         self.telemetry[LAYOUT.index("arm")] = arm_index
         self._views = TelemetryViews(self.telemetry)
@@ -415,6 +419,11 @@ class ControlCycle:
         assert self._brake is not None
         q_ref, qd_ref, done = self._brake.step(dt)
         self._views.record_measured_pose(*self.model.fk(q))
+        scale, views = self.time_scale, self._views
+        scale.measure(qd_ref, self._sent.qd, dt)  # the brake's command against the limits
+        views.limit_ratio[0] = scale.speed_ratio
+        views.limit_ratio[1] = scale.accel_ratio
+        views.limit_bound[0] = scale.bound
         self._ref = JointReference(q_ref, qd_ref)  # fresh arrays of the brake's
         self._sent = self._ref
         if done:  # at rest: no movement left
@@ -437,8 +446,7 @@ class ControlCycle:
     def _restart_dmp(self, y_a: FloatArray, q_a: FloatArray, q: FloatArray) -> None:
         assert self.params is not None
         self._extra_prev = self.tau_extra
-        if self.time_scale is not None:
-            self.time_scale.reset()
+        self.time_scale.reset()
         # Starting from the pose: the DMP runs to the commanded goal itself, no filter.
         self._goal.reset(self.params.goal_position, self.params.goal_orientation)
         if self.config.daemon.start_converged:
@@ -498,6 +506,8 @@ class ControlCycle:
         if self.deviation is not None:
             self.deviation.restart()
         self._views.saturated[0] = float(fault)
+        self._views.limit_ratio[:] = 0.0
+        self._views.limit_bound[0] = 0.0
         return self._finish(False, False, 0.0, 0.0, fault, fault)
 
     def _hold_contact(self, feedback: Feedback | None, q_m: FloatArray) -> None:
@@ -636,7 +646,7 @@ class ControlCycle:
             extra += self.deviation.term
             extra_rate += self.deviation.term_rate
         scale = self.time_scale
-        if scale is not None:  # and the limits' time scaling
+        if self._scaling:  # and the limits' time scaling
             extra += scale.term
             extra_rate += scale.term_rate
         out = coupling.step(
@@ -669,8 +679,10 @@ class ControlCycle:
         ref, limited = self.limiter.limit(ik.ref, self._sent, self._session_time, dt)
         if limited:
             self.safety_events += 1
-        if scale is not None:
-            scale.update(ref.qd, self._sent.qd, out.tau_a / params.tau, dt)
+        scale.update(ref.qd, self._sent.qd, out.tau_a / params.tau, dt)
+        v.limit_ratio[0] = scale.speed_ratio
+        v.limit_ratio[1] = scale.accel_ratio
+        v.limit_bound[0] = scale.bound
         self._ref = ref
         self._sent = ref
 
@@ -729,7 +741,7 @@ class ControlCycle:
         shared = extra = self.tau_extra
         extra_rate = (extra - self._extra_prev) / dt
         scale = self.time_scale
-        if scale is not None:  # the limits' time scaling, as in the per-stage path
+        if self._scaling:  # the limits' time scaling, as in the per-stage path
             extra += scale.term
             extra_rate += scale.term_rate
         new = np.empty(14)
@@ -774,8 +786,11 @@ class ControlCycle:
         if status == compiled.CYCLE_LIMIT:
             raise SafetyLimitExceeded("joint_reference", math.nan, math.inf)
         self._norms_fused = True
-        if scale is not None:
-            scale.update(new[7:], prev_qd, float(fz.work[_TICK_TAU]) / params.tau, dt)
+        scale.update(new[7:], prev_qd, float(fz.work[_TICK_TAU]) / params.tau, dt)
+        views = self._views
+        views.limit_ratio[0] = scale.speed_ratio
+        views.limit_ratio[1] = scale.accel_ratio
+        views.limit_bound[0] = scale.bound
         ref = _new_object(JointReference)
         q_ref = new[:7]
         qd_ref = new[7:]
@@ -910,7 +925,7 @@ class _Fused:
     def of(control: ControlCycle) -> _Fused | None:
         """The arrays for ``control``'s configuration, or None if the kernel does not cover
         it (class docstring)."""
-        if not control._reference_pd or control.time_scale is not None:
+        if not control._reference_pd or control.time_scale.adapts:
             return None  # the kernel does not take the limits' time scaling yet
         estimator = control.estimator
         source = control.contact.source

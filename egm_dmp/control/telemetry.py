@@ -114,6 +114,10 @@ DEFAULT_FIELDS: tuple[TelemetryField, ...] = (
     TelemetryField("watchdog_count", 1, "", "watchdog expiries so far (cumulative)"),
     TelemetryField("kernels_compiled", 1, "", "1 if the cycle ran the compiled kernels"),
     TelemetryField("kernel_fallbacks", 1, "", "compiled-kernel fallbacks so far (cumulative)"),
+    TelemetryField(
+        "limit_ratio", 2, "", "max |qd_ref|/qd_max and max |qdd_ref|/qdd_max of the command"
+    ),
+    TelemetryField("limit_bound", 1, "", "limit that binds: 0 none, 1 speed, 2 acceleration"),
 )
 
 #: Slices that form the paper's state vector ξ, in the paper's order.

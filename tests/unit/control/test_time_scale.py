@@ -59,3 +59,63 @@ def test_limits_setting_is_validated() -> None:
     assert load_config(data={"coupling": {"limits": "clip"}}).coupling.limits == "clip"
     with pytest.raises(ConfigError):
         load_config(data={"coupling": {"limits": "scale"}})
+
+
+def _drive_with_telemetry(limits: str, speed_scale: float) -> tuple[np.ndarray, np.ndarray, Any]:
+    """One arm's cycle, hand-driven against an arm that follows every reference: the
+    limit ratios and bound codes of the telemetry, and the speeds sent."""
+    from egm_dmp.control.cycle import ControlCycle, Feedback
+    from egm_dmp.control.telemetry import LAYOUT, Mode
+
+    model = ArmModel("right")
+    setup = setups.daemon_setup(2)
+    config = load_config(
+        data={"limits": {"joint_speed_scale": speed_scale}, "coupling": {"limits": limits}}
+    )
+    control = ControlCycle(model, config, setup.params)
+    q = setup.q_start.copy()
+    control.start_session(Feedback(q, 0.0, 0))
+    ratios, bounds, speeds = [], [], []
+    for tick in range(1, 1500):
+        mode = Mode.HOLDING if tick < 50 else Mode.RUNNING
+        res = control.cycle(Feedback(q, tick * 0.004, tick), mode)
+        ratios.append(control.telemetry[LAYOUT.slice("limit_ratio")].copy())
+        bounds.append(control.telemetry[LAYOUT.index("limit_bound")])
+        speeds.append(res.qd_ref / control.limiter._vmax)
+        q = res.q_ref
+    return np.array(ratios), np.array(bounds), (np.array(speeds), control)
+
+
+@pytest.mark.parametrize("limits", ["time_scale", "clip"])
+def test_telemetry_carries_the_limit_ratios_and_the_binding_bound(limits: str) -> None:
+    from egm_dmp.control.telemetry import LAYOUT
+    from egm_dmp.record.reader import _TelemetryDecoder
+    from egm_dmp.record.writer import TelemetryEncoder
+
+    ratios, bounds, (speeds, control) = _drive_with_telemetry(limits, 0.05)
+    np.testing.assert_allclose(ratios[:, 0], np.max(np.abs(speeds), axis=1), rtol=1e-12)
+    assert np.all(ratios[:49] == 0.0) and np.all(bounds[:49] == 0.0)  # holding
+    assert set(np.unique(bounds)) <= {0.0, 1.0, 2.0}
+    assert np.any(bounds == 1.0)  # the speed limit binds at 0.05 of the URDF speeds
+    # Through the session log's encoding and back.
+    row = _TelemetryDecoder(LAYOUT).decode(TelemetryEncoder(LAYOUT).encode(control.telemetry))
+    np.testing.assert_array_equal(row[LAYOUT.slice("limit_ratio")], ratios[-1])
+    assert row[LAYOUT.index("limit_bound")] == bounds[-1]
+    if limits == "time_scale":
+        assert np.max(ratios[:, 0]) <= 1.0 + 1e-9
+        # The clamps rarely act: the time scale keeps the reference within the limits.
+        assert control.safety_events < 20
+
+
+@pytest.mark.parametrize("limits", ["time_scale", "clip"])
+def test_every_duration_down_to_a_twentieth_ends_at_rest_at_the_goal(
+    arm_setup, limits: str
+) -> None:  # type: ignore[no-untyped-def]
+    """From the demonstration's own speed down to 0.05 of its duration: however hard the
+    limits bind, the arm comes to rest at the goal (no limit cycle)."""
+    for speed_up in (1.0, 2.0, 5.0, 10.0, 20.0):
+        series = _run(arm_setup, limits, speed_up, 12.0)
+        final = np.linalg.norm(series.y_a[-1] - series.goal_position)
+        assert final < 1e-6, (limits, speed_up, final)
+        tail = np.linalg.norm(series.v_a[-250:], axis=1)
+        assert np.max(tail) < 1e-6, (limits, speed_up)
