@@ -679,7 +679,8 @@ class ControlCycle:
         ref, limited = self.limiter.limit(ik.ref, self._sent, self._session_time, dt)
         if limited:
             self.safety_events += 1
-        scale.update(ref.qd, self._sent.qd, out.tau_a / params.tau, dt)
+        # The IK's reference before the clamps against the limits, and the time scaling.
+        scale.update(ik.ref.qd, self._sent.qd, out.tau_a / params.tau, dt)
         v.limit_ratio[0] = scale.speed_ratio
         v.limit_ratio[1] = scale.accel_ratio
         v.limit_bound[0] = scale.bound
@@ -786,7 +787,8 @@ class ControlCycle:
         if status == compiled.CYCLE_LIMIT:
             raise SafetyLimitExceeded("joint_reference", math.nan, math.inf)
         self._norms_fused = True
-        scale.update(new[7:], prev_qd, float(fz.work[_TICK_TAU]) / params.tau, dt)
+        unclamped = fz.work[_IK_QD : _IK_QD + 7]  # the IK's reference, before the clamps
+        scale.update(unclamped, prev_qd, float(fz.work[_TICK_TAU]) / params.tau, dt)
         views = self._views
         views.limit_ratio[0] = scale.speed_ratio
         views.limit_ratio[1] = scale.accel_ratio
@@ -818,6 +820,7 @@ class ControlCycle:
 _new_object = object.__new__
 _CONTACT_OK = ContactState.OK
 _TICK_TAU = compiled.W_TICK + dmp_compiled.TAU_AT
+_IK_QD = compiled.W_IK + 7
 
 
 class _Fused:

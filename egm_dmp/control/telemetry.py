@@ -115,7 +115,7 @@ DEFAULT_FIELDS: tuple[TelemetryField, ...] = (
     TelemetryField("kernels_compiled", 1, "", "1 if the cycle ran the compiled kernels"),
     TelemetryField("kernel_fallbacks", 1, "", "compiled-kernel fallbacks so far (cumulative)"),
     TelemetryField(
-        "limit_ratio", 2, "", "max |qd_ref|/qd_max and max |qdd_ref|/qdd_max of the command"
+        "limit_ratio", 2, "", "max |qd_r|/qd_max, max |qdd_r|/qdd_max, IK reference before clamps"
     ),
     TelemetryField("limit_bound", 1, "", "limit that binds: 0 none, 1 speed, 2 acceleration"),
 )

@@ -93,7 +93,13 @@ def test_telemetry_carries_the_limit_ratios_and_the_binding_bound(limits: str) -
     from egm_dmp.record.writer import TelemetryEncoder
 
     ratios, bounds, (speeds, control) = _drive_with_telemetry(limits, 0.05)
-    np.testing.assert_allclose(ratios[:, 0], np.max(np.abs(speeds), axis=1), rtol=1e-12)
+    # The IK's reference before the clamps: at least what was sent, equal when unclamped.
+    sent = np.max(np.abs(speeds), axis=1)
+    assert np.all(ratios[:, 0] >= sent - 1e-12)
+    if limits == "time_scale":
+        np.testing.assert_allclose(ratios[:, 0], sent, rtol=1e-12)
+    else:
+        assert np.max(ratios[:, 0]) > 1.0  # what the clamps cut
     assert np.all(ratios[:49] == 0.0) and np.all(bounds[:49] == 0.0)  # holding
     assert set(np.unique(bounds)) <= {0.0, 1.0, 2.0}
     assert np.any(bounds == 1.0)  # the speed limit binds at 0.05 of the URDF speeds
