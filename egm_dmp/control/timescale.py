@@ -1,17 +1,24 @@
 """Limit-aware time scaling: the DMP slows down so that its joint reference stays feasible.
 
-Every equation of the coupled DMP is divided by the same τ_a, so raising τ_a re-times the
+Every equation of the coupled DMP is divided by the same τ_a, so changing τ_a re-times the
 movement along the same path. This module adds a term ``c`` to τ_a (``τ_a = τ(1 + k_c eᵀe +
-… + c)``, the hook the shared τ_a uses) from the command of the previous cycle:
+… + c)``, the hook the shared τ_a uses) and chooses its rate each cycle, in the manner of
+Dahlin and Karayiannidis' temporal coupling for velocity and acceleration limits, from the
+IK's joint reference of the cycle before the limiter's clamps.
 
-* the limit ratio ``r = max(max_i |q̇_i|/q̇max_i, sqrt(max_i |Δq̇_i|/(q̈max Δt)))``: the DMP's
-  speeds scale as 1/τ_a and its accelerations as 1/τ_a², hence the square root;
-* above ``MARGIN`` the term rises toward the value that brings ``r`` back to ``MARGIN``, at
-  a rate bounded so that the coupling's own braking ``−z τ̇_a/τ_a²`` (in joint space about
-  ``|q̇_i| τ̇_a/τ_a``) stays within ``BRAKE_SHARE`` of the acceleration limit;
-* below ``MARGIN × RELEASE`` it decays, at up to ``RECOVERY_RATE`` (the rate grows
-  continuously with the distance below), so τ_a returns to its nominal value once the limits
-  stop binding; in between it is held (no chatter).
+With ``ρ = τ̇_a/τ_a`` contributed by the term, a joint reference ``q̇`` of the DMP gets the
+extra acceleration ``−ρ q̇`` (the feedforward's ``−z τ̇_a/τ_a²``). So, per joint, with ``A``
+the acceleration the reference had without the term's contribution of the cycle,
+
+* the acceleration limit ``|A − ρ q̇| ≤ m q̈max`` bounds ρ from both sides;
+* the speed limit of the next cycle ``|q̇ + (A − ρ q̇) Δt| ≤ m q̇max`` bounds it from below;
+
+(``m = MARGIN``, since the PD's and the IK's share of the acceleration is not scaled). ρ
+aims at ``−RECOVERY_RATE c/(1 + c)``, back to the nominal time, plus Dahlin's barrier
+``σ = γ Σ ā²/max(1 − ā², γ ε)`` with ``ā = A/(m q̈max)`` that slows down before the
+acceleration limit is reached; the upper bounds cap it and the lower bounds win a
+conflict. ``c`` never goes below 0 (the time scaling only slows down), and a bound that
+only an implausible rate could meet (a joint at rest) is left to the limiter.
 
 The joint-space limiter (:mod:`egm_dmp.control.limiter`) stays as the last safety net.
 ``[coupling] limits = "clip"`` turns the term off (the limiter alone, as before); the
@@ -26,26 +33,28 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "BARRIER_EPSILON",
+    "BARRIER_GAIN",
     "BOUND_ACCEL",
     "BOUND_NONE",
     "BOUND_SPEED",
-    "BRAKE_SHARE",
     "MARGIN",
+    "MAX_RATE",
     "RECOVERY_RATE",
-    "RELEASE",
     "LimitTimeScale",
 ]
 
 FloatArray = NDArray[np.float64]
 
-#: Largest limit ratio the time scaling aims for [1].
+#: Share of the limits the reference is kept within [1].
 MARGIN = 0.9
-#: The term decays once the ratio is below ``MARGIN × RELEASE`` [1].
-RELEASE = 0.9
-#: Decay rate of the term when the limits no longer bind [1/s].
-RECOVERY_RATE = 2.0
-#: Share of the joint acceleration limit the coupling's braking may take [1].
-BRAKE_SHARE = 0.5
+#: Rate at which τ_a returns to nominal when no limit binds [1/s].
+RECOVERY_RATE = 1.0
+#: Dahlin's barrier: gain γ [1/s] and ε [1].
+BARRIER_GAIN = 0.5
+BARRIER_EPSILON = 1e-3
+#: Largest ``τ̇_a/τ_a`` the term may contribute [1/s].
+MAX_RATE = 100.0
 #: Codes of :attr:`LimitTimeScale.bound`: no limit binds (the ratio at most ``MARGIN``),
 #: the speed limit, the acceleration limit (the larger of the two ratios).
 BOUND_NONE, BOUND_SPEED, BOUND_ACCEL = 0, 1, 2
@@ -57,15 +66,16 @@ class LimitTimeScale:
     Args:
         vmax: Joint speed limits (7,) [rad/s].
         accel: Joint acceleration limit [rad/s²].
-        adapts: Whether the term follows the ratio (``limits = "time_scale"``); False:
+        adapts: Whether the term follows the limits (``limits = "time_scale"``); False:
             the ratios are only measured (``"clip"``).
 
     Attributes:
         term: The current term ``c`` [1].
         term_rate: Its rate of the latest update [1/s].
-        ratio: The limit ratio of the latest command [1].
-        speed_ratio: ``max_i |q̇_i|/q̇max_i`` of the latest command [1].
-        accel_ratio: ``max_i |Δq̇_i|/(q̈max Δt)`` of the latest command [1].
+        ratio: The limit ratio of the latest reference,
+            ``max(speed_ratio, sqrt(accel_ratio))`` [1].
+        speed_ratio: ``max_i |q̇_i|/q̇max_i`` of the latest reference [1].
+        accel_ratio: ``max_i |Δq̇_i|/(q̈max Δt)`` of the latest reference [1].
         bound: Which limit binds (``BOUND_*``).
     """
 
@@ -79,41 +89,62 @@ class LimitTimeScale:
         self.ratio = 0.0
         self.speed_ratio = 0.0
         self.accel_ratio = 0.0
+        self._rho = 0.0
 
     def reset(self) -> None:
         """Back to the nominal time (a new movement)."""
-        self.term = self.term_rate = 0.0
+        self.term = self.term_rate = self._rho = 0.0
         self.ratio = self.speed_ratio = self.accel_ratio = 0.0
         self.bound = BOUND_NONE
 
     def update(
         self, qd: FloatArray, qd_prev: FloatArray | list[float], tau_ratio: float, dt: float
     ) -> None:
-        """Measure the command (:meth:`measure`) and, if :attr:`adapts`, advance the term
-        over ``dt``, with ``tau_ratio`` = τ_a/τ of the cycle."""
-        ratio, fastest = self.measure(qd, qd_prev, dt)
+        """Measure the reference (:meth:`measure`) and, if :attr:`adapts`, choose the
+        term's rate and advance it over ``dt``; ``tau_ratio`` is τ_a/τ of the cycle."""
+        self.measure(qd, qd_prev, dt)
         if not self.adapts:
             return
+        a_lim = MARGIN * self._accel
+        rho_prev = self._rho
+        lo = -math.inf
+        hi = math.inf
+        barrier = 0.0
+        floor = BARRIER_GAIN * BARRIER_EPSILON
+        for v, p, v_max in zip(qd.tolist(), list(qd_prev), self._vmax, strict=True):
+            accel = (v - p) / dt + rho_prev * v  # without the term's own braking
+            share = accel / a_lim
+            share *= share
+            barrier += share / max(1.0 - share, floor)
+            speed = abs(v)
+            if speed * MAX_RATE < 1e-3 * a_lim:
+                continue  # (nearly) at rest: ρ cannot change its acceleration
+            b1 = (accel - a_lim) / v
+            b2 = (accel + a_lim) / v
+            low, high = (b1, b2) if b1 <= b2 else (b2, b1)
+            if low <= MAX_RATE:  # else not within reach: left to the limiter
+                lo = max(lo, low)
+            if high >= -MAX_RATE:
+                hi = min(hi, high)
+            # The next cycle's speed within the limit (from below only).
+            signed = accel if v > 0.0 else -accel
+            need = (speed + signed * dt - MARGIN * v_max) / (speed * dt)
+            if need <= MAX_RATE:
+                lo = max(lo, need)
         term = self.term
-        if ratio > MARGIN:
-            wanted = term + tau_ratio * (ratio / MARGIN - 1.0)
-            # τ̇_a/τ_a ≤ share × q̈max / max|q̇|: the braking the rise commands.
-            rise = BRAKE_SHARE * self._accel / max(fastest, 1e-9) * tau_ratio
-            new = min(wanted, term + rise * dt)
-        elif ratio < MARGIN * RELEASE:
-            # Full decay rate from 10 % of the margin below the release ratio; continuous
-            # in the ratio, so that a rounding difference cannot switch the rate.
-            weight = min(1.0, (MARGIN * RELEASE - ratio) / (0.1 * MARGIN))
-            new = term * math.exp(-RECOVERY_RATE * weight * dt)
-        else:
-            new = term
+        rho = -RECOVERY_RATE * term / (1.0 + term) + BARRIER_GAIN * barrier
+        rho = max(min(rho, hi), lo)  # the lower bounds win a conflict
+        rho = min(rho, MAX_RATE)
+        # c = τ_a/τ − (the rest of τ_a/τ), so ċ = ρ τ_a/τ; never below 0.
+        new = max(0.0, term + rho * tau_ratio * dt)
         self.term_rate = (new - term) / dt
         self.term = new
+        self._rho = self.term_rate / tau_ratio
 
     def measure(
         self, qd: FloatArray, qd_prev: FloatArray | list[float], dt: float
     ) -> tuple[float, float]:
-        """The ratios of the command's speeds ``qd`` after the previous command's
+        """The ratios of the reference speeds ``qd`` after the previous command's
         ``qd_prev`` (7,) [rad/s] over ``dt`` [s], into the attributes; returns the limit
         ratio and the largest joint speed [rad/s]."""
         speed = 0.0

@@ -43,8 +43,8 @@ def _run(arm_setup: Any, limits: str, speed_up: float, duration: float) -> Any:
 
 def test_time_scaling_keeps_the_path_that_clipping_leaves(arm_setup) -> None:  # type: ignore[no-untyped-def]
     nominal = _run(arm_setup, "clip", 1.0, 8.0).y_c
-    scaled = _run(arm_setup, "time_scale", 20.0, 6.0)
-    clipped = _run(arm_setup, "clip", 20.0, 6.0)
+    scaled = _run(arm_setup, "time_scale", 20.0, 12.0)
+    clipped = _run(arm_setup, "clip", 20.0, 12.0)
     dev_scaled = _path_deviation(scaled.y_a, nominal)
     dev_clipped = _path_deviation(clipped.y_a, nominal)
     assert dev_scaled < 0.5 * dev_clipped
