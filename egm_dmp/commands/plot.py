@@ -7,9 +7,11 @@ For every arm with telemetry it writes, into DIR:
 * ``<arm>_quaternions.png``: q_c q̄_g and q_a q̄_c projected on S²
   (:func:`egm_dmp.offline.figures.plot_quaternion_spheres`);
 * ``<arm>_wrench.png``: the estimated contact force and torque against time;
-* ``<arm>_timing.png``: receive-to-send latency and compute time per cycle.
+* ``<arm>_timing.png``: receive-to-send latency and compute time per cycle;
+* ``<arm>_limits.png``: τ_a/τ with the limit that binds shaded, and the joint reference's
+  speed and acceleration ratios against the limits (``docs/time-scaling.md``).
 
-The last two live here because :mod:`egm_dmp.offline.figures` draws simulation runs,
+The last three live here because :mod:`egm_dmp.offline.figures` draws simulation runs,
 which have neither a wrench estimate nor wall-clock timing.
 """
 
@@ -26,7 +28,7 @@ from matplotlib.figure import Figure
 
 from egm_dmp.errors import SessionLogError
 
-__all__ = ["plot_timing", "plot_wrench", "register", "run"]
+__all__ = ["plot_limits", "plot_timing", "plot_wrench", "register", "run"]
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -77,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
             ),
             plot_wrench(series, out / f"{arm}_wrench.png", title=f"{arm} arm"),
             plot_timing(series, out / f"{arm}_timing.png", title=f"{arm} arm"),
+            plot_limits(series, out / f"{arm}_limits.png", title=f"{arm} arm"),
         ]
         for path in written:
             print(path)
@@ -149,6 +152,57 @@ def plot_timing(series: Mapping[str, Any], path: str | Path, *, title: str | Non
     ax.set_ylabel("[ms]")
     ax.grid(True, alpha=0.4)
     ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+def plot_limits(series: Mapping[str, Any], path: str | Path, *, title: str | None = None) -> Path:
+    """τ_a/τ with the binding limit shaded, and the limit ratios, against time.
+
+    Args:
+        series: Mapping with ``t`` (n,) [s], ``tau_ratio`` (n,), ``limit_ratio`` (n, 2)
+            (speed, acceleration) and ``limit_bound`` (n,) (0 none, 1 speed, 2
+            acceleration); NaN where the log has none.
+        path: Output PNG; parent directories are created.
+        title: Optional figure title.
+
+    Returns:
+        The written path.
+    """
+    t = np.asarray(series["t"], dtype=np.float64)
+    ratio = np.asarray(series["tau_ratio"], dtype=np.float64)
+    limits = np.asarray(series["limit_ratio"], dtype=np.float64).reshape(len(t), 2)
+    bound = np.asarray(series["limit_bound"], dtype=np.float64)
+    fig = Figure(figsize=(7.0, 5.0), layout="constrained")
+    axes = fig.subplots(2, 1, sharex=True)
+    for ax in axes:
+        for code, color, label in ((1.0, "tab:orange", "speed"), (2.0, "tab:red", "accel.")):
+            where = bound == code
+            if np.any(where):
+                ax.fill_between(
+                    t,
+                    0,
+                    1,
+                    where=where,
+                    color=color,
+                    alpha=0.18,
+                    lw=0,
+                    transform=ax.get_xaxis_transform(),
+                    label=f"{label} limit binds",
+                )
+        ax.grid(True, alpha=0.4)
+    axes[0].plot(t, ratio, "k", lw=1.0, label=r"$\tau_a/\tau$")
+    axes[0].set_ylabel(r"$\tau_a/\tau$")
+    axes[0].legend(fontsize=7, loc="upper right")
+    axes[0].set_title("time scaling (shaded: the limit that binds)", fontsize=9)
+    axes[1].plot(t, limits[:, 0], lw=1.0, label=r"max $|\dot q_r|/\dot q_{max}$")
+    axes[1].plot(t, limits[:, 1], lw=1.0, label=r"max $|\ddot q_r|/\ddot q_{max}$")
+    axes[1].axhline(1.0, color="r", lw=0.8, ls=":", label="limit")
+    axes[1].set_ylabel("limit ratio")
+    axes[1].set_xlabel("time [s]")
+    axes[1].legend(fontsize=7, loc="upper right")
+    axes[1].set_title("the IK's joint reference against the limits (before the clamps)", fontsize=9)
     if title:
         fig.suptitle(title, fontsize=10)
     return _save(fig, path)

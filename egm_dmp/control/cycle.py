@@ -508,6 +508,7 @@ class ControlCycle:
         self._views.saturated[0] = float(fault)
         self._views.limit_ratio[:] = 0.0
         self._views.limit_bound[0] = 0.0
+        self._views.tau_ratio[0] = 0.0
         return self._finish(False, False, 0.0, 0.0, fault, fault)
 
     def _hold_contact(self, feedback: Feedback | None, q_m: FloatArray) -> None:
@@ -684,6 +685,7 @@ class ControlCycle:
         v.limit_ratio[0] = scale.speed_ratio
         v.limit_ratio[1] = scale.accel_ratio
         v.limit_bound[0] = scale.bound
+        v.tau_ratio[0] = out.tau_a / params.tau
         self._ref = ref
         self._sent = ref
 
@@ -793,6 +795,7 @@ class ControlCycle:
         views.limit_ratio[0] = scale.speed_ratio
         views.limit_ratio[1] = scale.accel_ratio
         views.limit_bound[0] = scale.bound
+        views.tau_ratio[0] = float(fz.work[_TICK_TAU]) / params.tau
         ref = _new_object(JointReference)
         q_ref = new[:7]
         qd_ref = new[7:]

@@ -118,6 +118,7 @@ DEFAULT_FIELDS: tuple[TelemetryField, ...] = (
         "limit_ratio", 2, "", "max |qd_r|/qd_max, max |qdd_r|/qdd_max, IK reference before clamps"
     ),
     TelemetryField("limit_bound", 1, "", "limit that binds: 0 none, 1 speed, 2 acceleration"),
+    TelemetryField("tau_ratio", 1, "", "tau_a / tau of the running movement (0 holding)"),
 )
 
 #: Slices that form the paper's state vector ξ, in the paper's order.

@@ -475,7 +475,9 @@ def figure_series(arm: ArmTelemetry, *, from_first_run: bool = True) -> dict[str
     ``pushed`` (the contact flag); ``q_a``, ``q_c`` (n, 4) wxyz;
     ``goal_orientation`` (4,) wxyz, reconstructed as
     ``q_g = conj(exp(d_cg / 2)) ⊗ q_c`` at the last sample; ``wrench`` (n, 6)
-    [N, N·m]; ``latency``, ``compute_time`` [s]; ``mode``.
+    [N, N·m]; ``latency``, ``compute_time`` [s]; ``mode``; ``tau_ratio`` (τ_a/τ),
+    ``limit_ratio`` (n, 2) and ``limit_bound`` (:mod:`egm_dmp.control.timescale`; NaN in a
+    log that predates them).
 
     Args:
         arm: One arm's telemetry (non-empty).
@@ -522,6 +524,10 @@ def figure_series(arm: ArmTelemetry, *, from_first_run: bool = True) -> dict[str
         compute_time=column("compute_time"),
         mode=column("mode"),
     )
+    for name in ("tau_ratio", "limit_ratio", "limit_bound"):
+        out[name] = column(name) if name in layout.names else np.full(len(data), np.nan)
+    if out["limit_ratio"].ndim == 1:
+        out["limit_ratio"] = np.full((len(data), 2), np.nan)
     e = quat.exp_difference(column("d_cg")[-1])
     out["goal_orientation"] = quat.multiply(quat.conjugate(e), q_c[-1])
     return out

@@ -21,7 +21,7 @@ MODE_CONVERGED: Mode
 MODE_STOPPING: Mode
 
 class CycleTelemetry(_message.Message):
-    __slots__ = ("t_robot", "seqno", "arm", "mode", "cycle", "latency", "compute_time", "rx_interval", "pos_error", "vel_error", "d_ac", "ang_vel_error", "e", "x", "yc_minus_g", "z", "d_cg", "omega_z", "tau_a", "wrench", "contact", "disturbance", "ydd_r", "wd_r", "q_ref", "qd_ref", "q_meas", "y_a", "q_a", "y_c", "q_c", "saturated", "near_singular", "rejected_count", "late_count", "watchdog_count", "kernels_compiled", "kernel_fallbacks", "limit_ratio", "limit_bound")
+    __slots__ = ("t_robot", "seqno", "arm", "mode", "cycle", "latency", "compute_time", "rx_interval", "pos_error", "vel_error", "d_ac", "ang_vel_error", "e", "x", "yc_minus_g", "z", "d_cg", "omega_z", "tau_a", "wrench", "contact", "disturbance", "ydd_r", "wd_r", "q_ref", "qd_ref", "q_meas", "y_a", "q_a", "y_c", "q_c", "saturated", "near_singular", "rejected_count", "late_count", "watchdog_count", "kernels_compiled", "kernel_fallbacks", "limit_ratio", "limit_bound", "tau_ratio")
     T_ROBOT_FIELD_NUMBER: _ClassVar[int]
     SEQNO_FIELD_NUMBER: _ClassVar[int]
     ARM_FIELD_NUMBER: _ClassVar[int]
@@ -62,6 +62,7 @@ class CycleTelemetry(_message.Message):
     KERNEL_FALLBACKS_FIELD_NUMBER: _ClassVar[int]
     LIMIT_RATIO_FIELD_NUMBER: _ClassVar[int]
     LIMIT_BOUND_FIELD_NUMBER: _ClassVar[int]
+    TAU_RATIO_FIELD_NUMBER: _ClassVar[int]
     t_robot: float
     seqno: int
     arm: int
@@ -102,7 +103,8 @@ class CycleTelemetry(_message.Message):
     kernel_fallbacks: int
     limit_ratio: _containers.RepeatedScalarFieldContainer[float]
     limit_bound: int
-    def __init__(self, t_robot: _Optional[float] = ..., seqno: _Optional[int] = ..., arm: _Optional[int] = ..., mode: _Optional[_Union[Mode, str]] = ..., cycle: _Optional[int] = ..., latency: _Optional[float] = ..., compute_time: _Optional[float] = ..., rx_interval: _Optional[float] = ..., pos_error: _Optional[_Iterable[float]] = ..., vel_error: _Optional[_Iterable[float]] = ..., d_ac: _Optional[_Iterable[float]] = ..., ang_vel_error: _Optional[_Iterable[float]] = ..., e: _Optional[_Iterable[float]] = ..., x: _Optional[float] = ..., yc_minus_g: _Optional[_Iterable[float]] = ..., z: _Optional[_Iterable[float]] = ..., d_cg: _Optional[_Iterable[float]] = ..., omega_z: _Optional[_Iterable[float]] = ..., tau_a: _Optional[float] = ..., wrench: _Optional[_Iterable[float]] = ..., contact: _Optional[bool] = ..., disturbance: _Optional[_Iterable[float]] = ..., ydd_r: _Optional[_Iterable[float]] = ..., wd_r: _Optional[_Iterable[float]] = ..., q_ref: _Optional[_Iterable[float]] = ..., qd_ref: _Optional[_Iterable[float]] = ..., q_meas: _Optional[_Iterable[float]] = ..., y_a: _Optional[_Iterable[float]] = ..., q_a: _Optional[_Iterable[float]] = ..., y_c: _Optional[_Iterable[float]] = ..., q_c: _Optional[_Iterable[float]] = ..., saturated: _Optional[bool] = ..., near_singular: _Optional[bool] = ..., rejected_count: _Optional[int] = ..., late_count: _Optional[int] = ..., watchdog_count: _Optional[int] = ..., kernels_compiled: _Optional[bool] = ..., kernel_fallbacks: _Optional[int] = ..., limit_ratio: _Optional[_Iterable[float]] = ..., limit_bound: _Optional[int] = ...) -> None: ...
+    tau_ratio: float
+    def __init__(self, t_robot: _Optional[float] = ..., seqno: _Optional[int] = ..., arm: _Optional[int] = ..., mode: _Optional[_Union[Mode, str]] = ..., cycle: _Optional[int] = ..., latency: _Optional[float] = ..., compute_time: _Optional[float] = ..., rx_interval: _Optional[float] = ..., pos_error: _Optional[_Iterable[float]] = ..., vel_error: _Optional[_Iterable[float]] = ..., d_ac: _Optional[_Iterable[float]] = ..., ang_vel_error: _Optional[_Iterable[float]] = ..., e: _Optional[_Iterable[float]] = ..., x: _Optional[float] = ..., yc_minus_g: _Optional[_Iterable[float]] = ..., z: _Optional[_Iterable[float]] = ..., d_cg: _Optional[_Iterable[float]] = ..., omega_z: _Optional[_Iterable[float]] = ..., tau_a: _Optional[float] = ..., wrench: _Optional[_Iterable[float]] = ..., contact: _Optional[bool] = ..., disturbance: _Optional[_Iterable[float]] = ..., ydd_r: _Optional[_Iterable[float]] = ..., wd_r: _Optional[_Iterable[float]] = ..., q_ref: _Optional[_Iterable[float]] = ..., qd_ref: _Optional[_Iterable[float]] = ..., q_meas: _Optional[_Iterable[float]] = ..., y_a: _Optional[_Iterable[float]] = ..., q_a: _Optional[_Iterable[float]] = ..., y_c: _Optional[_Iterable[float]] = ..., q_c: _Optional[_Iterable[float]] = ..., saturated: _Optional[bool] = ..., near_singular: _Optional[bool] = ..., rejected_count: _Optional[int] = ..., late_count: _Optional[int] = ..., watchdog_count: _Optional[int] = ..., kernels_compiled: _Optional[bool] = ..., kernel_fallbacks: _Optional[int] = ..., limit_ratio: _Optional[_Iterable[float]] = ..., limit_bound: _Optional[int] = ..., tau_ratio: _Optional[float] = ...) -> None: ...
 
 class Event(_message.Message):
     __slots__ = ("level", "kind", "arm", "text", "mode_from", "mode_to")

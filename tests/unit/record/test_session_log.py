@@ -49,6 +49,9 @@ def synthetic_cycle(i: int) -> npt.NDArray[np.float64]:
     v[LAYOUT.slice("wrench")] = [5.0, -2.0, 1.0, 0.1, 0.0, -0.2] if contact else 0.0
     v[LAYOUT.index("contact")] = float(contact)
     v[LAYOUT.index("tau_a")] = 3.0 * (1.0 + 50.0 * contact)
+    v[LAYOUT.index("tau_ratio")] = 1.0 + 50.0 * contact
+    v[LAYOUT.slice("limit_ratio")] = [0.95 * decay, 0.5 * decay]
+    v[LAYOUT.index("limit_bound")] = 1.0 if 0.95 * decay > 0.9 else 0.0
     v[LAYOUT.index("mode")] = mode
     v[LAYOUT.index("cycle")] = i
     v[LAYOUT.index("latency")] = 2e-4 + 1e-6 * (i % 7)
@@ -111,6 +114,18 @@ def test_figure_series_starts_at_the_run_and_recovers_the_goal(session_file: Pat
     expected = np.linalg.norm(synthetic_cycle(N_HOLD)[LAYOUT.slice("pos_error")])
     assert series["norm_pos_error"][0] == pytest.approx(expected)
     assert series["pushed"].sum() == 50
+
+
+def test_figure_series_carries_the_time_scaling(session_file: Path) -> None:
+    series = figure_series(read_session(session_file).telemetry["right"])
+    expected = [synthetic_cycle(i) for i in range(N_HOLD, N_HOLD + N_RUN + N_DONE)]
+    np.testing.assert_array_equal(
+        series["tau_ratio"], [v[LAYOUT.index("tau_ratio")] for v in expected]
+    )
+    np.testing.assert_array_equal(
+        series["limit_ratio"], [v[LAYOUT.slice("limit_ratio")] for v in expected]
+    )
+    assert np.any(series["limit_bound"] == 1.0) and np.any(series["limit_bound"] == 0.0)
 
 
 def test_truncated_files_read_up_to_the_cut_and_recover(session_file: Path, tmp_path: Path) -> None:
@@ -179,6 +194,7 @@ def test_plot_writes_pngs(session_file: Path, tmp_path: Path) -> None:
     assert main(["plot", str(session_file), "-o", str(out)]) == 0
     names = sorted(p.name for p in out.iterdir())
     assert names == [
+        "right_limits.png",
         "right_quaternions.png",
         "right_state_norms.png",
         "right_timing.png",
