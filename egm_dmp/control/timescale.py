@@ -17,8 +17,10 @@ the acceleration the reference had without the term's contribution of the cycle,
 aims at ``−RECOVERY_RATE c/(1 + c)``, back to the nominal time, plus Dahlin's barrier
 ``σ = γ Σ ā²/max(1 − ā², γ ε)`` with ``ā = A/(m q̈max)`` that slows down before the
 acceleration limit is reached; the upper bounds cap it and the lower bounds win a
-conflict. ``c`` never goes below 0 (the time scaling only slows down), and a bound that
-only an implausible rate could meet (a joint at rest) is left to the limiter.
+conflict. When the bounds at the margin leave no room, those at the limits (m = 1) are
+used: the margin is given up before a limit is. ``c`` never goes below 0 (the time
+scaling only slows down), and a bound that only an implausible rate could meet (a joint
+at rest) is left to the limiter.
 
 The joint-space limiter (:mod:`egm_dmp.control.limiter`) stays as the last safety net.
 ``[coupling] limits = "clip"`` turns the term off (the limiter alone, as before); the
@@ -105,10 +107,12 @@ class LimitTimeScale:
         self.measure(qd, qd_prev, dt)
         if not self.adapts:
             return
-        a_lim = MARGIN * self._accel
+        # The bounds at the margin (soft) and at the limits themselves (hard).
+        soft = [-math.inf, math.inf]
+        hard = [-math.inf, math.inf]
         rho_prev = self._rho
-        lo = -math.inf
-        hi = math.inf
+        a_max = self._accel
+        a_lim = MARGIN * a_max
         barrier = 0.0
         floor = BARRIER_GAIN * BARRIER_EPSILON
         for v, p, v_max in zip(qd.tolist(), list(qd_prev), self._vmax, strict=True):
@@ -119,21 +123,26 @@ class LimitTimeScale:
             speed = abs(v)
             if speed * MAX_RATE < 1e-3 * a_lim:
                 continue  # (nearly) at rest: ρ cannot change its acceleration
-            b1 = (accel - a_lim) / v
-            b2 = (accel + a_lim) / v
-            low, high = (b1, b2) if b1 <= b2 else (b2, b1)
-            if low <= MAX_RATE:  # else not within reach: left to the limiter
-                lo = max(lo, low)
-            if high >= -MAX_RATE:
-                hi = min(hi, high)
-            # The next cycle's speed within the limit (from below only).
             signed = accel if v > 0.0 else -accel
-            need = (speed + signed * dt - MARGIN * v_max) / (speed * dt)
-            if need <= MAX_RATE:
-                lo = max(lo, need)
+            for bounds, share_of in ((soft, MARGIN), (hard, 1.0)):
+                a_bound = share_of * a_max
+                b1 = (accel - a_bound) / v
+                b2 = (accel + a_bound) / v
+                low, high = (b1, b2) if b1 <= b2 else (b2, b1)
+                if low <= MAX_RATE:  # else not within reach: left to the limiter
+                    bounds[0] = max(bounds[0], low)
+                if high >= -MAX_RATE:
+                    bounds[1] = min(bounds[1], high)
+                # The next cycle's speed within the limit (from below only).
+                need = (speed + signed * dt - share_of * v_max) / (speed * dt)
+                if need <= MAX_RATE:
+                    bounds[0] = max(bounds[0], need)
         term = self.term
         rho = -RECOVERY_RATE * term / (1.0 + term) + BARRIER_GAIN * barrier
-        rho = max(min(rho, hi), lo)  # the lower bounds win a conflict
+        # Within the soft bounds if they leave room, else within the hard ones; the lower
+        # bounds win a conflict.
+        lo, hi = soft if soft[0] <= soft[1] else hard
+        rho = max(min(rho, hi), lo)
         rho = min(rho, MAX_RATE)
         # c = τ_a/τ − (the rest of τ_a/τ), so ċ = ρ τ_a/τ; never below 0.
         new = max(0.0, term + rho * tau_ratio * dt)

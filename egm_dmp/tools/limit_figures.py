@@ -10,6 +10,9 @@ peaks of an unconstrained 2x run (``binding_limits``). Three runs with these lim
 * ``time_scale``: 2x, ``[coupling] limits = "time_scale"``;
 * ``clip``: 2x, ``[coupling] limits = "clip"``.
 
+``--pushes`` adds Setup 2 (reaching) at 2x with its two pushes (egm-sim's ``setup2``
+scenario), both modes, with limits that bind set the same way.
+
 From each run's session log, over the movement (its first running cycle to ``SETTLE`` after
 it converged): the largest distance of the measured TCP path to the densely sampled nominal
 path (the DMP rolled out at 1 ms, point to segment) and the orientation angle there; the
@@ -148,6 +151,8 @@ def _session_run(
     duration: float,
     limits_text: str,
     mode: str,
+    scenario: str = "hold",
+    name: str = "handover",
 ) -> Any:
     """One session: hold, start the movement with τ = ``duration``, wait until it
     converged and ``SETTLE`` more; the session data."""
@@ -162,10 +167,10 @@ def _session_run(
     home = ",".join(f"{v:.12g}" for v in q0)
     session = LoopbackSession(
         out_dir,
-        {"right": {"handover": params}},
+        {"right": {name: params}},
         config=f'[wrench]\nsource = "none"\n{limits_text}[coupling]\nlimits = "{mode}"\n',
         control=f'key_file = "{key_file}"',
-        sim_args=["--scenario", "hold", "--home", home],
+        sim_args=["--scenario", scenario, "--home", home],
     )
     with session, Client(session.control, key, timeout=0.5, retries=10) as client:
         deadline = time.monotonic() + 30.0
@@ -174,7 +179,7 @@ def _session_run(
                 raise RuntimeError("the robot never came")
             time.sleep(0.01)
         time.sleep(0.3)
-        client.start("handover", duration=duration)
+        client.start(name, duration=duration)
         client.wait(timeout=60.0)
         time.sleep(SETTLE)
     return read_session(session.log).telemetry["right"]
@@ -264,13 +269,44 @@ def figures(out_dir: Path) -> dict[str, Any]:
     }
 
 
+def push_figures(out_dir: Path) -> dict[str, Any]:
+    """Setup 2 (reaching, 0.5π) commanded at 2x with limits that bind (as for the
+    hand-over), on egm-sim's Setup 2 scenario (two pushes during the motion, felt through
+    the measured deviation): ``time_scale`` against ``clip``."""
+    setup = daemon_setup(2)
+    model = ArmModel("right")
+    q0 = np.asarray(setup.q_start, dtype=np.float64)
+    params = setup.params.with_start(*model.fk(q0))
+    fast = params.with_tau(params.tau / 2.0)
+    speed_scale, accel = binding_limits(fast, q0)
+    limits_text = (
+        f"[limits]\njoint_speed_scale = {speed_scale:.6g}\njoint_accel_limit = {accel:.6g}\n"
+    )
+    nominal = offline.simulate(params, 3.0 * params.tau, dt=0.001, substeps=1)
+    runs: dict[str, Any] = {}
+    for mode in ("time_scale", "clip"):
+        arm = _session_run(
+            out_dir / f"pushes-{mode}", params, q0, fast.tau, limits_text, mode, "setup2", "reach"
+        )
+        runs[mode] = _measure(arm, params, fast.tau, nominal.y_c, nominal.q_c)
+    return {
+        "limits": {"joint_speed_scale": speed_scale, "joint_accel_limit_rad_s2": accel},
+        "runs": runs,
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=None, help="session directory (default: temp)")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument(
+        "--pushes", action="store_true", help="also Setup 2 at 2x with its two pushes"
+    )
     args = parser.parse_args(argv)
     out = args.out or Path(tempfile.mkdtemp(prefix="limit-figures-"))
     result = figures(out)
+    if args.pushes:
+        result["pushes"] = push_figures(out)
     if args.json:
         json.dump(result, sys.stdout, indent=2)
         print()
@@ -281,6 +317,12 @@ def main(argv: list[str] | None = None) -> int:
         for key in result["runs"][names[0]]:
             values = [result["runs"][n][key] for n in names]
             print(key.ljust(34) + "".join(f"{v:14.4g}" for v in values))
+        if "pushes" in result:
+            pushes = result["pushes"]["runs"]
+            print(f"Setup 2 with pushes at 2x, limits {result['pushes']['limits']}")
+            for key in pushes["time_scale"]:
+                values = [pushes[n][key] for n in ("time_scale", "clip")]
+                print(key.ljust(34) + "".join(f"{v:14.4g}" for v in values))
     return 0
 
 

@@ -125,3 +125,47 @@ def test_every_duration_down_to_a_twentieth_ends_at_rest_at_the_goal(
         assert final < 1e-6, (limits, speed_up, final)
         tail = np.linalg.norm(series.v_a[-250:], axis=1)
         assert np.max(tail) < 1e-6, (limits, speed_up)
+
+
+@pytest.mark.parametrize("limits", ["time_scale", "clip"])
+def test_a_goal_moved_beyond_the_limits_is_absorbed_by_slowing_down(limits: str) -> None:
+    """A goal moved by 20 cm and 0.5 rad mid-movement under tight limits: with the time
+    scaling the joint reference stays within them (1 % for the cycle the goal moved in, which
+    the one-cycle-late law cannot foresee), with clipping it does not (725 clamps); both
+    reach the moved goal."""
+    from egm_dmp.control.cycle import ControlCycle, Feedback
+    from egm_dmp.control.telemetry import LAYOUT, Mode
+    from egm_dmp.dmp import quaternion as quat
+
+    model = ArmModel("right")
+    setup = setups.daemon_setup(2)
+    config = load_config(
+        data={
+            "limits": {"joint_speed_scale": 0.1, "joint_accel_limit": 2.0},
+            "coupling": {"limits": limits},
+        }
+    )
+    control = ControlCycle(model, config, setup.params)
+    q = setup.q_start.copy()
+    control.start_session(Feedback(q, 0.0, 0))
+    goal_p = setup.params.goal_position + np.array([0.0, 0.2, 0.0])
+    goal_q = quat.multiply(
+        quat.from_axis_angle([0.0, 0.0, 1.0], 0.5), setup.params.goal_orientation
+    )
+    peak = 0.0
+    for tick in range(1, 6000):
+        if tick == 300:
+            control.move_goal(goal_p, goal_q)
+        mode = Mode.HOLDING if tick < 50 else Mode.RUNNING
+        res = control.cycle(Feedback(q, tick * 0.004, tick), mode)
+        q = res.q_ref
+        if tick > 300:
+            peak = max(peak, float(control.telemetry[LAYOUT.slice("limit_ratio")].max()))
+    y, q_tool = model.fk(q)
+    assert np.linalg.norm(y - goal_p) < 1e-4
+    assert quat.so3_angle(q_tool, goal_q) < 1e-3
+    if limits == "time_scale":
+        assert peak <= 1.01
+        assert control.safety_events <= 2
+    else:
+        assert peak > 1.01 and control.safety_events > 100
