@@ -15,10 +15,13 @@ the acceleration the reference had without the term's contribution of the cycle,
 
 (``m = MARGIN``, since the PD's and the IK's share of the acceleration is not scaled). ρ
 aims at ``−RECOVERY_RATE c/(1 + c)``, back to the nominal time, plus Dahlin's barrier
-``σ = γ Σ ā²/max(1 − ā², γ ε)`` with ``ā = A/(m q̈max)`` that slows down before the
-acceleration limit is reached; the upper bounds cap it and the lower bounds win a
-conflict. When the bounds at the margin leave no room, those at the limits (m = 1) are
-used: the margin is given up before a limit is. ``c`` never goes below 0 (the time
+``σ = γ Σ ā²/max(1 − ā², γ ε)`` that slows down before the acceleration limit is reached,
+with ``ā = max(0, |A|/(m q̈max) − s)/(1 − s)``; ``s = BARRIER_START`` = 0 is theirs
+(a later start, tried at 0.25 and 0.5, keeps the nominal timing exactly far from the limits
+but lets a large goal change reach 1.16-1.22 of the acceleration limit); the upper bounds
+cap it and the lower bounds win a conflict.
+When the bounds at the margin leave no room, those at the limits (m = 1) are used: the
+margin is given up before a limit is. ``c`` never goes below 0 (the time
 scaling only slows down), and a bound that only an implausible rate could meet (a joint
 at rest) is left to the limiter.
 
@@ -37,6 +40,7 @@ from numpy.typing import NDArray
 __all__ = [
     "BARRIER_EPSILON",
     "BARRIER_GAIN",
+    "BARRIER_START",
     "BOUND_ACCEL",
     "BOUND_NONE",
     "BOUND_SPEED",
@@ -52,9 +56,11 @@ FloatArray = NDArray[np.float64]
 MARGIN = 0.9
 #: Rate at which τ_a returns to nominal when no limit binds [1/s].
 RECOVERY_RATE = 1.0
-#: Dahlin's barrier: gain γ [1/s] and ε [1].
+#: Dahlin's barrier: gain γ [1/s] and ε [1], and the share of the margin where it starts
+#: (0: at once, as theirs).
 BARRIER_GAIN = 0.5
 BARRIER_EPSILON = 1e-3
+BARRIER_START = 0.0
 #: Largest ``τ̇_a/τ_a`` the term may contribute [1/s].
 MAX_RATE = 100.0
 #: Codes of :attr:`LimitTimeScale.bound`: no limit binds (the ratio at most ``MARGIN``),
@@ -117,7 +123,8 @@ class LimitTimeScale:
         floor = BARRIER_GAIN * BARRIER_EPSILON
         for v, p, v_max in zip(qd.tolist(), list(qd_prev), self._vmax, strict=True):
             accel = (v - p) / dt + rho_prev * v  # without the term's own braking
-            share = accel / a_lim
+            # The barrier, from BARRIER_START of the margin on.
+            share = max(0.0, abs(accel) / a_lim - BARRIER_START) / (1.0 - BARRIER_START)
             share *= share
             barrier += share / max(1.0 - share, floor)
             speed = abs(v)

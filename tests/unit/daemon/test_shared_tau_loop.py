@@ -161,5 +161,7 @@ def test_without_shared_tau_a_push_slows_only_the_pushed_arm(
     tau_a = runs[False, pushed]
     assert tau_a[pushed].max() > 1.5 * DMPS[pushed].tau
     running = tau_a[other][60:]
-    assert running.min() == pytest.approx(DMPS[other].tau)
+    # Not slowed by the other arm's push; the limits' time scaling (its barrier) slows each
+    # arm by a few parts per million of its own.
+    assert running.min() == pytest.approx(DMPS[other].tau, rel=1e-4)
     assert running.max() < 1.01 * DMPS[other].tau
