@@ -21,7 +21,10 @@ Layout of the file (all sections and keys optional)::
     [limits]        joint speed scale, ramp-in, acceleration bounds
     [recording]     flush interval, ring capacity
     [live]          the live Foxglove view's address (served by the log's writer process)
+    [ros]           the ROS 2 bridge: namespace, domain id, rates (fed by the writer process)
     [control]       the run-time command channel: address, key file, allowed clients
+    [rws]           Robot Web Services: the controller's URL, user, password file, version,
+                    tasks and the restart policy of the session supervisor
     [arms.right]    port, bind address, allowed robot address, DMP file
     [arms.left]     same for the left arm
 """
@@ -58,6 +61,8 @@ __all__ = [
     "LiveConfig",
     "RealtimeConfig",
     "RecordingConfig",
+    "RosConfig",
+    "RwsConfig",
     "build_dataclass",
     "check_ports",
     "check_wrench",
@@ -378,6 +383,44 @@ class LiveConfig:
         return parse_live_address(self.address, "address")[1]
 
 
+@dataclass(frozen=True)
+class RosConfig:
+    """The ROS 2 bridge (``egm-dmp run --ros``, the ``ros`` extra): a process of its own fed
+    by the session log's writer process, never by the control loop; its commands go
+    through the command channel.
+
+    Attributes:
+        enabled: Start the bridge (``--ros`` sets it). Needs a session log.
+        namespace: ``NS`` of the per-arm topics ``/NS/ARM/...`` and of ``/NS/events``.
+        domain_id: ROS_DOMAIN_ID of the bridge's node (-1 = the environment's, else 0).
+        localhost_only: Discover peers on this host only (ROS_AUTOMATIC_DISCOVERY_RANGE).
+        joint_states_rate: Most ``/joint_states`` messages per second and arm [Hz]; 250
+            publishes every cycle.
+        pose_rate: Most messages per second and arm on ``joint_reference``, ``tcp_pose``,
+            ``goal_pose`` and ``wrench`` [Hz].
+        diagnostics_rate: ``/diagnostics`` rate [Hz], 1 to 10.
+    """
+
+    enabled: bool = False
+    namespace: str = "egm_dmp"
+    domain_id: int = -1
+    localhost_only: bool = True
+    joint_states_rate: float = 250.0
+    pose_rate: float = 50.0
+    diagnostics_rate: float = 2.0
+
+    def __post_init__(self) -> None:
+        name = self.namespace.strip("/")
+        if not name or not all(part.isidentifier() for part in name.split("/")):
+            raise ConfigError("namespace", self.namespace, "must be a ROS name such as egm_dmp")
+        if not -1 <= self.domain_id <= 232:
+            raise ConfigError("domain_id", self.domain_id, "must be -1 or in 0..232")
+        _positive("joint_states_rate", self.joint_states_rate)
+        _positive("pose_rate", self.pose_rate)
+        if not 1.0 <= self.diagnostics_rate <= 10.0:
+            raise ConfigError("diagnostics_rate", self.diagnostics_rate, "must be in 1..10 Hz")
+
+
 #: Address of ``--live`` given without a value.
 DEFAULT_LIVE_ADDRESS = "127.0.0.1:8765"
 
@@ -470,6 +513,54 @@ class ControlConfig:
 
 
 @dataclass(frozen=True)
+class RwsConfig:
+    """The controller session over Robot Web Services (``egm-dmp run --rws``, ``docs/rws.md``).
+
+    Attributes:
+        url: ``http://HOST[:PORT]`` (RWS 1.0) or ``https://HOST[:PORT]`` (RWS 2.0); "" runs
+            no supervisor.
+        user: The RWS user.
+        password_file: File whose first line is the password; "" = ``$EGM_DMP_RWS_PASSWORD``,
+            else the factory default. The password itself is never a key here.
+        version: 1, 2, or 0 (from the URL's scheme: https means 2).
+        tasks: The motion tasks started together.
+        restart: ``"never"``, ``"always"`` or ``"on_error"`` after a session ends.
+        max_restarts: At most this many restarts ...
+        window_minutes: ... in this many minutes.
+        backoff: Wait before a restart [s], doubled per restart in the window.
+        timeout: Seconds per RWS call.
+    """
+
+    url: str = ""
+    user: str = "Default User"
+    password_file: str = ""
+    version: int = 0
+    tasks: tuple[str, ...] = ("T_ROB_L", "T_ROB_R")
+    restart: Literal["never", "always", "on_error"] = "on_error"
+    max_restarts: int = 5
+    window_minutes: float = 10.0
+    backoff: float = 0.5
+    timeout: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.url and not re.fullmatch(r"https?://[^/\s]+/?", self.url):
+            raise ConfigError("url", self.url, "expected http://HOST[:PORT] or https://HOST[:PORT]")
+        if self.version not in (0, 1, 2):
+            raise ConfigError("version", self.version, "must be 0 (from the URL), 1 or 2")
+        if self.restart not in ("never", "always", "on_error"):
+            raise ConfigError("restart", self.restart, "must be never, always or on_error")
+        if not self.tasks:
+            raise ConfigError("tasks", self.tasks, "at least one task")
+        if self.max_restarts < 0:
+            raise ConfigError("max_restarts", self.max_restarts, "must be >= 0")
+        _positive("window_minutes", self.window_minutes)
+        _non_negative("backoff", self.backoff)
+        if self.backoff > 10.0:
+            raise ConfigError("backoff", self.backoff, "must be <= 10 s")
+        _positive("timeout", self.timeout)
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration. Sub-sections are built by :func:`load_config`.
 
@@ -483,7 +574,9 @@ class Config:
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
     live: LiveConfig = field(default_factory=LiveConfig)
+    ros: RosConfig = field(default_factory=RosConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
+    rws: RwsConfig = field(default_factory=RwsConfig)
     coupling: CouplingGains = field(default_factory=lambda: _default("coupling"))
     ik: IkConfig = field(default_factory=lambda: _default("ik"))
     wrench: WrenchConfig = field(default_factory=lambda: _default("wrench"))
@@ -611,7 +704,9 @@ _SECTIONS = (
     "limits",
     "recording",
     "live",
+    "ros",
     "control",
+    "rws",
     "coupling",
     "ik",
     "wrench",
@@ -670,7 +765,9 @@ def load_config(path: str | Path | None = None, data: Mapping[str, Any] | None =
         limits=build_dataclass(LimitsConfig, data.get("limits", {}), "limits"),
         recording=build_dataclass(RecordingConfig, data.get("recording", {}), "recording"),
         live=build_dataclass(LiveConfig, data.get("live", {}), "live"),
+        ros=build_dataclass(RosConfig, data.get("ros", {}), "ros"),
         control=build_dataclass(ControlConfig, data.get("control", {}), "control"),
+        rws=build_dataclass(RwsConfig, data.get("rws", {}), "rws"),
         coupling=build_dataclass(CouplingGains, data.get("coupling", {}), "coupling"),
         ik=build_dataclass(IkConfig, data.get("ik", {}), "ik"),
         wrench=wrench,

@@ -43,7 +43,9 @@ def sections() -> list[tuple[str, type[Any]]]:
         ("limits", config.LimitsConfig),
         ("recording", config.RecordingConfig),
         ("live", config.LiveConfig),
+        ("ros", config.RosConfig),
         ("control", config.ControlConfig),
+        ("rws", config.RwsConfig),
         ("arms.right / arms.left", config.ArmChannelConfig),
     ]
 
