@@ -717,6 +717,7 @@ class ControlCycle:
         pose_m, jac_m, mass, coriolis, gravity, pose_r, jac_r, drift = self.model.cycle_terms(
             q, qd, ref.q, ref.qd, torques is not None
         )
+        history = self.feedback.torque_history
         if torques is None:
             fz.aligned = None
             tau = empty
@@ -765,6 +766,11 @@ class ControlCycle:
         if deviation is not None:
             deviation.take_kernel_state()
         if status == compiled.CYCLE_TRACKING:
+            # The per-stage path holds at the tracking check before it reads the torque,
+            # so this cycle's reading must not become the one the next is averaged with
+            # (FeedbackEstimator.aligned_torque): that shifted the observer's residual after
+            # every fault hold.
+            self.feedback.torque_history = history
             value = float(fz.work[compiled.W_TRACKING])
             raise SafetyLimitExceeded("tracking_error", value, self._max_pose_error)
         # The contact estimate and the shared-τ rate advanced (as the reference's).
@@ -830,10 +836,11 @@ class _Fused:
     """The arrays of one arm's fused cycle (:data:`egm_dmp.control.compiled.CYCLE`).
 
     Made by :meth:`of` for a configuration the kernel covers: ``daemon.pd_state =
-    "reference"``, ``coupling.limits = "clip"``, ``wrench.source`` ``"torque"`` (without a
-    friction model, λ > 0) or
-    ``"none"``. Everything else, and the cycles that start, resume or re-goal a DMP, takes
-    the per-stage path (:meth:`ControlCycle._run`).
+    "reference"``, ``wrench.source`` ``"torque"`` (without a friction model, λ > 0) or
+    ``"none"``, either ``coupling.limits`` (the limits' term enters the kernel with the
+    shared τ_a's, and :class:`~egm_dmp.control.timescale.LimitTimeScale` takes the IK's
+    reference from the work array after it). Everything else, and the cycles that start,
+    resume or re-goal a DMP, takes the per-stage path (:meth:`ControlCycle._run`).
     """
 
     __slots__ = (
@@ -931,8 +938,8 @@ class _Fused:
     def of(control: ControlCycle) -> _Fused | None:
         """The arrays for ``control``'s configuration, or None if the kernel does not cover
         it (class docstring)."""
-        if not control._reference_pd or control.time_scale.adapts:
-            return None  # the kernel does not take the limits' time scaling yet
+        if not control._reference_pd:
+            return None
         estimator = control.estimator
         source = control.contact.source
         if source == "torque":

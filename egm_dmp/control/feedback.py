@@ -174,3 +174,16 @@ class FeedbackEstimator:
         np.add(tau, prev, out=mid)
         mid *= 0.5
         return mid
+
+    @property
+    def torque_history(self) -> FloatArray | None:
+        """The reading :meth:`aligned_torque` averages the next one with (None: the next is
+        used as it is). Setting it back to a value read before a call undoes that call: a
+        caller that read the torque for a cycle which then held before the contact estimate
+        (the fused cycle's tracking check) must leave the history as the cycles that never
+        read it do."""
+        return self._tau_prev
+
+    @torque_history.setter
+    def torque_history(self, value: FloatArray | None) -> None:
+        self._tau_prev = value

@@ -6,7 +6,8 @@ Python/NumPy/Pinocchio code, ``jit.use_compiled`` False), the per-stage kernels
 follows the reference controller's command one cycle late, with torques of gravity, noise
 and ``Jᵀ F`` during pushes; it is blocked for a while (the tracking supervision holds the
 arm); the goal is moved; a commanded stop brakes the arm; the next movement runs in a
-resumed session; the daemon's stop ends it. Every output — q_ref, q̇_ref, the telemetry
+resumed session; the daemon's stop ends it. With ``limits = "time_scale"`` the limits'
+term of τ_a rides along (at 4x the demonstrated speed it binds). Every output — q_ref, q̇_ref, the telemetry
 vector and the result's flags and values — is held to 1e-12, relative to the signal's peak
 so far in the run (the largest absolute value of that output of the reference up to this
 cycle; absolute below 1). The flags must be equal.
@@ -162,6 +163,10 @@ def _cycle(
 
 
 @pytest.mark.parametrize(
+    ("limits", "speed"),
+    [("clip", 1.0), ("time_scale", 1.0), ("time_scale", 4.0)],
+)
+@pytest.mark.parametrize(
     ("source", "deviation", "form"),
     [
         ("torque", True, "log_linear"),
@@ -171,13 +176,16 @@ def _cycle(
     ],
 )
 def test_fused_cycle_equals_the_reference_through_whole_sessions(
-    source: str, deviation: bool, form: str
+    source: str, deviation: bool, form: str, limits: str, speed: float
 ) -> None:
+    """``speed``: the DMP run that many times faster than demonstrated (at 4x the joint
+    limits bind and the time scaling slows it down, ``limits = "time_scale"``)."""
     params = dataclasses.replace(PARAMS, orientation_form=form)
+    params = params.with_tau(params.tau / speed)
     config = load_config(
         data={
             "wrench": {"source": source},
-            "coupling": {"measured_deviation": deviation, "limits": "clip"},
+            "coupling": {"measured_deviation": deviation, "limits": limits},
             "limits": {"max_pose_error": 0.01},
         }
     )
@@ -187,7 +195,8 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
     fused = ControlCycle(MODEL, config, params)
     plant = Plant(seed=7)
     peaks = Peaks()
-    fused_cycles = held = limited = contact = 0
+    fused_cycles = held = limited = contact = bound = 0
+    slowest = 0.0
     for k, tick in enumerate(script()):
         feedback = plant.feedback(tick)
         want = _cycle(reference, False, tick, feedback, params)
@@ -252,14 +261,29 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
                     expected_est.wrench_filtered,
                 )
                 assert est.in_contact == expected_est.in_contact, where
+                # τ̂_ext too: the force dead zone can hide a different residual in the wrench.
+                peaks.assert_close(
+                    f"external torque, {where}",
+                    "tau_external",
+                    est.tau_external,
+                    expected_est.tau_external,
+                )
         held += want.held
         limited += want.limited
         contact += bool(reference.telemetry[LAYOUT.index("contact")])
+        bound += reference.telemetry[LAYOUT.index("limit_bound")] != 0.0
+        slowest = max(slowest, reference.time_scale.term)
         plant.follow(want, tick)
     # The script reached what it is for: fused cycles, holds, clamps, contact.
     assert fused_cycles > 1000
-    assert held > 0
-    assert limited > 0
+    # At 4x the time scaling leaves the clamps little (nothing without the torque source),
+    # and slows the DMP so much that the blocked arm is not a tracking fault.
+    assert held > 0 or speed > 1.0
+    assert limited > 0 or speed > 1.0
+    if limits == "time_scale":  # the time scaling acted, on the fused cycles too
+        assert slowest > 0.05
+        if speed > 1.0:
+            assert bound > 0
     if source == "torque":
         assert contact > 20
         rejected = [c.estimator.rejected_count for c in (reference, staged, fused)]  # type: ignore[union-attr]
