@@ -428,7 +428,7 @@ class ControlCycle:
         self._sent = self._ref
         if done:  # at rest: no movement left
             self.cancel()
-        return self._finish(False, False, 0.0, 0.0, False, False)
+        return self._finish()
 
     def _stopping_step(self, q: FloatArray, dt: float) -> CycleResult:
         """A cycle of the daemon's shutdown: a moving reference is braked to rest within
@@ -441,7 +441,7 @@ class ControlCycle:
             return self._brake_step(q, dt)
         self._views.record_measured_pose(*self.model.fk(q))
         self._sent = JointReference(self._sent.q, self._zero7)
-        return self._finish(False, False, 0.0, 0.0, False, False)
+        return self._finish()
 
     def _restart_dmp(self, y_a: FloatArray, q_a: FloatArray, q: FloatArray) -> None:
         assert self.params is not None
@@ -509,7 +509,7 @@ class ControlCycle:
         self._views.limit_ratio[:] = 0.0
         self._views.limit_bound[0] = 0.0
         self._views.tau_ratio[0] = 0.0
-        return self._finish(False, False, 0.0, 0.0, fault, fault)
+        return self._finish(limited=fault, held=fault)
 
     def _hold_contact(self, feedback: Feedback | None, q_m: FloatArray) -> None:
         """The contact input of a holding cycle: noted, the sensor tared if due; no wrench."""
@@ -529,18 +529,29 @@ class ControlCycle:
 
     def _finish(
         self,
-        converged: bool,
-        diverged: bool,
-        pose_error: float,
-        tau_a: float,
-        limited: bool,
-        held: bool,
+        *,
+        converged: bool = False,
+        diverged: bool = False,
+        pose_error: float = 0.0,
+        tau_a: float = 0.0,
+        limited: bool = False,
+        held: bool = False,
     ) -> CycleResult:
+        """The result of a cycle that sends :attr:`_sent` (the defaults: not running)."""
         v = self._views
         sent = self._sent
         v.q_ref[:] = sent.q
         v.qd_ref[:] = sent.qd
-        return CycleResult(sent.q, sent.qd, converged, diverged, pose_error, tau_a, limited, held)
+        return CycleResult(
+            q_ref=sent.q,
+            qd_ref=sent.qd,
+            converged=converged,
+            diverged=diverged,
+            pose_error=pose_error,
+            tau_a=tau_a,
+            limited=limited,
+            held=held,
+        )
 
     def _run(
         self,
@@ -697,7 +708,13 @@ class ControlCycle:
         self._norms_fused = False
         worst = max(norms)
         tol = self._tol
-        return self._finish(worst < tol, worst > 10.0 * tol, norms[0], out.tau_a, limited, False)
+        return self._finish(
+            converged=worst < tol,
+            diverged=worst > 10.0 * tol,
+            pose_error=norms[0],
+            tau_a=out.tau_a,
+            limited=limited,
+        )
 
     def _run_fused(
         self,
@@ -815,14 +832,14 @@ class ControlCycle:
             self.safety_events += 1
         work = fz.work
         return CycleResult(
-            q_ref,
-            qd_ref,
-            status & compiled.CYCLE_CONVERGED != 0,
-            status & compiled.CYCLE_DIVERGED != 0,
-            float(work[compiled.W_NORMS]),
-            float(work[_TICK_TAU]),
-            limited,
-            False,
+            q_ref=q_ref,
+            qd_ref=qd_ref,
+            converged=status & compiled.CYCLE_CONVERGED != 0,
+            diverged=status & compiled.CYCLE_DIVERGED != 0,
+            pose_error=float(work[compiled.W_NORMS]),
+            tau_a=float(work[_TICK_TAU]),
+            limited=limited,
+            held=False,
         )
 
 
