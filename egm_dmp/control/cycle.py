@@ -85,7 +85,7 @@ from egm_dmp.control.feedback import NOMINAL_PERIOD, Feedback, FeedbackEstimator
 from egm_dmp.control.goal import GoalFilter
 from egm_dmp.control.limiter import CommandLimiter
 from egm_dmp.control.telemetry import LAYOUT, Mode
-from egm_dmp.control.timescale import LimitTimeScale
+from egm_dmp.control.timescale import LimitTimeScale, dmp_share
 from egm_dmp.control.views import TelemetryViews
 from egm_dmp.dmp import compiled as dmp_compiled
 from egm_dmp.dmp import coupling, jit
@@ -692,7 +692,8 @@ class ControlCycle:
         if limited:
             self.safety_events += 1
         # The IK's reference before the clamps against the limits, and the time scaling.
-        scale.update(ik.ref.qd, self._sent.qd, out.tau_a / params.tau, dt)
+        share = dmp_share(twist, out.yd_c, out.w_c)
+        scale.update(ik.ref.qd, self._sent.qd, out.tau_a / params.tau, dt, share)
         v.limit_ratio[0] = scale.speed_ratio
         v.limit_ratio[1] = scale.accel_ratio
         v.limit_bound[0] = scale.bound
@@ -813,7 +814,9 @@ class ControlCycle:
             raise SafetyLimitExceeded("joint_reference", math.nan, math.inf)
         self._norms_fused = True
         unclamped = fz.work[_IK_QD : _IK_QD + 7]  # the IK's reference, before the clamps
-        scale.update(unclamped, prev_qd, float(fz.work[_TICK_TAU]) / params.tau, dt)
+        dmp_twist = fz.work[_TICK_V : _TICK_V + 6]
+        share = dmp_share(twist, dmp_twist[:3], dmp_twist[3:])
+        scale.update(unclamped, prev_qd, float(fz.work[_TICK_TAU]) / params.tau, dt, share)
         views = self._views
         views.limit_ratio[0] = scale.speed_ratio
         views.limit_ratio[1] = scale.accel_ratio
@@ -846,6 +849,7 @@ class ControlCycle:
 _new_object = object.__new__
 _CONTACT_OK = ContactState.OK
 _TICK_TAU = compiled.W_TICK + dmp_compiled.TAU_AT
+_TICK_V = compiled.W_TICK + 6  # the coupled twist [ẏ_c; ω_c] of the tick's output
 _IK_QD = compiled.W_IK + 7
 
 

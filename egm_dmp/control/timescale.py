@@ -48,6 +48,7 @@ __all__ = [
     "MAX_RATE",
     "RECOVERY_RATE",
     "LimitTimeScale",
+    "dmp_share",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -106,10 +107,19 @@ class LimitTimeScale:
         self.bound = BOUND_NONE
 
     def update(
-        self, qd: FloatArray, qd_prev: FloatArray | list[float], tau_ratio: float, dt: float
+        self,
+        qd: FloatArray,
+        qd_prev: FloatArray | list[float],
+        tau_ratio: float,
+        dt: float,
+        share: float = 1.0,
     ) -> None:
         """Measure the reference (:meth:`measure`) and, if :attr:`adapts`, choose the
-        term's rate and advance it over ``dt``; ``tau_ratio`` is τ_a/τ of the cycle."""
+        term's rate and advance it over ``dt``; ``tau_ratio`` is τ_a/τ of the cycle.
+
+        ``share`` [1] is the part of the reference's speed that is the DMP's own
+        (:func:`dmp_share`): the term's feedforward brakes ``ẏ_c``, not the PD's catch-up,
+        so its contribution to joint ``i`` is ``−ρ share q̇_i``."""
         self.measure(qd, qd_prev, dt)
         if not self.adapts:
             return
@@ -121,27 +131,30 @@ class LimitTimeScale:
         a_lim = MARGIN * a_max
         barrier = 0.0
         floor = BARRIER_GAIN * BARRIER_EPSILON
+        braked = rho_prev * share
         for v, p, v_max in zip(qd.tolist(), list(qd_prev), self._vmax, strict=True):
-            accel = (v - p) / dt + rho_prev * v  # without the term's own braking
+            accel = (v - p) / dt + braked * v  # without the term's own braking
             # The barrier, from BARRIER_START of the margin on.
-            share = max(0.0, abs(accel) / a_lim - BARRIER_START) / (1.0 - BARRIER_START)
-            share *= share
-            barrier += share / max(1.0 - share, floor)
+            used = max(0.0, abs(accel) / a_lim - BARRIER_START) / (1.0 - BARRIER_START)
+            used *= used
+            barrier += used / max(1.0 - used, floor)
+            lever = share * v  # what ρ brakes of this joint's speed
             speed = abs(v)
-            if speed * MAX_RATE < 1e-3 * a_lim:
+            reach = abs(lever)
+            if reach * MAX_RATE < 1e-3 * a_lim:
                 continue  # (nearly) at rest: ρ cannot change its acceleration
             signed = accel if v > 0.0 else -accel
             for bounds, share_of in ((soft, MARGIN), (hard, 1.0)):
                 a_bound = share_of * a_max
-                b1 = (accel - a_bound) / v
-                b2 = (accel + a_bound) / v
+                b1 = (accel - a_bound) / lever
+                b2 = (accel + a_bound) / lever
                 low, high = (b1, b2) if b1 <= b2 else (b2, b1)
                 if low <= MAX_RATE:  # else not within reach: left to the limiter
                     bounds[0] = max(bounds[0], low)
                 if high >= -MAX_RATE:
                     bounds[1] = min(bounds[1], high)
                 # The next cycle's speed within the limit (from below only).
-                need = (speed + signed * dt - share_of * v_max) / (speed * dt)
+                need = (speed + signed * dt - share_of * v_max) / (reach * dt)
                 if need <= MAX_RATE:
                     bounds[0] = max(bounds[0], need)
         term = self.term
@@ -184,3 +197,21 @@ class LimitTimeScale:
         else:
             self.bound = BOUND_SPEED if speed >= root else BOUND_ACCEL
         return ratio, fastest
+
+
+def dmp_share(twist: FloatArray, yd_c: FloatArray, w_c: FloatArray) -> float:
+    """The part of the reference's twist ``[ẏ_a; ω_a]`` (6,) that is the coupled DMP's own
+    ``[ẏ_c; ω_c]`` [m/s, rad/s], ``⟨v_a, v_c⟩/⟨v_a, v_a⟩`` within [0, 1] (1 at rest).
+
+    The time scaling's feedforward ``−z τ̇_a/τ_a²`` brakes the DMP's velocity; a reference
+    that lags the DMP (after a clamp, or a start whose first cycles the limiter ramps in)
+    also moves by the PD's catch-up, which no τ_a brakes. Taking that part for the DMP's
+    made the law see its own braking as acceleration still to come and raise τ_a without
+    end (setup 2 at 4x: τ_a/τ to 3800 in 0.1 s)."""
+    a = twist.tolist()
+    c = yd_c.tolist() + w_c.tolist()
+    aa = a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3] + a[4] * a[4] + a[5] * a[5]
+    if aa <= 1e-18:
+        return 1.0
+    ac = a[0] * c[0] + a[1] * c[1] + a[2] * c[2] + a[3] * c[3] + a[4] * c[4] + a[5] * c[5]
+    return min(1.0, max(0.0, ac / aa))

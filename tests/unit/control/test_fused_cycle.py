@@ -17,7 +17,14 @@ last bit or two per call, and the closed loop carries those bits on. After the f
 of the blocked arm, ω̇_r jumps to about 8 rad/s² and back within two cycles; its difference
 (about 4e-12 rad/s², from the per-stage kernels already) is 5e-13 of that peak but 1e-11 of
 the cycle after. The fused cycle runs the per-stage kernels' own helpers in their order and
-takes NumPy's J q̇ for the twist, so it agrees with them to the bit.
+takes NumPy's J q̇ for the twist, so it agrees with them to the bit: it is held to the
+per-stage path at 1e-12, and the per-stage path to the reference.
+
+Where the limits bind (4x), the per-stage path is held to the reference at 1e-9 only. The
+time scaling's barrier ``γ ā²/max(1 − ā², γ ε)`` (Dahlin's, ε = 1e-3) has a slope up to
+``1/(γ ε)² = 4e6`` near the limit, and τ_a integrates the rate it sets, so the kernels' last
+bits grow there: measured up to 2e-10 of τ_a's peak. The fused path still equals the
+per-stage path to the bit.
 """
 
 from __future__ import annotations
@@ -40,6 +47,9 @@ from egm_dmp.offline.setups import setup2
 from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel, pose_of
 
 TOLERANCE = 1e-12
+#: The per-stage kernels against the reference where the time scaling's barrier binds
+#: (module docstring).
+BARRIER_TOLERANCE = 1e-9
 DT = NOMINAL_PERIOD
 MODEL = ArmModel("right")
 PLANT = ArmModel("right")
@@ -118,10 +128,12 @@ class Plant:
 
 
 class Peaks:
-    """The largest absolute value of each output of the reference so far."""
+    """The largest absolute value of each output of the reference so far, and the share of
+    it two paths may differ by."""
 
-    def __init__(self) -> None:
+    def __init__(self, tolerance: float) -> None:
         self.peak: dict[str, float] = {}
+        self.tolerance = tolerance
 
     def assert_close(self, what: str, key: str, fast: object, reference: object) -> None:
         fast_v = np.atleast_1d(np.asarray(fast, dtype=np.float64))
@@ -132,7 +144,7 @@ class Peaks:
         peak = max(self.peak.get(key, 1.0), float(np.max(np.abs(ref_v))))
         self.peak[key] = peak
         err = float(np.max(np.abs(fast_v - ref_v)))
-        assert err <= TOLERANCE * peak, (
+        assert err <= self.tolerance * peak, (
             f"{what}: |compiled - reference| = {err:.3g}, peak {peak:.3g}"
         )
 
@@ -194,7 +206,9 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
     staged.fused = False
     fused = ControlCycle(MODEL, config, params)
     plant = Plant(seed=7)
-    peaks = Peaks()
+    # The per-stage path against the reference; the fused path against the per-stage path.
+    to_reference = Peaks(TOLERANCE if speed == 1.0 else BARRIER_TOLERANCE)
+    to_stages = Peaks(TOLERANCE)
     fused_cycles = held = limited = contact = bound = 0
     slowest = 0.0
     for k, tick in enumerate(script()):
@@ -203,31 +217,34 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
         stage = _cycle(staged, True, tick, feedback, params)
         got = _cycle(fused, True, tick, feedback, params)
         fused_cycles += fused._trace_fused and tick.mode is Mode.RUNNING
-        for path, control, other in (("per-stage", staged, stage), ("fused", fused, got)):
+        for path, control, other, base, base_result, peaks in (
+            ("per-stage", staged, stage, reference, want, to_reference),
+            ("fused", fused, got, staged, stage, to_stages),
+        ):
             where = f"{path}, cycle {k} ({tick.mode.name})"
             for key, value, expected in (
-                ("q_ref", other.q_ref, want.q_ref),
-                ("qd_ref", other.qd_ref, want.qd_ref),
-                ("pose_error", other.pose_error, want.pose_error),
-                ("tau_a", other.tau_a, want.tau_a),
+                ("q_ref", other.q_ref, base_result.q_ref),
+                ("qd_ref", other.qd_ref, base_result.qd_ref),
+                ("pose_error", other.pose_error, base_result.pose_error),
+                ("tau_a", other.tau_a, base_result.tau_a),
             ):
                 peaks.assert_close(f"{key}, {where}", key, value, expected)
             flags = (other.converged, other.diverged, other.limited, other.held)
-            assert flags == (want.converged, want.diverged, want.limited, want.held), where
+            assert flags == (base_result.converged, base_result.diverged, base_result.limited, base_result.held), where
             for name in LAYOUT.names:
                 sl = LAYOUT.slice(name)
                 peaks.assert_close(
                     f"telemetry {name}, {where}",
                     name,
                     control.telemetry[sl],
-                    reference.telemetry[sl],
+                    base.telemetry[sl],
                 )
             # What the cycle keeps for its callers, made from the fused arrays on demand.
             peaks.assert_close(
-                f"errors, {where}", "error_sq", control.last_error_sq, reference.last_error_sq
+                f"errors, {where}", "error_sq", control.last_error_sq, base.last_error_sq
             )
-            peaks.assert_close(f"xi, {where}", "xi", control.xi_norms, reference.xi_norms)
-            state, expected_state = control.loop_state, reference.loop_state
+            peaks.assert_close(f"xi, {where}", "xi", control.xi_norms, base.xi_norms)
+            state, expected_state = control.loop_state, base.loop_state
             assert (state is None) == (expected_state is None), where
             if state is not None and expected_state is not None:
                 assert state.t == expected_state.t, where
@@ -238,8 +255,8 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
                         getattr(state, key),
                         getattr(expected_state, key),
                     )
-            if k % 25 == 0 and reference.last_step is not None:
-                trace, expected_trace = control.last_step, reference.last_step
+            if k % 25 == 0 and base.last_step is not None:
+                trace, expected_trace = control.last_step, base.last_step
                 assert trace is not None, where
                 for key in ("ydd_r", "wd_r", "yd_c", "w_c", "d_ac", "d_cg", "tau_a"):
                     peaks.assert_close(
@@ -253,7 +270,7 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
                     f"measured, {where}", "v_a", trace.measured.v_a, expected_trace.measured.v_a
                 )
             if control.estimator is not None:
-                est, expected_est = control.estimator.last, reference.estimator.last  # type: ignore[union-attr]
+                est, expected_est = control.estimator.last, base.estimator.last  # type: ignore[union-attr]
                 peaks.assert_close(
                     f"estimate, {where}",
                     "estimate",

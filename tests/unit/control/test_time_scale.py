@@ -169,3 +169,39 @@ def test_a_goal_moved_beyond_the_limits_is_absorbed_by_slowing_down(limits: str)
         assert control.safety_events <= 2
     else:
         assert peak > 1.01 and control.safety_events > 100
+
+
+@pytest.mark.parametrize("speed_up", [4.0, 10.0])
+def test_a_start_far_beyond_the_limits_slows_down_without_running_away(speed_up: float) -> None:
+    """Setup 2 from the home pose at 4x and 10x its speed: the first cycles ask for 20 times
+    the acceleration limit and more, the limiter ramps the command in, and the reference
+    lags the DMP, so part of its speed is the PD's catch-up, which τ_a does not brake.
+    Counting that part as the DMP's made the law see its own braking as acceleration still
+    to come: τ_a's limits term ran to 3800 (4x) and 10500 (10x) within 0.1 s, and the arm
+    came within 1 mm of the goal only after 8.7 s and 8.5 s (now 2.9 s and 2.8 s)."""
+    from egm_dmp.control.cycle import ControlCycle, Feedback
+    from egm_dmp.control.telemetry import Mode
+    from egm_dmp.offline.setups import setup2
+    from egm_dmp.robot.kinematics import HOME_CONFIGURATION
+
+    model = ArmModel("right")
+    params = setup2().params
+    params = params.with_tau(params.tau / speed_up)
+    control = ControlCycle(model, load_config(data={"coupling": {"limits": "time_scale"}}), params)
+    q = np.array(HOME_CONFIGURATION["right"])
+    control.start_session(Feedback(q, 0.0, 0))
+    reached = None
+    slowest = 0.0
+    for tick in range(1, 5000):
+        mode = Mode.HOLDING if tick < 50 else Mode.RUNNING
+        res = control.cycle(Feedback(q, tick * 0.004, tick), mode)
+        q = res.q_ref
+        slowest = max(slowest, control.time_scale.term)
+        y, _ = model.fk(q)
+        if reached is None and tick > 50 and np.linalg.norm(y - params.goal_position) < 1e-3:
+            reached = (tick - 50) * 0.004
+    assert slowest > 1.0  # the limits bound and the DMP was slowed down
+    assert reached is not None and reached < 4.0
+    assert control.time_scale.term < 1e-4  # back to the nominal time
+    assert np.linalg.norm(y - params.goal_position) < 1e-6
+    assert np.max(np.abs(res.qd_ref)) < 1e-6  # at rest
