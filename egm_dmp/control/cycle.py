@@ -161,6 +161,8 @@ class ControlCycle:
             section).
         estimator: Its estimator (None for ``"none"``).
         safety_events: Commands clamped or replaced by a hold so far.
+        limiter_clamps: Commands the limiter clamped so far (the safety net's share of
+            :attr:`safety_events`; with ``limits = "time_scale"`` it should rarely act).
         fault_holds: Cycles held because the loop produced no valid command.
         dmp_restarts: Times the DMP was (re)started from the measured pose.
         tau_extra: External term ``c`` of the shared τ_a (set by the daemon to the
@@ -222,6 +224,7 @@ class ControlCycle:
         self._max_pose_error = config.limits.max_pose_error
         self._tol = daemon.convergence_tolerance
         self.safety_events = 0
+        self.limiter_clamps = 0
         self.fault_holds = 0
         # Joint-reference integrator, DMP and session.
         self._ref = JointReference.at_rest(np.zeros(7))
@@ -691,9 +694,11 @@ class ControlCycle:
         ref, limited = self.limiter.limit(ik.ref, self._sent, self._session_time, dt)
         if limited:
             self.safety_events += 1
+            self.limiter_clamps += 1
         # The IK's reference before the clamps against the limits, and the time scaling.
         share = dmp_share(twist, out.yd_c, out.w_c)
-        scale.update(ik.ref.qd, self._sent.qd, out.tau_a / params.tau, dt, share)
+        accel_share = dmp_share(xdd, out.ydd_c, out.wd_c)
+        scale.update(ik.ref.qd, self._sent.qd, out.tau_a / params.tau, dt, share, accel_share)
         v.limit_ratio[0] = scale.speed_ratio
         v.limit_ratio[1] = scale.accel_ratio
         v.limit_bound[0] = scale.bound
@@ -814,9 +819,13 @@ class ControlCycle:
             raise SafetyLimitExceeded("joint_reference", math.nan, math.inf)
         self._norms_fused = True
         unclamped = fz.work[_IK_QD : _IK_QD + 7]  # the IK's reference, before the clamps
-        dmp_twist = fz.work[_TICK_V : _TICK_V + 6]
+        work = fz.work
+        dmp_twist = work[_TICK_V : _TICK_V + 6]
         share = dmp_share(twist, dmp_twist[:3], dmp_twist[3:])
-        scale.update(unclamped, prev_qd, float(fz.work[_TICK_TAU]) / params.tau, dt, share)
+        dmp_accel = work[_TICK_A : _TICK_A + 6]
+        accel_share = dmp_share(work[_XDD : _XDD + 6], dmp_accel[:3], dmp_accel[3:])
+        tau_ratio = float(work[_TICK_TAU]) / params.tau
+        scale.update(unclamped, prev_qd, tau_ratio, dt, share, accel_share)
         views = self._views
         views.limit_ratio[0] = scale.speed_ratio
         views.limit_ratio[1] = scale.accel_ratio
@@ -833,7 +842,7 @@ class ControlCycle:
         limited = status & compiled.CYCLE_LIMITED != 0
         if limited:
             self.safety_events += 1
-        work = fz.work
+            self.limiter_clamps += 1
         return CycleResult(
             q_ref=q_ref,
             qd_ref=qd_ref,
@@ -850,6 +859,8 @@ _new_object = object.__new__
 _CONTACT_OK = ContactState.OK
 _TICK_TAU = compiled.W_TICK + dmp_compiled.TAU_AT
 _TICK_V = compiled.W_TICK + 6  # the coupled twist [ẏ_c; ω_c] of the tick's output
+_TICK_A = compiled.W_TICK + 12  # the coupled acceleration [ÿ_c; ω̇_c]
+_XDD = compiled.W_XDD  # [ÿ_r; ω̇_r] + the disturbance, the IK's input
 _IK_QD = compiled.W_IK + 7
 
 

@@ -113,13 +113,16 @@ class LimitTimeScale:
         tau_ratio: float,
         dt: float,
         share: float = 1.0,
+        accel_share: float = 1.0,
     ) -> None:
         """Measure the reference (:meth:`measure`) and, if :attr:`adapts`, choose the
         term's rate and advance it over ``dt``; ``tau_ratio`` is τ_a/τ of the cycle.
 
         ``share`` [1] is the part of the reference's speed that is the DMP's own
         (:func:`dmp_share`): the term's feedforward brakes ``ẏ_c``, not the PD's catch-up,
-        so its contribution to joint ``i`` is ``−ρ share q̇_i``."""
+        so its contribution to joint ``i`` is ``−ρ share q̇_i``. ``accel_share`` [1] is
+        the part of the reference's acceleration that is the DMP's own: only that part
+        slows down with τ_a, so only that part feeds the barrier."""
         self.measure(qd, qd_prev, dt)
         if not self.adapts:
             return
@@ -135,7 +138,8 @@ class LimitTimeScale:
         for v, p, v_max in zip(qd.tolist(), list(qd_prev), self._vmax, strict=True):
             accel = (v - p) / dt + braked * v  # without the term's own braking
             # The barrier, from BARRIER_START of the margin on.
-            used = max(0.0, abs(accel) / a_lim - BARRIER_START) / (1.0 - BARRIER_START)
+            own = accel_share * abs(accel)
+            used = max(0.0, own / a_lim - BARRIER_START) / (1.0 - BARRIER_START)
             used *= used
             barrier += used / max(1.0 - used, floor)
             lever = share * v  # what ρ brakes of this joint's speed
@@ -201,13 +205,17 @@ class LimitTimeScale:
 
 def dmp_share(twist: FloatArray, yd_c: FloatArray, w_c: FloatArray) -> float:
     """The part of the reference's twist ``[ẏ_a; ω_a]`` (6,) that is the coupled DMP's own
-    ``[ẏ_c; ω_c]`` [m/s, rad/s], ``⟨v_a, v_c⟩/⟨v_a, v_a⟩`` within [0, 1] (1 at rest).
+    ``[ẏ_c; ω_c]`` [m/s, rad/s], ``⟨v_a, v_c⟩/⟨v_a, v_a⟩`` within [0, 1] (1 at rest); the
+    same of the reference's acceleration ``[ÿ_r; ω̇_r]`` (disturbance included) and the
+    DMP's ``[ÿ_c; ω̇_c]``.
 
     The time scaling's feedforward ``−z τ̇_a/τ_a²`` brakes the DMP's velocity; a reference
     that lags the DMP (after a clamp, or a start whose first cycles the limiter ramps in)
     also moves by the PD's catch-up, which no τ_a brakes. Taking that part for the DMP's
     made the law see its own braking as acceleration still to come and raise τ_a without
-    end (setup 2 at 4x: τ_a/τ to 3800 in 0.1 s)."""
+    end (setup 2 at 4x: τ_a/τ to 3800 in 0.1 s). Likewise only the DMP's acceleration
+    slows down with τ_a: the PD's answer to a push fed the barrier, which raised τ_a/τ to
+    4.8e7 under a 2 cm push."""
     a = twist.tolist()
     c = yd_c.tolist() + w_c.tolist()
     aa = a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3] + a[4] * a[4] + a[5] * a[5]

@@ -388,6 +388,7 @@ class CommandHandler:
                 "sessions": arm.sessions,
                 "rejected": sum(arm.rejections.values()),
                 "safety_events": control.safety_events,
+                "limiter_clamps": control.limiter_clamps,
                 "movements": arm.commands.started,
             },
         )

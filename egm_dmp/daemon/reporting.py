@@ -62,6 +62,8 @@ class DaemonSummary:
     contact: dict[str, dict[str, Any]] = field(default_factory=dict)
     control: dict[str, Any] = field(default_factory=dict)
     kernels: dict[str, Any] = field(default_factory=dict)
+    #: Commands the joint-space limiter clamped (part of ``safety_events``).
+    limiter_clamps: dict[str, int] = field(default_factory=dict)
 
     def to_json(self) -> str:
         """The summary as JSON."""
@@ -170,6 +172,7 @@ def summarize(
         final_mode={a.name: a.mode.name.lower() for a in arms},
         modes_seen={a.name: sorted(m.name.lower() for m in a.modes_seen) for a in arms},
         safety_events={a.name: a.control.safety_events for a in arms},
+        limiter_clamps={a.name: a.control.limiter_clamps for a in arms},
         max_latency_ms=max((a.max_latency_ns for a in arms), default=0) * 1e-6,
         gc_collections=gc.collections,
         gc_pause_max_ms=gc.pause_ns_max * 1e-6,

@@ -307,6 +307,7 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
         assert rejected[0] > 0 and rejected[1:] == rejected[:1] * 2
     for a, b in ((fused, reference), (staged, reference)):
         assert a.safety_events == b.safety_events and a.fault_holds == b.fault_holds
+        assert a.limiter_clamps == b.limiter_clamps == b.safety_events - b.fault_holds
         assert a.dmp_restarts == b.dmp_restarts
 
 

@@ -110,7 +110,7 @@ def test_telemetry_carries_the_limit_ratios_and_the_binding_bound(limits: str) -
     if limits == "time_scale":
         assert np.max(ratios[:, 0]) <= 1.0 + 1e-9
         # The clamps rarely act: the time scale keeps the reference within the limits.
-        assert control.safety_events < 20
+        assert control.limiter_clamps < 20
 
 
 @pytest.mark.parametrize("limits", ["time_scale", "clip"])
@@ -164,11 +164,12 @@ def test_a_goal_moved_beyond_the_limits_is_absorbed_by_slowing_down(limits: str)
     y, q_tool = model.fk(q)
     assert np.linalg.norm(y - goal_p) < 1e-4
     assert quat.so3_angle(q_tool, goal_q) < 1e-3
+    assert control.limiter_clamps == control.safety_events  # no fault hold
     if limits == "time_scale":
         assert peak <= 1.01
-        assert control.safety_events <= 2
+        assert control.limiter_clamps <= 2
     else:
-        assert peak > 1.01 and control.safety_events > 100
+        assert peak > 1.01 and control.limiter_clamps > 100
 
 
 @pytest.mark.parametrize("speed_up", [4.0, 10.0])
@@ -205,3 +206,69 @@ def test_a_start_far_beyond_the_limits_slows_down_without_running_away(speed_up:
     assert control.time_scale.term < 1e-4  # back to the nominal time
     assert np.linalg.norm(y - params.goal_position) < 1e-6
     assert np.max(np.abs(res.qd_ref)) < 1e-6  # at rest
+
+
+def _pushed_setup2(limits: str, push: float, cycles: int = 2500) -> dict[str, Any]:
+    """Setup 2 at 2x with limits that bind there (as the figures set them), against an arm
+    that follows every reference except that two pushes displace it: ``push`` [m] along −x
+    at 0.6-1.4 s and along +z at 1.6-2.4 s of the movement, each ramped over 0.1 s; felt
+    through the measured deviation. The largest acceleration ratio of the IK's reference
+    after the first 40 ms, τ_a/τ's peak, the clamps, the final error and speed."""
+    from egm_dmp.control.cycle import ControlCycle, Feedback
+    from egm_dmp.control.telemetry import LAYOUT, Mode
+    from egm_dmp.tools.limit_figures import binding_limits
+
+    model = ArmModel("right")
+    setup = setups.daemon_setup(2)
+    q0 = np.asarray(setup.q_start, dtype=np.float64)
+    params = setup.params.with_start(*model.fk(q0))
+    fast = params.with_tau(params.tau / 2.0)
+    speed_scale, accel = binding_limits(fast, q0)
+    config = load_config(
+        data={
+            "limits": {"joint_speed_scale": speed_scale, "joint_accel_limit": accel},
+            "coupling": {"limits": limits},
+        }
+    )
+    control = ControlCycle(model, config, fast)
+    measured = q0.copy()
+    control.start_session(Feedback(measured, 0.0, 0))
+    pushes = ((0.6, np.array([-push, 0.0, 0.0])), (1.6, np.array([0.0, 0.0, push])))
+    peak_accel = peak_tau = 0.0
+    for tick in range(1, cycles):
+        t = tick * 0.004
+        mode = Mode.HOLDING if tick < 50 else Mode.RUNNING
+        res = control.cycle(Feedback(measured, t, tick), mode)
+        offset = np.zeros(3)
+        for start, d in pushes:
+            s = t - 0.2 - start
+            if 0.0 <= s <= 0.8:
+                offset += d * min(1.0, s / 0.1, (0.8 - s) / 0.1)
+        measured = res.q_ref.copy()
+        if offset.any():
+            measured += np.linalg.pinv(model.jacobian(res.q_ref)[:3]) @ offset
+        if tick > 60:
+            peak_accel = max(peak_accel, float(control.telemetry[LAYOUT.slice("limit_ratio")][1]))
+        peak_tau = max(peak_tau, res.tau_a / fast.tau)
+    y, _ = model.fk(res.q_ref)
+    return {
+        "peak_accel": peak_accel,
+        "peak_tau": peak_tau,
+        "clamps": control.limiter_clamps,
+        "final": float(np.linalg.norm(y - fast.goal_position)),
+        "speed": float(np.max(np.abs(res.qd_ref))),
+    }
+
+
+def test_a_hard_push_does_not_run_the_time_scaling_away() -> None:
+    """2 cm pushes at 2x with the limits binding: the PD's answer to the push is no DMP
+    acceleration, and slowing the DMP down does not reduce it. When it fed the barrier,
+    τ_a/τ rose to 4.8e7 and the arm stayed 0.28 m short of its goal; now τ_a/τ peaks
+    about where the paper's coupling and the measured deviation take it with clipping
+    (about 400), and the arm ends at its goal."""
+    scaled = _pushed_setup2("time_scale", 0.02)
+    clipped = _pushed_setup2("clip", 0.02)
+    assert scaled["peak_tau"] < 2.0 * clipped["peak_tau"]
+    for run in (scaled, clipped):
+        assert run["final"] < 1e-5
+        assert run["speed"] < 1e-2

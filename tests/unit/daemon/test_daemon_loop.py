@@ -163,7 +163,13 @@ def test_a_restarted_session_holds_again_instead_of_continuing() -> None:
         reply = _step(daemon, fake, 0, q_new)
         _assert_holds(reply, q_new)
         assert daemon.arms[0].mode is Mode.HOLDING
-        assert daemon.summary().sessions == {"right": 2}
+        summary = daemon.summary()
+        assert summary.sessions == {"right": 2}
+        # The limiter's clamps are counted apart from the fault holds, per arm.
+        control = daemon.arms[0].control
+        assert summary.limiter_clamps == {"right": control.limiter_clamps}
+        assert control.limiter_clamps == control.safety_events - control.fault_holds
+        assert '"limiter_clamps"' in summary.to_json()
 
 
 def test_a_malformed_datagram_gets_no_reply_and_is_counted(
@@ -241,7 +247,13 @@ def test_silence_trips_the_watchdog_and_the_robot_returns_in_a_new_session(
         q_back = Q_START - 0.02
         reply = _step(daemon, fake, 1, q_back)
         _assert_holds(reply, q_back)
-        assert daemon.summary().sessions == {"right": 2}
+        summary = daemon.summary()
+        assert summary.sessions == {"right": 2}
+        # The limiter's clamps are counted apart from the fault holds, per arm.
+        control = daemon.arms[0].control
+        assert summary.limiter_clamps == {"right": control.limiter_clamps}
+        assert control.limiter_clamps == control.safety_events - control.fault_holds
+        assert '"limiter_clamps"' in summary.to_json()
     watchdog = [r for r in caplog.records if getattr(r, "kind", "") == "watchdog"]
     assert len(watchdog) == 1 and watchdog[0].levelno == logging.WARNING
     assert "robot silent for" in watchdog[0].getMessage()

@@ -35,6 +35,7 @@ COUNTER_KEYS = {
     "sessions",
     "rejected",
     "safety_events",
+    "limiter_clamps",
     "movements",
 }
 #: A point in front of the robot, between the arms, that both arms reach.
@@ -116,6 +117,7 @@ def test_status_of_a_running_movement_is_the_daemons_own_state(bench: Bench) -> 
         "sessions": 1,
         "rejected": 0,
         "safety_events": 0,
+        "limiter_clamps": 0,
         "movements": 1,
     }
     assert bench.seqno == arm.cycles == arm.replies == 51
@@ -539,5 +541,6 @@ def test_status_counters_count_what_happened_on_the_robot_channel(bench: Bench) 
         "sessions": 1,
         "rejected": 1,
         "safety_events": 0,
+        "limiter_clamps": 0,
         "movements": 0,
     }
