@@ -272,3 +272,20 @@ def test_a_hard_push_does_not_run_the_time_scaling_away() -> None:
     for run in (scaled, clipped):
         assert run["final"] < 1e-5
         assert run["speed"] < 1e-2
+
+
+def test_setup2_pushes_with_the_limits_binding_brake_within_the_acceleration_limit() -> None:
+    """4 mm pushes at 2x with the limits binding: the measured deviation raises τ_a while
+    the DMP moves at its limits, and the coupling's feedforward −z τ̇_a/τ_a² brakes. With
+    the time scaling that braking stays within the acceleration limit, without a clamp;
+    clipping alone asks for 2.8 times the limit. The pushes must be felt (τ_a/τ above the
+    push-free run's); pushes up to 2 mm are not (the measured deviation's dead band)."""
+    quiet = _pushed_setup2("time_scale", 0.0)
+    scaled = _pushed_setup2("time_scale", 0.004)
+    clipped = _pushed_setup2("clip", 0.004)
+    assert scaled["peak_tau"] > 1.3 * quiet["peak_tau"]  # the pushes slowed the DMP
+    assert scaled["peak_accel"] <= 1.0
+    assert scaled["clamps"] == 0
+    assert clipped["peak_accel"] > 1.5 and clipped["clamps"] > 100
+    for run in (scaled, clipped):
+        assert run["final"] < 1e-6
