@@ -42,7 +42,7 @@ from egm_dmp.control.telemetry import Mode
 from egm_dmp.dmp import primitive as dmp
 from egm_dmp.dmp import quaternion as quat
 from egm_dmp.offline import simulator as offline
-from egm_dmp.offline.setups import daemon_setup
+from egm_dmp.offline.setups import PUSHES, daemon_setup
 from egm_dmp.robot.kinematics import ArmModel
 
 __all__ = ["binding_limits", "figures", "main", "path_deviation", "time_optimal_duration"]
@@ -153,6 +153,7 @@ def _session_run(
     mode: str,
     scenario: str = "hold",
     name: str = "handover",
+    sim_args: tuple[str, ...] = (),
 ) -> Any:
     """One session: hold, start the movement with τ = ``duration``, wait until it
     converged and ``SETTLE`` more; the session data."""
@@ -170,7 +171,7 @@ def _session_run(
         {"right": {name: params}},
         config=f'[wrench]\nsource = "none"\n{limits_text}[coupling]\nlimits = "{mode}"\n',
         control=f'key_file = "{key_file}"',
-        sim_args=["--scenario", scenario, "--home", home],
+        sim_args=["--scenario", scenario, "--home", home, *sim_args],
     )
     with session, Client(session.control, key, timeout=0.5, retries=10) as client:
         deadline = time.monotonic() + 30.0
@@ -269,10 +270,12 @@ def figures(out_dir: Path) -> dict[str, Any]:
     }
 
 
-def push_figures(out_dir: Path) -> dict[str, Any]:
+def push_figures(out_dir: Path, force_scale: float = 1.0) -> dict[str, Any]:
     """Setup 2 (reaching, 0.5π) commanded at 2x with limits that bind (as for the
     hand-over), on egm-sim's Setup 2 scenario (two pushes during the motion, felt through
-    the measured deviation): ``time_scale`` against ``clip``."""
+    the measured deviation): ``time_scale`` against ``clip``. ``force_scale`` scales the
+    scenario's pushes (15 N each; they displace egm-sim's arm by less than the measured
+    deviation's dead band, about 2 mm, so they are not felt at 1)."""
     setup = daemon_setup(2)
     model = ArmModel("right")
     q0 = np.asarray(setup.q_start, dtype=np.float64)
@@ -284,13 +287,43 @@ def push_figures(out_dir: Path) -> dict[str, Any]:
     )
     nominal = offline.simulate(params, 3.0 * params.tau, dt=0.001, substeps=1)
     runs: dict[str, Any] = {}
+    scenario = "setup2"
+    extra: tuple[str, ...] = ()
+    if force_scale != 1.0:  # the same pushes, scaled, on the plain hold scenario
+        scenario = "hold"
+        extra = tuple(
+            arg
+            for push in PUSHES[2]
+            for arg in (
+                "--push",
+                ",".join(
+                    f"{v:.6g}"
+                    for v in (
+                        push.start,
+                        push.duration,
+                        *(force_scale * f for f in push.force),
+                        *(force_scale * m for m in push.moment),
+                        push.ramp,
+                    )
+                ),
+            )
+        )
     for mode in ("time_scale", "clip"):
         arm = _session_run(
-            out_dir / f"pushes-{mode}", params, q0, fast.tau, limits_text, mode, "setup2", "reach"
+            out_dir / f"pushes-{mode}-x{force_scale:g}",
+            params,
+            q0,
+            fast.tau,
+            limits_text,
+            mode,
+            scenario,
+            "reach",
+            extra,
         )
         runs[mode] = _measure(arm, params, fast.tau, nominal.y_c, nominal.q_c)
     return {
         "limits": {"joint_speed_scale": speed_scale, "joint_accel_limit_rad_s2": accel},
+        "force_scale": force_scale,
         "runs": runs,
     }
 
@@ -302,11 +335,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--pushes", action="store_true", help="also Setup 2 at 2x with its two pushes"
     )
+    parser.add_argument(
+        "--push-scale",
+        type=float,
+        default=1.0,
+        help="with --pushes: scale the pushes' wrenches by this (default 1: 15 N)",
+    )
     args = parser.parse_args(argv)
     out = args.out or Path(tempfile.mkdtemp(prefix="limit-figures-"))
     result = figures(out)
     if args.pushes:
-        result["pushes"] = push_figures(out)
+        result["pushes"] = push_figures(out, args.push_scale)
     if args.json:
         json.dump(result, sys.stdout, indent=2)
         print()

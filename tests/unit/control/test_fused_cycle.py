@@ -7,10 +7,10 @@ follows the reference controller's command one cycle late, with torques of gravi
 and ``Jᵀ F`` during pushes; it is blocked for a while (the tracking supervision holds the
 arm); the goal is moved; a commanded stop brakes the arm; the next movement runs in a
 resumed session; the daemon's stop ends it. With ``limits = "time_scale"`` the limits'
-term of τ_a rides along (at 4x the demonstrated speed it binds). Every output — q_ref, q̇_ref, the telemetry
-vector and the result's flags and values — is held to 1e-12, relative to the signal's peak
-so far in the run (the largest absolute value of that output of the reference up to this
-cycle; absolute below 1). The flags must be equal.
+term of τ_a rides along (at 4x the demonstrated speed it binds). Every output — q_ref,
+q̇_ref, the telemetry vector and the result's flags and values — is held to 1e-12,
+relative to the signal's peak so far in the run (the largest absolute value of that output
+of the reference up to this cycle; absolute below 1). The flags must be equal.
 
 Why the peak and not the value of the cycle: the kernels agree with the reference to the
 last bit or two per call, and the closed loop carries those bits on. After the fault hold
@@ -230,7 +230,13 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
             ):
                 peaks.assert_close(f"{key}, {where}", key, value, expected)
             flags = (other.converged, other.diverged, other.limited, other.held)
-            assert flags == (base_result.converged, base_result.diverged, base_result.limited, base_result.held), where
+            expected_flags = (
+                base_result.converged,
+                base_result.diverged,
+                base_result.limited,
+                base_result.held,
+            )
+            assert flags == expected_flags, where
             for name in LAYOUT.names:
                 sl = LAYOUT.slice(name)
                 peaks.assert_close(
