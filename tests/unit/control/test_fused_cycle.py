@@ -20,11 +20,11 @@ the cycle after. The fused cycle runs the per-stage kernels' own helpers in thei
 takes NumPy's J q̇ for the twist, so it agrees with them to the bit: it is held to the
 per-stage path at 1e-12, and the per-stage path to the reference.
 
-Where the limits bind (4x), the per-stage path is held to the reference at 1e-9 only. The
-time scaling's barrier ``γ ā²/max(1 − ā², γ ε)`` (Dahlin's, ε = 1e-3) has a slope up to
-``1/(γ ε)² = 4e6`` near the limit, and τ_a integrates the rate it sets, so the kernels' last
-bits grow there: measured up to 2e-10 of τ_a's peak. The fused path still equals the
-per-stage path to the bit.
+Where the limits bind (4x), the per-stage path is held to the reference at 3e-11 only. The
+time scaling's rate divides by the joint speed it brakes, and its barrier
+``γ ā²/max(1 − ā², γ ε)`` (Dahlin's, ε = 1e-3) has a slope up to ``1/(γ ε)² = 4e6`` near the
+limit; τ_a integrates that rate, so the kernels' last bits grow there: measured up to 9e-12
+of τ_a's peak. The fused path still equals the per-stage path to the bit.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel, pose_of
 TOLERANCE = 1e-12
 #: The per-stage kernels against the reference where the time scaling's barrier binds
 #: (module docstring).
-BARRIER_TOLERANCE = 1e-9
+BARRIER_TOLERANCE = 3e-11
 DT = NOMINAL_PERIOD
 MODEL = ArmModel("right")
 PLANT = ArmModel("right")
