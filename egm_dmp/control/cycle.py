@@ -85,6 +85,7 @@ from egm_dmp.control.feedback import NOMINAL_PERIOD, Feedback, FeedbackEstimator
 from egm_dmp.control.goal import GoalFilter
 from egm_dmp.control.limiter import CommandLimiter
 from egm_dmp.control.telemetry import LAYOUT, Mode
+from egm_dmp.control.timescale import LimitTimeScale, dmp_share
 from egm_dmp.control.views import TelemetryViews
 from egm_dmp.dmp import compiled as dmp_compiled
 from egm_dmp.dmp import coupling, jit
@@ -160,6 +161,8 @@ class ControlCycle:
             section).
         estimator: Its estimator (None for ``"none"``).
         safety_events: Commands clamped or replaced by a hold so far.
+        limiter_clamps: Commands the limiter clamped so far (the safety net's share of
+            :attr:`safety_events`; with ``limits = "time_scale"`` it should rarely act).
         fault_holds: Cycles held because the loop produced no valid command.
         dmp_restarts: Times the DMP was (re)started from the measured pose.
         tau_extra: External term ``c`` of the shared τ_a (set by the daemon to the
@@ -202,6 +205,14 @@ class ControlCycle:
         cutoff = daemon.velocity_cutoff if velocity_cutoff is None else velocity_cutoff
         self.feedback = FeedbackEstimator(cutoff, daemon.torque_alignment)
         self.limiter = CommandLimiter(model, config.limits)
+        # Limit-aware time scaling (coupling.limits = "time_scale"); with "clip" the limit
+        # ratios are only measured.
+        self.time_scale = LimitTimeScale(
+            self.limiter._vmax,
+            config.limits.joint_accel_limit,
+            adapts=self.gains.limits == "time_scale",
+        )
+        self._scaling = self.time_scale.adapts
         self.telemetry = LAYOUT.new_buffer()
         self.telemetry[LAYOUT.index("arm")] = arm_index
         self._views = TelemetryViews(self.telemetry)
@@ -213,6 +224,7 @@ class ControlCycle:
         self._max_pose_error = config.limits.max_pose_error
         self._tol = daemon.convergence_tolerance
         self.safety_events = 0
+        self.limiter_clamps = 0
         self.fault_holds = 0
         # Joint-reference integrator, DMP and session.
         self._ref = JointReference.at_rest(np.zeros(7))
@@ -410,11 +422,16 @@ class ControlCycle:
         assert self._brake is not None
         q_ref, qd_ref, done = self._brake.step(dt)
         self._views.record_measured_pose(*self.model.fk(q))
+        scale, views = self.time_scale, self._views
+        scale.measure(qd_ref, self._sent.qd, dt)  # the brake's command against the limits
+        views.limit_ratio[0] = scale.speed_ratio
+        views.limit_ratio[1] = scale.accel_ratio
+        views.limit_bound[0] = scale.bound
         self._ref = JointReference(q_ref, qd_ref)  # fresh arrays of the brake's
         self._sent = self._ref
         if done:  # at rest: no movement left
             self.cancel()
-        return self._finish(False, False, 0.0, 0.0, False, False)
+        return self._finish()
 
     def _stopping_step(self, q: FloatArray, dt: float) -> CycleResult:
         """A cycle of the daemon's shutdown: a moving reference is braked to rest within
@@ -427,11 +444,12 @@ class ControlCycle:
             return self._brake_step(q, dt)
         self._views.record_measured_pose(*self.model.fk(q))
         self._sent = JointReference(self._sent.q, self._zero7)
-        return self._finish(False, False, 0.0, 0.0, False, False)
+        return self._finish()
 
     def _restart_dmp(self, y_a: FloatArray, q_a: FloatArray, q: FloatArray) -> None:
         assert self.params is not None
         self._extra_prev = self.tau_extra
+        self.time_scale.reset()
         # Starting from the pose: the DMP runs to the commanded goal itself, no filter.
         self._goal.reset(self.params.goal_position, self.params.goal_orientation)
         if self.config.daemon.start_converged:
@@ -492,7 +510,10 @@ class ControlCycle:
         if self.deviation is not None:
             self.deviation.restart()
         self._views.saturated[0] = float(fault)
-        return self._finish(False, False, 0.0, 0.0, fault, fault)
+        self._views.limit_ratio[:] = 0.0
+        self._views.limit_bound[0] = 0.0
+        self._views.tau_ratio[0] = 0.0
+        return self._finish(limited=fault, held=fault)
 
     def _hold_contact(self, feedback: Feedback | None, q_m: FloatArray) -> None:
         """The contact input of a holding cycle: noted, the sensor tared if due; no wrench."""
@@ -512,18 +533,29 @@ class ControlCycle:
 
     def _finish(
         self,
-        converged: bool,
-        diverged: bool,
-        pose_error: float,
-        tau_a: float,
-        limited: bool,
-        held: bool,
+        *,
+        converged: bool = False,
+        diverged: bool = False,
+        pose_error: float = 0.0,
+        tau_a: float = 0.0,
+        limited: bool = False,
+        held: bool = False,
     ) -> CycleResult:
+        """The result of a cycle that sends :attr:`_sent` (the defaults: not running)."""
         v = self._views
         sent = self._sent
         v.q_ref[:] = sent.q
         v.qd_ref[:] = sent.qd
-        return CycleResult(sent.q, sent.qd, converged, diverged, pose_error, tau_a, limited, held)
+        return CycleResult(
+            q_ref=sent.q,
+            qd_ref=sent.qd,
+            converged=converged,
+            diverged=diverged,
+            pose_error=pose_error,
+            tau_a=tau_a,
+            limited=limited,
+            held=held,
+        )
 
     def _run(
         self,
@@ -629,6 +661,10 @@ class ControlCycle:
         if self.deviation is not None:  # the measured deviation adds to the shared term
             extra += self.deviation.term
             extra_rate += self.deviation.term_rate
+        scale = self.time_scale
+        if self._scaling:  # and the limits' time scaling
+            extra += scale.term
+            extra_rate += scale.term_rate
         out = coupling.step(
             params,
             self.gains,
@@ -659,6 +695,15 @@ class ControlCycle:
         ref, limited = self.limiter.limit(ik.ref, self._sent, self._session_time, dt)
         if limited:
             self.safety_events += 1
+            self.limiter_clamps += 1
+        # The IK's reference before the clamps against the limits, and the time scaling.
+        share = dmp_share(twist, out.yd_c, out.w_c)
+        accel_share = dmp_share(xdd, out.ydd_c, out.wd_c)
+        scale.update(ik.ref.qd, self._sent.qd, out.tau_a / params.tau, dt, share, accel_share)
+        v.limit_ratio[0] = scale.speed_ratio
+        v.limit_ratio[1] = scale.accel_ratio
+        v.limit_bound[0] = scale.bound
+        v.tau_ratio[0] = out.tau_a / params.tau
         self._ref = ref
         self._sent = ref
 
@@ -670,7 +715,13 @@ class ControlCycle:
         self._norms_fused = False
         worst = max(norms)
         tol = self._tol
-        return self._finish(worst < tol, worst > 10.0 * tol, norms[0], out.tau_a, limited, False)
+        return self._finish(
+            converged=worst < tol,
+            diverged=worst > 10.0 * tol,
+            pose_error=norms[0],
+            tau_a=out.tau_a,
+            limited=limited,
+        )
 
     def _run_fused(
         self,
@@ -690,6 +741,7 @@ class ControlCycle:
         pose_m, jac_m, mass, coriolis, gravity, pose_r, jac_r, drift = self.model.cycle_terms(
             q, qd, ref.q, ref.qd, torques is not None
         )
+        history = self.feedback.torque_history
         if torques is None:
             fz.aligned = None
             tau = empty
@@ -713,8 +765,13 @@ class ControlCycle:
         ref14 = fz.pack(ref, 0)
         sent = self._sent
         sent14 = ref14 if sent is ref else fz.pack(sent, 1)
-        extra = self.tau_extra
+        prev_qd = sent.qd.tolist()  # before the kernel (it may reuse the command arrays)
+        shared = extra = self.tau_extra
         extra_rate = (extra - self._extra_prev) / dt
+        scale = self.time_scale
+        if self._scaling:  # the limits' time scaling, as in the per-stage path
+            extra += scale.term
+            extra_rate += scale.term_rate
         new = np.empty(14)
         twist = jac_r @ ref.qd  # NumPy's product, to the bit the per-stage path's
         pushed = empty if disturbance is None else disturbance
@@ -733,10 +790,15 @@ class ControlCycle:
         if deviation is not None:
             deviation.take_kernel_state()
         if status == compiled.CYCLE_TRACKING:
+            # The per-stage path holds at the tracking check before it reads the torque,
+            # so this cycle's reading must not become the one the next is averaged with
+            # (FeedbackEstimator.aligned_torque): that shifted the observer's residual after
+            # every fault hold.
+            self.feedback.torque_history = history
             value = float(fz.work[compiled.W_TRACKING])
             raise SafetyLimitExceeded("tracking_error", value, self._max_pose_error)
         # The contact estimate and the shared-τ rate advanced (as the reference's).
-        self._extra_prev = extra
+        self._extra_prev = shared
         if estimator is not None:
             if torques is None:
                 self.contact.update(None, feedback.force, q, qd, dt)  # notes the missing input
@@ -757,6 +819,19 @@ class ControlCycle:
         if status == compiled.CYCLE_LIMIT:
             raise SafetyLimitExceeded("joint_reference", math.nan, math.inf)
         self._norms_fused = True
+        unclamped = fz.work[_IK_QD : _IK_QD + 7]  # the IK's reference, before the clamps
+        work = fz.work
+        dmp_twist = work[_TICK_V : _TICK_V + 6]
+        share = dmp_share(twist, dmp_twist[:3], dmp_twist[3:])
+        dmp_accel = work[_TICK_A : _TICK_A + 6]
+        accel_share = dmp_share(work[_XDD : _XDD + 6], dmp_accel[:3], dmp_accel[3:])
+        tau_ratio = float(work[_TICK_TAU]) / params.tau
+        scale.update(unclamped, prev_qd, tau_ratio, dt, share, accel_share)
+        views = self._views
+        views.limit_ratio[0] = scale.speed_ratio
+        views.limit_ratio[1] = scale.accel_ratio
+        views.limit_bound[0] = scale.bound
+        views.tau_ratio[0] = float(fz.work[_TICK_TAU]) / params.tau
         ref = _new_object(JointReference)
         q_ref = new[:7]
         qd_ref = new[7:]
@@ -768,22 +843,26 @@ class ControlCycle:
         limited = status & compiled.CYCLE_LIMITED != 0
         if limited:
             self.safety_events += 1
-        work = fz.work
+            self.limiter_clamps += 1
         return CycleResult(
-            q_ref,
-            qd_ref,
-            status & compiled.CYCLE_CONVERGED != 0,
-            status & compiled.CYCLE_DIVERGED != 0,
-            float(work[compiled.W_NORMS]),
-            float(work[_TICK_TAU]),
-            limited,
-            False,
+            q_ref=q_ref,
+            qd_ref=qd_ref,
+            converged=status & compiled.CYCLE_CONVERGED != 0,
+            diverged=status & compiled.CYCLE_DIVERGED != 0,
+            pose_error=float(work[compiled.W_NORMS]),
+            tau_a=float(work[_TICK_TAU]),
+            limited=limited,
+            held=False,
         )
 
 
 _new_object = object.__new__
 _CONTACT_OK = ContactState.OK
 _TICK_TAU = compiled.W_TICK + dmp_compiled.TAU_AT
+_TICK_V = compiled.W_TICK + 6  # the coupled twist [ẏ_c; ω_c] of the tick's output
+_TICK_A = compiled.W_TICK + 12  # the coupled acceleration [ÿ_c; ω̇_c]
+_XDD = compiled.W_XDD  # [ÿ_r; ω̇_r] + the disturbance, the IK's input
+_IK_QD = compiled.W_IK + 7
 
 
 class _Fused:
@@ -791,8 +870,10 @@ class _Fused:
 
     Made by :meth:`of` for a configuration the kernel covers: ``daemon.pd_state =
     "reference"``, ``wrench.source`` ``"torque"`` (without a friction model, λ > 0) or
-    ``"none"``. Everything else, and the cycles that start, resume or re-goal a DMP, takes
-    the per-stage path (:meth:`ControlCycle._run`).
+    ``"none"``, either ``coupling.limits`` (the limits' term enters the kernel with the
+    shared τ_a's, and :class:`~egm_dmp.control.timescale.LimitTimeScale` takes the IK's
+    reference from the work array after it). Everything else, and the cycles that start,
+    resume or re-goal a DMP, takes the per-stage path (:meth:`ControlCycle._run`).
     """
 
     __slots__ = (

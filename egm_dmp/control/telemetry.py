@@ -114,6 +114,11 @@ DEFAULT_FIELDS: tuple[TelemetryField, ...] = (
     TelemetryField("watchdog_count", 1, "", "watchdog expiries so far (cumulative)"),
     TelemetryField("kernels_compiled", 1, "", "1 if the cycle ran the compiled kernels"),
     TelemetryField("kernel_fallbacks", 1, "", "compiled-kernel fallbacks so far (cumulative)"),
+    TelemetryField(
+        "limit_ratio", 2, "", "max |qd_r|/qd_max, max |qdd_r|/qdd_max, IK reference before clamps"
+    ),
+    TelemetryField("limit_bound", 1, "", "limit that binds: 0 none, 1 speed, 2 acceleration"),
+    TelemetryField("tau_ratio", 1, "", "tau_a / tau of the running movement (0 holding)"),
     TelemetryField("torque", 7, "N m", "joint torques the controller reports, NaN if none"),
 )
 

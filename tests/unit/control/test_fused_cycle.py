@@ -6,17 +6,25 @@ Python/NumPy/Pinocchio code, ``jit.use_compiled`` False), the per-stage kernels
 follows the reference controller's command one cycle late, with torques of gravity, noise
 and ``Jᵀ F`` during pushes; it is blocked for a while (the tracking supervision holds the
 arm); the goal is moved; a commanded stop brakes the arm; the next movement runs in a
-resumed session; the daemon's stop ends it. Every output — q_ref, q̇_ref, the telemetry
-vector and the result's flags and values — is held to 1e-12, relative to the signal's peak
-so far in the run (the largest absolute value of that output of the reference up to this
-cycle; absolute below 1). The flags must be equal.
+resumed session; the daemon's stop ends it. With ``limits = "time_scale"`` the limits'
+term of τ_a rides along (at 4x the demonstrated speed it binds). Every output — q_ref,
+q̇_ref, the telemetry vector and the result's flags and values — is held to 1e-12,
+relative to the signal's peak so far in the run (the largest absolute value of that output
+of the reference up to this cycle; absolute below 1). The flags must be equal.
 
 Why the peak and not the value of the cycle: the kernels agree with the reference to the
 last bit or two per call, and the closed loop carries those bits on. After the fault hold
 of the blocked arm, ω̇_r jumps to about 8 rad/s² and back within two cycles; its difference
 (about 4e-12 rad/s², from the per-stage kernels already) is 5e-13 of that peak but 1e-11 of
 the cycle after. The fused cycle runs the per-stage kernels' own helpers in their order and
-takes NumPy's J q̇ for the twist, so it agrees with them to the bit.
+takes NumPy's J q̇ for the twist, so it agrees with them to the bit: it is held to the
+per-stage path at 1e-12, and the per-stage path to the reference.
+
+Where the limits bind (4x), the per-stage path is held to the reference at 3e-11 only. The
+time scaling's rate divides by the joint speed it brakes, and its barrier
+``γ ā²/max(1 − ā², γ ε)`` (Dahlin's, ε = 1e-3) has a slope up to ``1/(γ ε)² = 4e6`` near the
+limit; τ_a integrates that rate, so the kernels' last bits grow there: measured up to 9e-12
+of τ_a's peak. The fused path still equals the per-stage path to the bit.
 """
 
 from __future__ import annotations
@@ -39,6 +47,9 @@ from egm_dmp.offline.setups import setup2
 from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel, pose_of
 
 TOLERANCE = 1e-12
+#: The per-stage kernels against the reference where the time scaling's barrier binds
+#: (module docstring).
+BARRIER_TOLERANCE = 3e-11
 DT = NOMINAL_PERIOD
 MODEL = ArmModel("right")
 PLANT = ArmModel("right")
@@ -117,10 +128,12 @@ class Plant:
 
 
 class Peaks:
-    """The largest absolute value of each output of the reference so far."""
+    """The largest absolute value of each output of the reference so far, and the share of
+    it two paths may differ by."""
 
-    def __init__(self) -> None:
+    def __init__(self, tolerance: float) -> None:
         self.peak: dict[str, float] = {}
+        self.tolerance = tolerance
 
     def assert_close(self, what: str, key: str, fast: object, reference: object) -> None:
         fast_v = np.atleast_1d(np.asarray(fast, dtype=np.float64))
@@ -134,7 +147,7 @@ class Peaks:
         peak = max(self.peak.get(key, 1.0), float(np.max(np.abs(ref_v))))
         self.peak[key] = peak
         err = float(np.max(np.abs(fast_v - ref_v)))
-        assert err <= TOLERANCE * peak, (
+        assert err <= self.tolerance * peak, (
             f"{what}: |compiled - reference| = {err:.3g}, peak {peak:.3g}"
         )
 
@@ -165,6 +178,10 @@ def _cycle(
 
 
 @pytest.mark.parametrize(
+    ("limits", "speed"),
+    [("clip", 1.0), ("time_scale", 1.0), ("time_scale", 4.0)],
+)
+@pytest.mark.parametrize(
     ("source", "deviation", "form"),
     [
         ("torque", True, "log_linear"),
@@ -174,13 +191,16 @@ def _cycle(
     ],
 )
 def test_fused_cycle_equals_the_reference_through_whole_sessions(
-    source: str, deviation: bool, form: str
+    source: str, deviation: bool, form: str, limits: str, speed: float
 ) -> None:
+    """``speed``: the DMP run that many times faster than demonstrated (at 4x the joint
+    limits bind and the time scaling slows it down, ``limits = "time_scale"``)."""
     params = dataclasses.replace(PARAMS, orientation_form=form)
+    params = params.with_tau(params.tau / speed)
     config = load_config(
         data={
             "wrench": {"source": source},
-            "coupling": {"measured_deviation": deviation},
+            "coupling": {"measured_deviation": deviation, "limits": limits},
             "limits": {"max_pose_error": 0.01},
         }
     )
@@ -189,39 +209,51 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
     staged.fused = False
     fused = ControlCycle(MODEL, config, params)
     plant = Plant(seed=7)
-    peaks = Peaks()
-    fused_cycles = held = limited = contact = 0
+    # The per-stage path against the reference; the fused path against the per-stage path.
+    to_reference = Peaks(TOLERANCE if speed == 1.0 else BARRIER_TOLERANCE)
+    to_stages = Peaks(TOLERANCE)
+    fused_cycles = held = limited = contact = bound = 0
+    slowest = 0.0
     for k, tick in enumerate(script()):
         feedback = plant.feedback(tick)
         want = _cycle(reference, False, tick, feedback, params)
         stage = _cycle(staged, True, tick, feedback, params)
         got = _cycle(fused, True, tick, feedback, params)
         fused_cycles += fused._trace_fused and tick.mode is Mode.RUNNING
-        for path, control, other in (("per-stage", staged, stage), ("fused", fused, got)):
+        for path, control, other, base, base_result, peaks in (
+            ("per-stage", staged, stage, reference, want, to_reference),
+            ("fused", fused, got, staged, stage, to_stages),
+        ):
             where = f"{path}, cycle {k} ({tick.mode.name})"
             for key, value, expected in (
-                ("q_ref", other.q_ref, want.q_ref),
-                ("qd_ref", other.qd_ref, want.qd_ref),
-                ("pose_error", other.pose_error, want.pose_error),
-                ("tau_a", other.tau_a, want.tau_a),
+                ("q_ref", other.q_ref, base_result.q_ref),
+                ("qd_ref", other.qd_ref, base_result.qd_ref),
+                ("pose_error", other.pose_error, base_result.pose_error),
+                ("tau_a", other.tau_a, base_result.tau_a),
             ):
                 peaks.assert_close(f"{key}, {where}", key, value, expected)
             flags = (other.converged, other.diverged, other.limited, other.held)
-            assert flags == (want.converged, want.diverged, want.limited, want.held), where
+            expected_flags = (
+                base_result.converged,
+                base_result.diverged,
+                base_result.limited,
+                base_result.held,
+            )
+            assert flags == expected_flags, where
             for name in LAYOUT.names:
                 sl = LAYOUT.slice(name)
                 peaks.assert_close(
                     f"telemetry {name}, {where}",
                     name,
                     control.telemetry[sl],
-                    reference.telemetry[sl],
+                    base.telemetry[sl],
                 )
             # What the cycle keeps for its callers, made from the fused arrays on demand.
             peaks.assert_close(
-                f"errors, {where}", "error_sq", control.last_error_sq, reference.last_error_sq
+                f"errors, {where}", "error_sq", control.last_error_sq, base.last_error_sq
             )
-            peaks.assert_close(f"xi, {where}", "xi", control.xi_norms, reference.xi_norms)
-            state, expected_state = control.loop_state, reference.loop_state
+            peaks.assert_close(f"xi, {where}", "xi", control.xi_norms, base.xi_norms)
+            state, expected_state = control.loop_state, base.loop_state
             assert (state is None) == (expected_state is None), where
             if state is not None and expected_state is not None:
                 assert state.t == expected_state.t, where
@@ -232,8 +264,8 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
                         getattr(state, key),
                         getattr(expected_state, key),
                     )
-            if k % 25 == 0 and reference.last_step is not None:
-                trace, expected_trace = control.last_step, reference.last_step
+            if k % 25 == 0 and base.last_step is not None:
+                trace, expected_trace = control.last_step, base.last_step
                 assert trace is not None, where
                 for key in ("ydd_r", "wd_r", "yd_c", "w_c", "d_ac", "d_cg", "tau_a"):
                     peaks.assert_close(
@@ -247,7 +279,7 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
                     f"measured, {where}", "v_a", trace.measured.v_a, expected_trace.measured.v_a
                 )
             if control.estimator is not None:
-                est, expected_est = control.estimator.last, reference.estimator.last  # type: ignore[union-attr]
+                est, expected_est = control.estimator.last, base.estimator.last  # type: ignore[union-attr]
                 peaks.assert_close(
                     f"estimate, {where}",
                     "estimate",
@@ -255,20 +287,36 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
                     expected_est.wrench_filtered,
                 )
                 assert est.in_contact == expected_est.in_contact, where
+                # τ̂_ext too: the force dead zone can hide a different residual in the wrench.
+                peaks.assert_close(
+                    f"external torque, {where}",
+                    "tau_external",
+                    est.tau_external,
+                    expected_est.tau_external,
+                )
         held += want.held
         limited += want.limited
         contact += bool(reference.telemetry[LAYOUT.index("contact")])
+        bound += reference.telemetry[LAYOUT.index("limit_bound")] != 0.0
+        slowest = max(slowest, reference.time_scale.term)
         plant.follow(want, tick)
     # The script reached what it is for: fused cycles, holds, clamps, contact.
     assert fused_cycles > 1000
-    assert held > 0
-    assert limited > 0
+    # At 4x the time scaling leaves the clamps little (nothing without the torque source),
+    # and slows the DMP so much that the blocked arm is not a tracking fault.
+    assert held > 0 or speed > 1.0
+    assert limited > 0 or speed > 1.0
+    if limits == "time_scale":  # the time scaling acted, on the fused cycles too
+        assert slowest > 0.05
+        if speed > 1.0:
+            assert bound > 0
     if source == "torque":
         assert contact > 20
         rejected = [c.estimator.rejected_count for c in (reference, staged, fused)]  # type: ignore[union-attr]
         assert rejected[0] > 0 and rejected[1:] == rejected[:1] * 2
     for a, b in ((fused, reference), (staged, reference)):
         assert a.safety_events == b.safety_events and a.fault_holds == b.fault_holds
+        assert a.limiter_clamps == b.limiter_clamps == b.safety_events - b.fault_holds
         assert a.dmp_restarts == b.dmp_restarts
 
 
