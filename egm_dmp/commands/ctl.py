@@ -9,7 +9,7 @@
     start NAME [--arm A] [--goal-position X,Y,Z] [--goal-orientation W,X,Y,Z] [--duration S]
     goal [--arm A] [--position X,Y,Z] [--orientation W,X,Y,Z]
     stop [--arm A]
-    queue NAME... [--arm A]
+    queue NAME... [--arm A] [--blend [RADIUS]]   --blend: each starts within RADIUS m (5 mm)
     wait [--arm A] [--timeout S] [--ready]   converged (or, --ready, the robot streams)
 
 ``--arm`` is ``right`` (the default, except for ``status``), ``left`` or ``both``.
@@ -125,6 +125,16 @@ def register(parser: argparse.ArgumentParser) -> None:
     queue = sub.add_parser("queue", help="run DMPs one after the other after the current one")
     queue.add_argument("names", nargs="+", metavar="NAME", help="DMP names")
     arm_option(queue)
+    queue.add_argument(
+        "--blend",
+        type=float,
+        nargs="?",
+        const=0.0,
+        default=None,
+        metavar="RADIUS",
+        help="start each movement once the one before is within RADIUS m of its goal, "
+        "without stopping (default radius 5 mm; without --blend: each after convergence)",
+    )
 
     sub.add_parser("restart-session", help="ask the daemon's RWS supervisor to start RAPID again")
 
@@ -233,7 +243,7 @@ def _execute(client: Client, args: argparse.Namespace) -> list[str]:
     elif command == "stop":
         answer = client.stop(args.arm)
     elif command == "queue":
-        answer = client.queue(args.names, arm=args.arm)
+        answer = client.queue(args.names, arm=args.arm, blend=args.blend)
     elif command == "restart-session":
         rws = client.restart_session()["rws"]
         return [f"restart requested (rws: {rws.get('state', '?')})"]

@@ -78,6 +78,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from egm_dmp.config import Config
 from egm_dmp.control import compiled
+from egm_dmp.control.blend import BlendOffset, blended_start, pose_distance
 from egm_dmp.control.brake import Brake
 from egm_dmp.control.contact import ContactSensing, ContactState
 from egm_dmp.control.deviation import MeasuredDeviation
@@ -255,6 +256,10 @@ class ControlCycle:
         # Commanded motion: the goal filter and the brake (module docstring).
         self._goal = GoalFilter(config.control.goal_time_constant)
         self._brake: Brake | None = None
+        # A blended hand-over's virtual goal, on its way back to the goal (docs/blending.md).
+        self._blend: BlendOffset | None = None
+        #: Movements begun by a blended hand-over.
+        self.blends = 0
         if params is not None:
             self._goal.reset(params.goal_position, params.goal_orientation)
 
@@ -368,7 +373,74 @@ class ControlCycle:
         self._state = None
         self._run_params = None
         self._brake = None
+        self._blend = None
         self._goal.reset(params.goal_position, params.goal_orientation)
+
+    @property
+    def blending(self) -> bool:
+        """A blended hand-over's virtual goal has not yet returned to the goal."""
+        return self._blend is not None
+
+    def goal_distance(self) -> float:
+        """The coupled pose's distance to the commanded goal, the blend radius's measure
+        (:func:`egm_dmp.control.blend.pose_distance`) [m]; inf without a running DMP."""
+        state = self._state
+        if state is None or self.params is None:
+            return math.inf
+        p, q = self.goal
+        return pose_distance(state.y_c, state.q_c, p, q)
+
+    def blend_into(self, params: DmpParameters) -> str | None:
+        """Make ``params`` the movement now, started from the pose, velocity and
+        acceleration of the reference (``docs/blending.md``); the first cycle after this
+        one runs it. None when done; else why not (the running movement is kept)."""
+        last = self.last_step
+        if self._brake is not None or self._state is None or last is None:
+            return "not_running"
+        ref = self._sent
+        if not (np.all(np.isfinite(ref.q)) and np.all(np.isfinite(ref.qd))):
+            return "not_running"
+        _ = params.step_constants
+        y, q, jac, _drift = self.model.pose_and_task_terms(ref.q, ref.qd)
+        twist = jac @ ref.qd
+        accel = np.concatenate([last.output.ydd_r, last.output.wd_r])
+        extra = self.tau_extra
+        rate = 0.0
+        if self.deviation is not None:
+            extra += self.deviation.term
+            rate += self.deviation.term_rate
+        start = blended_start(
+            params, self.gains, (y, q), twist, accel, tau_extra=extra, tau_extra_rate=rate,
+            substeps=self.substeps,
+        )  # fmt: skip
+        if start is None:
+            return "start_infeasible"
+        self.params = params
+        self._run_params = start.params
+        self._state = start.state
+        self._goal.reset(params.goal_position, params.goal_orientation)
+        self._blend = start.offset
+        self._extra_prev = self.tau_extra
+        self.time_scale.reset()
+        self.blends += 1
+        return None
+
+    def _blend_step(
+        self, params: DmpParameters, state: coupling.LoopState, dt: float
+    ) -> tuple[DmpParameters, coupling.LoopState]:
+        """The running DMP re-goaled on the blend's virtual goal of this cycle."""
+        blend = self._blend
+        assert blend is not None
+        goal_p, goal_q = self._goal.position, self._goal.orientation
+        if blend.done:
+            self._blend = None
+            p, q = goal_p, goal_q
+        else:
+            p, q = blend.goal(goal_p, goal_q, dt)
+        params, state = coupling.retarget(params, state, p, q)
+        self._run_params = params
+        self._state = state
+        return params, state
 
     def move_goal(self, position: FloatArray | None, orientation: FloatArray | None) -> None:
         """Move the running movement's goal; the coupled loop follows the filtered goal.
@@ -411,6 +483,7 @@ class ControlCycle:
         self._state = None
         self._run_params = None
         self._brake = None
+        self._blend = None
         self._trace = None
         self._trace_fused = False
         self._goal.settle()
@@ -447,6 +520,7 @@ class ControlCycle:
         assert self.params is not None
         self._extra_prev = self.tau_extra
         self.time_scale.reset()
+        self._blend = None
         # Starting from the pose: the DMP runs to the commanded goal itself, no filter.
         self._goal.reset(self.params.goal_position, self.params.goal_orientation)
         if self.config.daemon.start_converged:
@@ -560,6 +634,7 @@ class ControlCycle:
             and not self._resume_check
             and (self._obj_stale or self._state_obj is not None)
             and not self._goal.moving
+            and self._blend is None
             and fz.ready(dt)
         ):
             fused = self._run_fused(fz, feedback, q, qd, dt, disturbance)
@@ -611,6 +686,8 @@ class ControlCycle:
             )
             self._run_params = params
             self._state = state
+        if self._blend is not None:  # a blended hand-over: the virtual goal returning
+            params, state = self._blend_step(params, state, dt)
         measured = coupling.Measured(y_a, q_a, twist[:3], twist[3:])
 
         v = self._views

@@ -19,7 +19,9 @@ goal       moves the goal of the running movement (filtered, ``control.goal_time
 stop       decelerates the joint reference to rest within the speed and acceleration
            limits, then holds; the queue is cleared
 queue      movements that start, in order, each when the one before has converged (at
-           once for an arm that holds with no movement)
+           once for an arm that holds with no movement); with a blend radius, each as
+           soon as the one before is within the radius of its goal, from the pose,
+           velocity and acceleration of the reference (``docs/blending.md``)
 wait       answers ``done`` once the arm has converged or holds with nothing queued
 =========  ===========================================================================
 
@@ -37,6 +39,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from egm_dmp.control.blend import DEFAULT_RADIUS, check_radius
 from egm_dmp.control.cycle import ControlCycle
 from egm_dmp.control.telemetry import LAYOUT, Mode
 from egm_dmp.dmp.primitive import DmpParameters
@@ -69,8 +72,12 @@ class ArmCommandState:
     #: The DMP of the latest movement begun (kept after it ends, for a later ``goal``).
     dmp: str = ""
     queue: list[str] = field(default_factory=list)
+    #: The blend radius [m] of each queued movement's hand-over (None: stop-and-go).
+    blends: list[float | None] = field(default_factory=list)
     new_motion: bool = False
     started: int = 0
+    #: Blended hand-overs that fell back to stop-and-go, by reason.
+    blend_fallbacks: dict[str, int] = field(default_factory=dict)
 
 
 class CommandedArm(Protocol):
@@ -140,10 +147,33 @@ class CommandHandler:
         cmd = arm.commands
         if not cmd.queue or cmd.new_motion or arm.control.braking:
             return
+        if len(cmd.blends) != len(cmd.queue):  # a queue filled from elsewhere: stop-and-go
+            cmd.blends = [None] * len(cmd.queue)
         resting = arm.mode is Mode.HOLDING and arm.control.params is None
         if arm.mode is Mode.CONVERGED or resting:
             name = cmd.queue.pop(0)
+            cmd.blends.pop(0)
             self._begin(arm, self.library[arm.name][name], name)
+            return
+        radius = cmd.blends[0]
+        control = arm.control
+        if (
+            radius is not None
+            and arm.mode is Mode.RUNNING
+            and control.params is not None
+            and not control.blending
+            and control.goal_distance() <= radius
+        ):
+            name = cmd.queue[0]
+            reason = control.blend_into(self.library[arm.name][name])
+            if reason is not None:  # this hand-over waits for convergence instead
+                cmd.blends[0] = None
+                cmd.blend_fallbacks[reason] = cmd.blend_fallbacks.get(reason, 0) + 1
+                return
+            cmd.queue.pop(0)
+            cmd.blends.pop(0)
+            cmd.dmp = name
+            cmd.started += 1
 
     # -- requests -------------------------------------------------------------------------
 
@@ -165,7 +195,8 @@ class CommandHandler:
                 for arm in arms:
                     self._stop(arm)
             elif kind == "queue":
-                self._queue(arms, list(request.queue.names))
+                blend = request.queue.blend if request.queue.HasField("blend") else None
+                self._queue(arms, list(request.queue.names), blend)
             elif kind == "wait":
                 response.done = all(self.idle(a) for a in arms)
             elif kind == "restart_session":
@@ -200,6 +231,8 @@ class CommandHandler:
         """Converged, or holding with nothing to run; nothing queued or pending."""
         cmd, control = arm.commands, arm.control
         if cmd.queue or cmd.new_motion or control.braking or control.goal_moving:
+            return False
+        if control.blending:
             return False
         if arm.mode is Mode.CONVERGED:
             return True
@@ -309,27 +342,40 @@ class CommandHandler:
     def _stop(self, arm: CommandedArm) -> None:
         cmd = arm.commands
         cmd.queue.clear()
+        cmd.blends.clear()
         if arm.mode in (Mode.RUNNING, Mode.CONVERGED) and not cmd.new_motion:
             arm.control.brake()  # moving (or regulating): decelerate to rest
         else:  # not moving yet: nothing to decelerate
             cmd.new_motion = False
             arm.control.cancel()
 
-    def _queue(self, arms: list[CommandedArm], names: list[str]) -> None:
+    def _queue(self, arms: list[CommandedArm], names: list[str], blend: float | None) -> None:
         if not names:
             raise Refusal(wire.BAD_VALUE, "queue needs at least one DMP name")
+        if blend is not None:
+            radius = DEFAULT_RADIUS if blend == 0.0 else blend  # 0: the default radius
+            problem = check_radius(radius)
+            if problem is not None:
+                raise Refusal(wire.BAD_VALUE, problem)
+            blend = float(radius)
         for arm in arms:
             for name in names:
-                self._dmp(arm, name)
+                params = self._dmp(arm, name)
+                if blend is not None:  # a blend hands over without a stop to check at
+                    self._check_goal(arm, params.goal_position, params.goal_orientation)
             self._ready(arm)
         for arm in arms:
             cmd = arm.commands
+            if len(cmd.blends) != len(cmd.queue):
+                cmd.blends = [None] * len(cmd.queue)
             if self.idle(arm) and not cmd.queue:
                 first, *rest = names
                 self._begin(arm, self._dmp(arm, first), first)
                 cmd.queue.extend(rest)
+                cmd.blends.extend([blend] * len(rest))
             else:
                 cmd.queue.extend(names)
+                cmd.blends.extend([blend] * len(names))
 
     def _begin(self, arm: CommandedArm, params: DmpParameters, name: str) -> None:
         arm.control.begin(params)
@@ -411,4 +457,11 @@ class CommandHandler:
 
     def counters(self) -> dict[str, Any]:
         """What the handler did, for the summary."""
-        return {"handled": dict(self.handled), "refused": dict(self.refused)}
+        return {
+            "handled": dict(self.handled),
+            "refused": dict(self.refused),
+            "blends": {name: arm.control.blends for name, arm in self.arms.items()},
+            "blend_fallbacks": {
+                name: dict(arm.commands.blend_fallbacks) for name, arm in self.arms.items()
+            },
+        }

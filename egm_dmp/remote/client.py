@@ -376,11 +376,28 @@ class Client:
         """Stop the movement and hold; the queue is cleared."""
         return _answer_dict(self._call(arm, stop=control_pb2.Stop()))
 
-    def queue(self, names: Sequence[str], *, arm: str = "right") -> dict[str, Any]:
-        """Run these DMPs one after the other after the current one."""
+    def queue(
+        self, names: Sequence[str], *, arm: str = "right", blend: float | bool | None = None
+    ) -> dict[str, Any]:
+        """Run these DMPs one after the other after the current one.
+
+        Args:
+            names: The DMPs, in order.
+            arm: ``right``, ``left`` or ``both``.
+            blend: None or False: each starts once the one before has converged. A radius
+                [m] (True or 0: the daemon's default, 5 mm): each starts as soon as the one
+                before is within the radius of its goal, from the pose, velocity and
+                acceleration of the reference (``docs/blending.md``). The daemon refuses a
+                radius that is negative, not finite or above 0.1 m (``bad_value``).
+        """
         if isinstance(names, str):
             raise ValueError("names must be a sequence of DMP names, not one string")
-        return _answer_dict(self._call(arm, queue=control_pb2.Queue(names=list(names))))
+        request = control_pb2.Queue(names=list(names))
+        if blend is True:
+            request.blend = 0.0
+        elif blend is not None and blend is not False:
+            request.blend = float(blend)
+        return _answer_dict(self._call(arm, queue=request))
 
     def wait(self, arm: str = "right", timeout: float = 30.0, poll: float = 0.02) -> dict[str, Any]:
         """Ask every ``poll`` seconds until the arm is done (converged, nothing queued).

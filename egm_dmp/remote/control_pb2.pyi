@@ -87,10 +87,12 @@ class Stop(_message.Message):
     def __init__(self) -> None: ...
 
 class Queue(_message.Message):
-    __slots__ = ("names",)
+    __slots__ = ("names", "blend")
     NAMES_FIELD_NUMBER: _ClassVar[int]
+    BLEND_FIELD_NUMBER: _ClassVar[int]
     names: _containers.RepeatedScalarFieldContainer[str]
-    def __init__(self, names: _Optional[_Iterable[str]] = ...) -> None: ...
+    blend: float
+    def __init__(self, names: _Optional[_Iterable[str]] = ..., blend: _Optional[float] = ...) -> None: ...
 
 class Wait(_message.Message):
     __slots__ = ()

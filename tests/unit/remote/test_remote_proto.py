@@ -42,7 +42,7 @@ FIELDS: dict[str, list[tuple[int, str, str, str]]] = {
     ],
     "Goal": [(1, REP, D, "position"), (2, REP, D, "orientation")],
     "Stop": [],
-    "Queue": [(1, REP, S, "names")],
+    "Queue": [(1, REP, S, "names"), (2, ONE, D, "blend")],
     "Wait": [],
     "ArmStatus": [
         (1, ONE, S, "arm"),
@@ -139,6 +139,14 @@ def test_compile_seconds_has_presence() -> None:
     assert not kernels.HasField("compile_seconds")
     kernels.compile_seconds = 0.0
     assert kernels.HasField("compile_seconds")
+
+
+def test_the_blend_radius_has_presence() -> None:
+    """``Queue.blend`` unset is stop-and-go; set to 0 it is a blend with the default radius."""
+    queue = control_pb2.Queue(names=["a"])
+    assert not queue.HasField("blend")
+    queue.blend = 0.0
+    assert queue.HasField("blend")
 
 
 def test_commands_are_one_oneof() -> None:
