@@ -6,8 +6,10 @@ converge. ``docs/blending.md`` derives what this module does; in short, at the h
 
 * **Pose and velocity carried over.** The new DMP is re-anchored at the current reference
   pose ``(y, q)`` and its velocity states take the current reference twist ``(v, ω)``:
-  ``z = τ_a v`` and ``ω_z = τ_a ω`` (``τ_a`` of the new DMP at its start, its error filter
-  at zero). The joint reference integrates accelerations, so its speed cannot jump.
+  ``z = τ_a v`` and ``ω_z = τ_a ω`` (``τ_a`` of the new DMP at its start). The filtered
+  errors ``e_p``, ``e_o`` are carried over too, so that τ_a, and a τ_a shared with the other
+  arm, does not step. The joint reference integrates accelerations, so its speed cannot
+  jump.
 * **Acceleration carried over: a virtual goal.** With those states, the new DMP's own
   acceleration at x = 1 generally differs from the one the reference had the cycle before
   (its damping ``−α_z z`` alone does not match). The spring is therefore anchored at a
@@ -160,6 +162,7 @@ def blended_start(
     *,
     tau_extra: float = 0.0,
     tau_extra_rate: float = 0.0,
+    errors: tuple[FloatArray, FloatArray] | None = None,
     dt: float = 0.004,
     substeps: int = 1,
     time_constant: float = BLEND_TIME,
@@ -168,7 +171,9 @@ def blended_start(
     and the previous reference acceleration ``accel`` ``[ÿ; ω̇]`` (6,) (module docstring).
 
     ``tau_extra``, ``tau_extra_rate`` are the τ_a term and its rate the first cycle will
-    pass to :func:`egm_dmp.dmp.coupling.step`. None when no virtual goal within
+    pass to :func:`egm_dmp.dmp.coupling.step`; ``errors`` the filtered errors ``(e_p, e_o)``
+    carried over (default zero): with them τ_a, and so a τ_a shared with the other arm,
+    stays continuous across the hand-over. None when no virtual goal within
     :data:`MAX_OFFSET` gives the acceleration (the start is not one the DMP can take).
     """
     y, q = np.asarray(pose[0], dtype=np.float64), np.asarray(pose[1], dtype=np.float64)
@@ -178,8 +183,10 @@ def blended_start(
         return None
     run = params.with_start(y, q)
     q_c = run.start_orientation  # sign-aligned with the DMP's start
-    tau_a = run.tau * (1.0 + tau_extra)
     z3 = np.zeros(3)
+    e_p, e_o = (z3, z3) if errors is None else (np.asarray(errors[0]), np.asarray(errors[1]))
+    coupled = gains.k_c * float(e_p @ e_p) + gains.k_c_o * float(e_o @ e_o)
+    tau_a = run.tau * (1.0 + coupled + tau_extra)
     omega_z = tau_a * twist[3:]
     goal_p = run.goal_position
     goal_q = run.goal_orientation
@@ -190,8 +197,8 @@ def blended_start(
         z=tau_a * twist[:3],
         q_c=q_c.copy(),
         omega_z=omega_z,
-        e_p=z3.copy(),
-        e_o=z3.copy(),
+        e_p=np.array(e_p, dtype=np.float64),
+        e_o=np.array(e_o, dtype=np.float64),
         eps_c=quat.difference(q_c, goal_q),
         eta=omega_z.copy(),
     )

@@ -409,9 +409,10 @@ class ControlCycle:
         if self.deviation is not None:
             extra += self.deviation.term
             rate += self.deviation.term_rate
+        state = self._state
         start = blended_start(
             params, self.gains, (y, q), twist, accel, tau_extra=extra, tau_extra_rate=rate,
-            substeps=self.substeps,
+            errors=(state.e_p, state.e_o), substeps=self.substeps,
         )  # fmt: skip
         if start is None:
             return "start_infeasible"
