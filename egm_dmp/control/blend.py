@@ -4,17 +4,17 @@ A queue with a blend radius (``egm-dmp ctl queue A B --blend``) starts the next 
 soon as the running one is within the radius of its goal, without waiting for it to
 converge. ``docs/blending.md`` derives what this module does; in short, at the hand-over:
 
-* **Pose and velocity carried over.** The new DMP is re-anchored at the current reference
-  pose ``(y, q)`` and its velocity states take the current reference twist ``(v, ω)``:
-  ``z = τ_a v`` and ``ω_z = τ_a ω`` (``τ_a`` of the new DMP at its start). The filtered
-  errors ``e_p``, ``e_o`` are carried over too, so that τ_a, and a τ_a shared with the other
-  arm, does not step. The joint reference integrates accelerations, so its speed cannot
-  jump.
+* **Pose and velocity carried over.** The new DMP is re-anchored at the running DMP's
+  coupled pose ``(y_c, q_c)`` and its velocity states take the coupled twist ``(ẏ_c, ω_c)``:
+  ``z = τ_a ẏ_c`` and ``ω_z = τ_a ω_c`` (``τ_a`` of the new DMP at its start). The filtered
+  errors ``e_p``, ``e_o`` are carried over too. Only the trajectory generator changes: the
+  PD's error, the error filter and with it τ_a (and a τ_a shared with the other arm) go on
+  as they were. The joint reference integrates accelerations, so its speed cannot jump.
 * **Acceleration carried over: a virtual goal.** With those states, the new DMP's own
   acceleration at x = 1 generally differs from the one the reference had the cycle before
   (its damping ``−α_z z`` alone does not match). The spring is therefore anchored at a
-  *virtual goal* ``r`` chosen so that the reference acceleration of the first cycle equals
-  the previous one: ``α_z β_z (r − y) = τ_a² ÿ⁻ + α_z z − f(1)`` in position, solved by a
+  *virtual goal* ``r`` chosen so that the reference acceleration ``ÿ_r`` (PD plus
+  feedforward) of the first cycle equals the one the running DMP would give in that cycle: ``α_z β_z (r − y) = τ_a² ÿ⁻ + α_z z − f(1)`` in position, solved by a
   few Newton steps on the DMP step itself (exact in position; the orientation's spring acts
   through the left Jacobian of the exponential map, :func:`blended_start`).
 * **The virtual goal returns to the real one.** The offset ``r − g`` (and the rotation from
@@ -163,6 +163,7 @@ def blended_start(
     tau_extra: float = 0.0,
     tau_extra_rate: float = 0.0,
     errors: tuple[FloatArray, FloatArray] | None = None,
+    measured: coupling.Measured | None = None,
     dt: float = 0.004,
     substeps: int = 1,
     time_constant: float = BLEND_TIME,
@@ -173,7 +174,8 @@ def blended_start(
     ``tau_extra``, ``tau_extra_rate`` are the τ_a term and its rate the first cycle will
     pass to :func:`egm_dmp.dmp.coupling.step`; ``errors`` the filtered errors ``(e_p, e_o)``
     carried over (default zero): with them τ_a, and so a τ_a shared with the other arm,
-    stays continuous across the hand-over. None when no virtual goal within
+    stays continuous across the hand-over; ``measured`` the robot state the first cycle's PD
+    will close on (default: at ``pose`` with ``twist``, the PD silent). None when no virtual goal within
     :data:`MAX_OFFSET` gives the acceleration (the start is not one the DMP can take).
     """
     y, q = np.asarray(pose[0], dtype=np.float64), np.asarray(pose[1], dtype=np.float64)
@@ -202,7 +204,8 @@ def blended_start(
         eps_c=quat.difference(q_c, goal_q),
         eta=omega_z.copy(),
     )
-    measured = coupling.Measured(y.copy(), q_c.copy(), twist[:3].copy(), twist[3:].copy())
+    if measured is None:
+        measured = coupling.Measured(y.copy(), q_c.copy(), twist[:3].copy(), twist[3:].copy())
     log_linear = run.orientation_form == "log_linear"
     gain = run.alpha_z * run.beta_z
     r_p = goal_p.copy()

@@ -391,28 +391,39 @@ class ControlCycle:
         return pose_distance(state.y_c, state.q_c, p, q)
 
     def blend_into(self, params: DmpParameters) -> str | None:
-        """Make ``params`` the movement now, started from the pose, velocity and
-        acceleration of the reference (``docs/blending.md``); the first cycle after this
-        one runs it. None when done; else why not (the running movement is kept)."""
-        last = self.last_step
-        if self._brake is not None or self._state is None or last is None:
+        """Make ``params`` the movement now, started from the running DMP's coupled pose,
+        velocity and acceleration (``docs/blending.md``); the first cycle after this one
+        runs it. None when done; else why not (the running movement is kept)."""
+        state, old = self._state, self._run_params
+        if self._brake is not None or state is None or old is None or self.last_step is None:
             return "not_running"
         ref = self._sent
         if not (np.all(np.isfinite(ref.q)) and np.all(np.isfinite(ref.qd))):
             return "not_running"
         _ = params.step_constants
-        y, q, jac, _drift = self.model.pose_and_task_terms(ref.q, ref.qd)
+        # What the next cycle's PD closes on (the reference PD's actual state).
+        y_a, q_a, jac, _drift = self.model.pose_and_task_terms(ref.q, ref.qd)
         twist = jac @ ref.qd
-        accel = np.concatenate([last.output.ydd_r, last.output.wd_r])
+        measured = coupling.Measured(y_a, q_a, twist[:3], twist[3:])
         extra = self.tau_extra
         rate = 0.0
         if self.deviation is not None:
             extra += self.deviation.term
             rate += self.deviation.term_rate
-        state = self._state
+        # The running DMP's next cycle: its reference acceleration and coupled twist (with
+        # the time scaling's term, which the new movement starts without).
+        scale = self.time_scale
+        ahead = coupling.step(
+            old, self.gains, state, measured, NOMINAL_PERIOD, substeps=self.substeps,
+            tau_extra=extra + scale.term if self._scaling else extra,
+            tau_extra_rate=rate + scale.term_rate if self._scaling else rate,
+        )  # fmt: skip
         start = blended_start(
-            params, self.gains, (y, q), twist, accel, tau_extra=extra, tau_extra_rate=rate,
-            errors=(state.e_p, state.e_o), substeps=self.substeps,
+            params, self.gains, (state.y_c, state.q_c),
+            np.concatenate([ahead.yd_c, ahead.w_c]),
+            np.concatenate([ahead.ydd_r, ahead.wd_r]),
+            tau_extra=extra, tau_extra_rate=rate, errors=(state.e_p, state.e_o),
+            measured=measured, substeps=self.substeps,
         )  # fmt: skip
         if start is None:
             return "start_infeasible"

@@ -24,6 +24,8 @@ the measured TCP stays within :data:`DONE_RADIUS` of the last goal):
   target is 5 %); the same for the Cartesian reference accelerations
   (``cartesian_accel_jump_share``, ``‖Δÿ_r‖`` and ``‖Δω̇_r‖`` against the larger of the two
   segments' peak ``‖ÿ_r‖``, ``‖ω̇_r‖``: a segment that does not rotate has no angular peak);
+  beside it ``accel_change_share_elsewhere``, the largest one-cycle change of a joint
+  acceleration within the two segments away from their starts, on the same scale;
 * ``corner_distance_mm``: the smallest distance of the measured TCP path to each
   intermediate goal (against the blend radius);
 * ``total_time_s``: the whole queue; ``time_saved_s`` and ``time_saved_share`` of the blended
@@ -162,6 +164,11 @@ def measure(
         seg_after = qdd[s - 1 : bounds[j + 2] - 1]
         peak = min(_peak(seg_before), _peak(seg_after))
         jump = _peak(qdd[s - 1] - qdd[s - 2])
+        # For comparison: the largest one-cycle change of a joint acceleration within the
+        # two segments, away from their starts (a smooth movement's jerk x one cycle).
+        changes = np.abs(np.diff(qdd, axis=0)).max(axis=1)  # changes[k]: row k+2 vs k+1
+        inside = [k for k in range(bounds[j] + 2, bounds[j + 2] - 1) if abs(k - s) > 2]
+        elsewhere = float(changes[np.array(inside) - 2].max()) if inside else 0.0
         # A segment that does not rotate has no angular peak to compare with: the larger.
         c_peak_p = max(_peak(np.linalg.norm(ydd[before], axis=1)),
                        _peak(np.linalg.norm(ydd[after], axis=1)))  # fmt: skip
@@ -176,6 +183,7 @@ def measure(
                 "accel_jump_rad_s2": jump,
                 "segment_peak_accel_rad_s2": peak,
                 "accel_jump_share": jump / peak if peak > 0.0 else math.inf,
+                "accel_change_share_elsewhere": elsewhere / peak if peak > 0.0 else math.inf,
                 "cartesian_accel_jump_share": max(
                     c_jump_p / c_peak_p if c_peak_p > 0.0 else 0.0,
                     c_jump_o / c_peak_o if c_peak_o > 0.0 else 0.0,

@@ -75,6 +75,7 @@ def test_an_acceleration_step_alone_is_its_share_of_the_peak() -> None:
     series, goals, tcp = _made_up(jump_v=0.0, jump_a=0.1)
     h = bf.measure(series, goals, tcp, accel_limit=20.0)["handovers"][0]
     assert h["accel_jump_share"] == pytest.approx(0.1 / 1.0)
+    assert h["accel_change_share_elsewhere"] == pytest.approx(0.0, abs=1e-9)  # constant
     assert h["velocity_jump_rad_s"] == pytest.approx(1.1 * DT)
 
 
