@@ -11,12 +11,14 @@ converge. ``docs/blending.md`` derives what this module does; in short, at the h
   PD's error, the error filter and with it τ_a (and a τ_a shared with the other arm) go on
   as they were. The joint reference integrates accelerations, so its speed cannot jump.
 * **Acceleration carried over: a virtual goal.** With those states, the new DMP's own
-  acceleration at x = 1 generally differs from the one the reference had the cycle before
-  (its damping ``−α_z z`` alone does not match). The spring is therefore anchored at a
-  *virtual goal* ``r`` chosen so that the reference acceleration ``ÿ_r`` (PD plus
-  feedforward) of the first cycle equals the one the running DMP would give in that cycle: ``α_z β_z (r − y) = τ_a² ÿ⁻ + α_z z − f(1)`` in position, solved by a
-  few Newton steps on the DMP step itself (exact in position; the orientation's spring acts
-  through the left Jacobian of the exponential map, :func:`blended_start`).
+  acceleration at x = 1 generally differs from the running one's (its damping ``−α_z z``
+  alone does not match). The spring is therefore anchored at a *virtual goal* ``r`` chosen
+  so that the reference acceleration ``ÿ_r`` (PD plus feedforward) of the first cycle is
+  the one the running DMP would have given in that cycle ``ÿ⁻``: in position
+  ``α_z β_z (r − y) = τ_a² ÿ⁻ + α_z z − f(1)`` (plus the PD and τ̇_a terms, which are the
+  same for both), solved by Newton steps on the DMP step itself (exact in position; the
+  orientation's spring acts through the left Jacobian of the exponential map,
+  :func:`blended_start`).
 * **The virtual goal returns to the real one.** The offset ``r − g`` (and the rotation from
   the goal to the virtual orientation) then decays as ``(1 + s) e^{−s}``, ``s = t/T``, with
   ``T = BLEND_TIME``: a critically damped second-order return whose slope is zero at the
@@ -168,15 +170,17 @@ def blended_start(
     substeps: int = 1,
     time_constant: float = BLEND_TIME,
 ) -> BlendStart | None:
-    """The next DMP ``params`` started from ``pose`` ``(y, q)``, ``twist`` ``[v; ω]`` (6,)
-    and the previous reference acceleration ``accel`` ``[ÿ; ω̇]`` (6,) (module docstring).
+    """The next DMP ``params`` started from the coupled ``pose`` ``(y, q)`` and ``twist``
+    ``[v; ω]`` (6,), its first reference acceleration ``accel`` ``[ÿ; ω̇]`` (6,) (module
+    docstring).
 
     ``tau_extra``, ``tau_extra_rate`` are the τ_a term and its rate the first cycle will
     pass to :func:`egm_dmp.dmp.coupling.step`; ``errors`` the filtered errors ``(e_p, e_o)``
     carried over (default zero): with them τ_a, and so a τ_a shared with the other arm,
     stays continuous across the hand-over; ``measured`` the robot state the first cycle's PD
-    will close on (default: at ``pose`` with ``twist``, the PD silent). None when no virtual goal within
-    :data:`MAX_OFFSET` gives the acceleration (the start is not one the DMP can take).
+    will close on (default: at ``pose`` with ``twist``, the PD silent). None when no virtual
+    goal within :data:`MAX_OFFSET` gives the acceleration (the start is not one the DMP can
+    take).
     """
     y, q = np.asarray(pose[0], dtype=np.float64), np.asarray(pose[1], dtype=np.float64)
     twist = np.asarray(twist, dtype=np.float64)
