@@ -121,5 +121,7 @@ def test_ctl_queue_blend_refuses_bad_radii_and_a_stop_brakes_during_a_blend(
     dt = np.where(dt > 0, dt, bf.DT)
     accel = np.abs(np.diff(qd, axis=0)).max(axis=1) / dt
     assert float(np.abs(qd).max()) > 0.05  # it moved
-    assert float(accel.max()) <= 20.0 * (1.0 + 1e-6)  # limits.joint_accel_limit
+    # limits.joint_accel_limit; 1e-3 for the robot clock's rounding of the period (as the
+    # command channel's stop figure)
+    assert float(accel.max()) <= 20.0 * (1.0 + 1e-3)
     assert float(np.abs(qd[-5:]).max()) < 1e-9  # and rests
