@@ -9,9 +9,11 @@ turn of the path at each hand-over, the second rotating the tool by 1.1π about 
 * ``b``: 6 cm up (+z), turning by 1.1π (the left arm: −1.1π, mirrored);
 * ``c``: 6 cm back (−x).
 
-Four sessions, each ``queue a b c`` from the default start configuration:
+Six sessions, each ``queue a b c`` from the default start configuration:
 ``one_arm/stop_and_go`` and ``one_arm/blended`` (the right arm), ``two_arms/stop_and_go``
-and ``two_arms/blended`` (both arms, ``daemon.shared_tau = true``, ``--arm both``).
+and ``two_arms/blended`` (both arms, ``daemon.shared_tau = true``, ``--arm both``), and
+``one_arm_limited/...``: the right arm with a joint acceleration limit the queue would
+exceed (:data:`LIMITED`), which the time scaling keeps.
 
 From each arm's session log (:func:`measure`), over the queue (its first running cycle until
 the measured TCP stays within :data:`DONE_RADIUS` of the last goal):
@@ -25,7 +27,7 @@ the measured TCP stays within :data:`DONE_RADIUS` of the last goal):
   (``cartesian_accel_jump_share``, ``‖Δÿ_r‖`` and ``‖Δω̇_r‖`` against the larger of the two
   segments' peak ``‖ÿ_r‖``, ``‖ω̇_r‖``: a segment that does not rotate has no angular peak);
   beside it ``accel_change_share_elsewhere``, the largest one-cycle change of a joint
-  acceleration within the two segments away from their starts, on the same scale;
+  acceleration within either segment away from its ends, as a share of that segment's peak;
 * ``corner_distance_mm``: the smallest distance of the measured TCP path to each
   intermediate goal (against the blend radius);
 * ``total_time_s``: the whole queue; ``time_saved_s`` and ``time_saved_share`` of the blended
@@ -73,6 +75,9 @@ MOVES: tuple[tuple[tuple[float, float, float], float, float], ...] = (
 DONE_RADIUS = 1e-3
 #: The accepted acceleration jump at a hand-over, as a share of the segment's peak.
 ACCEL_SHARE = 0.05
+#: The limits of ``one_arm_limited``: a joint acceleration limit of a tenth of the default,
+#: below the queue's peak (about 3.3 rad/s² in ``b``), so that the time scaling binds.
+LIMITED = "[limits]\njoint_accel_limit = 2.0\n"
 #: A hand-over: the phase rises by more than this from one cycle to the next.
 _PHASE_RISE = 0.5
 
@@ -122,6 +127,17 @@ def _peak(values: FloatArray) -> float:
     return float(np.abs(values).max()) if values.size else 0.0
 
 
+def _smooth_change(qdd: FloatArray, begin: int, end: int) -> float:
+    """The largest one-cycle change of a joint acceleration over rows ``begin + 3`` to
+    ``end − 3`` as a share of the segment's peak (``qdd[k − 1]``: row k's acceleration)."""
+    seg = qdd[max(begin, 1) - 1 : end - 1]
+    peak = _peak(seg)
+    inner = seg[2:-2]
+    if peak == 0.0 or len(inner) < 2:
+        return 0.0
+    return float(np.abs(np.diff(inner, axis=0)).max()) / peak
+
+
 def measure(
     series: Mapping[str, FloatArray],
     goals: Sequence[FloatArray],
@@ -164,12 +180,10 @@ def measure(
         seg_after = qdd[s - 1 : bounds[j + 2] - 1]
         peak = min(_peak(seg_before), _peak(seg_after))
         jump = _peak(qdd[s - 1] - qdd[s - 2])
-        # For comparison: the largest one-cycle change of a joint acceleration within the
-        # two segments, away from their starts (a smooth movement's jerk x one cycle).
-        changes = np.abs(np.diff(qdd, axis=0)).max(axis=1)  # changes[k]: row k+2 vs k+1
-        inside = [k for k in range(bounds[j] + 2, bounds[j + 2] - 1) if abs(k - s) > 2]
-        elsewhere = float(changes[np.array(inside) - 2].max()) if inside else 0.0
-        # A segment that does not rotate has no angular peak to compare with: the larger.
+        # For comparison: the largest one-cycle change of a joint acceleration within each of
+        # the two segments, away from their ends, on that segment's peak (a smooth
+        # movement's jerk x one cycle).
+        elsewhere = max(_smooth_change(qdd, bounds[j], s), _smooth_change(qdd, s, bounds[j + 2]))
         c_peak_p = max(_peak(np.linalg.norm(ydd[before], axis=1)),
                        _peak(np.linalg.norm(ydd[after], axis=1)))  # fmt: skip
         c_peak_o = max(_peak(np.linalg.norm(wdd[before], axis=1)),
@@ -183,7 +197,7 @@ def measure(
                 "accel_jump_rad_s2": jump,
                 "segment_peak_accel_rad_s2": peak,
                 "accel_jump_share": jump / peak if peak > 0.0 else math.inf,
-                "accel_change_share_elsewhere": elsewhere / peak if peak > 0.0 else math.inf,
+                "accel_change_share_elsewhere": elsewhere,
                 "cartesian_accel_jump_share": max(
                     c_jump_p / c_peak_p if c_peak_p > 0.0 else 0.0,
                     c_jump_o / c_peak_o if c_peak_o > 0.0 else 0.0,
@@ -228,8 +242,10 @@ def run_queue(
     lib: Mapping[str, Mapping[str, dmp.DmpParameters]],
     blend: float | None,
     shared: bool,
+    limits: str = "",
 ) -> dict[str, Any]:
-    """One session: ``queue a b c`` on every arm of ``lib``; each arm's figures."""
+    """One session: ``queue a b c`` on every arm of ``lib`` (``limits``: a ``[limits]``
+    table for the daemon, or empty); each arm's figures."""
     from egm_dmp.config import load_config
     from egm_dmp.record.reader import read_session
     from egm_dmp.remote.client import Client
@@ -243,6 +259,7 @@ def run_queue(
     config = '[wrench]\nsource = "none"\n'
     if shared:
         config += "[daemon]\nshared_tau = true\n"
+    config += limits
     session = LoopbackSession(out_dir, lib, config=config, control=f'key_file = "{key_file}"')
     which = arms[0] if len(arms) == 1 else "both"
     with session, Client(session.control, key, timeout=0.5, retries=10) as client:
@@ -285,15 +302,17 @@ def _saved(stop: Mapping[str, Any], blended: Mapping[str, Any], arms: Sequence[s
 
 
 def figures(out_dir: Path, radius: float = DEFAULT_RADIUS) -> dict[str, Any]:
-    """Run the four sessions and return every figure (module docstring)."""
+    """Run the six sessions and return every figure (module docstring)."""
     out: dict[str, Any] = {"radius_mm": radius * 1e3, "accel_share_target": ACCEL_SHARE}
-    for label, arms, shared in (
-        ("one_arm", ("right",), False),
-        ("two_arms", ("right", "left"), True),
-    ):
+    runs: tuple[tuple[str, tuple[str, ...], bool, str], ...] = (
+        ("one_arm", ("right",), False, ""),
+        ("two_arms", ("right", "left"), True, ""),
+        ("one_arm_limited", ("right",), False, LIMITED),
+    )
+    for label, arms, shared, limits in runs:
         lib = library(arms)
-        stop = run_queue(out_dir / label / "stop_and_go", lib, None, shared)
-        blended = run_queue(out_dir / label / "blended", lib, radius, shared)
+        stop = run_queue(out_dir / label / "stop_and_go", lib, None, shared, limits)
+        blended = run_queue(out_dir / label / "blended", lib, radius, shared, limits)
         _saved(stop, blended, arms)
         out[label] = {"stop_and_go": stop, "blended": blended}
     return out

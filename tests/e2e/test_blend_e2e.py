@@ -1,8 +1,9 @@
 """Blended queues against the real daemon and egm-sim (real time, dynamic plant).
 
 One run of :func:`egm_dmp.tools.blend_figures.figures`: ``queue a b c`` (90 degree turns at
-the hand-overs, 1.1π of rotation in ``b``) stop-and-go and blended, on one arm and on both
-arms sharing τ_a. The physical targets are asserted without margins; only the timing
+the hand-overs, 1.1π of rotation in ``b``) stop-and-go and blended, on one arm, on both
+arms sharing τ_a, and on one arm with an acceleration limit that the time scaling has to
+keep. The physical targets are asserted without margins; only the timing
 comparison (blended faster than stop-and-go) is what a loaded machine could blur, and the
 margin there is wide. Then ``egm-dmp ctl queue --blend`` as a process: bad radii refused
 with a typed one-line reason, and a stop during a blend braking within the limits.
@@ -39,11 +40,11 @@ def _arms(run: dict[str, Any]) -> list[dict[str, Any]]:
     return [v for k, v in run.items() if k in ("right", "left")]
 
 
-@pytest.mark.parametrize("label", ["one_arm", "two_arms"])
+@pytest.mark.parametrize("label", ["one_arm", "two_arms", "one_arm_limited"])
 def test_blended_hand_overs_meet_the_targets(measured: dict[str, Any], label: str) -> None:
     blended = measured[label]["blended"]
     arms = _arms(blended)
-    assert len(arms) == (1 if label == "one_arm" else 2)
+    assert len(arms) == (2 if label == "two_arms" else 1)
     assert all(n == 2 for n in blended["blends"].values())
     assert all(not f for f in blended["blend_fallbacks"].values())
     for arm in arms:
@@ -57,14 +58,14 @@ def test_blended_hand_overs_meet_the_targets(measured: dict[str, Any], label: st
         assert arm["limiter_clamps"] == 0
 
 
-@pytest.mark.parametrize("label", ["one_arm", "two_arms"])
+@pytest.mark.parametrize("label", ["one_arm", "two_arms", "one_arm_limited"])
 def test_blended_is_faster_than_stop_and_go(measured: dict[str, Any], label: str) -> None:
     for arm in _arms(measured[label]["blended"]):
         assert math.isfinite(arm["total_time_s"])
         assert arm["time_saved_share"] > 0.2
 
 
-@pytest.mark.parametrize("label", ["one_arm", "two_arms"])
+@pytest.mark.parametrize("label", ["one_arm", "two_arms", "one_arm_limited"])
 def test_stop_and_go_stops_at_each_hand_over(measured: dict[str, Any], label: str) -> None:
     stop = measured[label]["stop_and_go"]
     assert all(n == 0 for n in stop["blends"].values())
