@@ -124,6 +124,24 @@ def test_goal_queue_stop_and_wait(daemon: Responder, key_file: Path) -> None:
     assert runs[3].stdout.strip() == "right: done"
 
 
+def test_queue_blend_sends_the_radius_and_without_it_nothing(
+    daemon: Responder, key_file: Path
+) -> None:
+    common = ("--daemon", daemon.address, "--key", str(key_file))
+    runs = [
+        ctl(*common, "queue", "wave", "reach"),
+        ctl(*common, "queue", "wave", "reach", "--blend"),
+        ctl(*common, "queue", "wave", "reach", "--blend", "0.01"),
+        ctl(*common, "queue", "--blend", "-0.001", "wave"),
+    ]
+    assert [p.returncode for p in runs] == [0, 0, 0, 0], [p.stderr for p in runs]
+    plain, default, radius, negative = (h.queue for h in daemon.handled[:4])
+    assert list(plain.names) == ["wave", "reach"] and not plain.HasField("blend")
+    assert default.HasField("blend") and default.blend == 0.0  # the daemon's default
+    assert radius.blend == pytest.approx(0.01)
+    assert negative.blend == pytest.approx(-0.001)  # the daemon judges it (bad_value)
+
+
 def test_a_refusal_exits_1_with_the_reason(daemon: Responder, key_file: Path) -> None:
     proc = ctl("--daemon", daemon.address, "--key", str(key_file), "start", "nonexistent")
     assert proc.returncode == 1
