@@ -185,3 +185,19 @@ def test_a_blend_never_crosses_arms(two: Bench) -> None:
     two.until(lambda: left.commands.queue == [])  # type: ignore[attr-defined]
     assert left.control.blends == 1 and right.control.blends == 0  # type: ignore[attr-defined]
     assert right.commands.dmp == "reach" and right.commands.started == 1  # type: ignore[attr-defined]
+
+
+def test_a_goal_moved_during_a_blend_is_reached(bench: Bench) -> None:
+    bench.cycle(10)
+    assert bench.ask(queue=pb.Queue(names=["reach", "back"], blend=0.01)).ok
+    arm = _arm(bench)
+    bench.until(lambda: arm.control.blending)  # type: ignore[attr-defined]
+    control = arm.control  # type: ignore[attr-defined]
+    target = np.array(control.goal[0]) + np.array([0.0, 0.02, 0.01])
+    answer = bench.ask(goal=pb.Goal(position=target.tolist()))
+    assert answer.ok, answer
+    assert control.blending  # the virtual goal rides on the moved goal
+    bench.until(lambda: bench.daemon.commands.idle(arm), limit=6000)  # type: ignore[union-attr, arg-type]
+    assert not control.blending
+    assert float(np.linalg.norm(control.loop_state.y_c - target)) < 1e-3
+    assert _speed_steps(bench) <= ACCEL * DT * 1.001
