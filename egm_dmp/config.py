@@ -24,7 +24,8 @@ Layout of the file (all sections and keys optional)::
     [ros]           the ROS 2 bridge: namespace, domain id, rates (fed by the writer process)
     [control]       the run-time command channel: address, key file, allowed clients
     [rws]           Robot Web Services: the controller's URL, user, password file, version,
-                    tasks and the restart policy of the session supervisor
+                    tasks, the restart policy of the session supervisor and what
+                    happens to a movement a session end cut short
     [arms.right]    port, bind address, allowed robot address, DMP file
     [arms.left]     same for the left arm
 """
@@ -52,6 +53,7 @@ if TYPE_CHECKING:  # imported when first built: they bring Pinocchio and numba
     from egm_dmp.robot.wrench import WrenchConfig
 
 __all__ = [
+    "CUT_MOVEMENT_POLICIES",
     "DEFAULT_LIVE_ADDRESS",
     "ArmChannelConfig",
     "Config",
@@ -512,6 +514,10 @@ class ControlConfig:
         return int(port_text) if sep and port_text.isdigit() else 6600
 
 
+#: ``[rws] cut_movement``: what happens to a movement a session end cut short.
+CUT_MOVEMENT_POLICIES = ("hold", "restart", "drop")
+
+
 @dataclass(frozen=True)
 class RwsConfig:
     """The controller session over Robot Web Services (``egm-dmp run --rws``, ``docs/rws.md``).
@@ -529,6 +535,12 @@ class RwsConfig:
         window_minutes: ... in this many minutes.
         backoff: Wait before a restart [s], doubled per restart in the window.
         timeout: Seconds per RWS call.
+        cut_movement: What the daemon does with a movement that the end of an EGM session
+            cut short, at the start of the next session: ``"hold"`` (hold the measured
+            pose; the movement and the queue behind it wait until a movement is
+            commanded: ``ctl start``, ``goal``, ``queue``; ``stop`` clears them),
+            ``"restart"`` (run the cut DMP again from the measured pose, to its goal) or
+            ``"drop"`` (forget it and clear the queue, then hold).
     """
 
     url: str = ""
@@ -541,6 +553,7 @@ class RwsConfig:
     window_minutes: float = 10.0
     backoff: float = 0.5
     timeout: float = 2.0
+    cut_movement: Literal["hold", "restart", "drop"] = "hold"
 
     def __post_init__(self) -> None:
         if self.url and not re.fullmatch(r"https?://[^/\s]+/?", self.url):
@@ -558,6 +571,8 @@ class RwsConfig:
         if self.backoff > 10.0:
             raise ConfigError("backoff", self.backoff, "must be <= 10 s")
         _positive("timeout", self.timeout)
+        if self.cut_movement not in CUT_MOVEMENT_POLICIES:
+            raise ConfigError("cut_movement", self.cut_movement, "must be hold, restart or drop")
 
 
 @dataclass(frozen=True)

@@ -185,7 +185,18 @@ def format_status(status: dict[str, Any]) -> list[str]:
             f"rws: {rws['state']}, restarts {rws['restarts']}"
             + (f", last cause: {cause}" if cause else "")
         )
+        cut = rws.get("cut_movement")
+        if cut:
+            lines.append(f"rws cut movement ({cut['policy']}): " + _cut_text(cut))
     return lines
+
+
+def _cut_text(cut: dict[str, Any]) -> str:
+    if cut["action"] == "none":
+        return "none so far"
+    arms = ", ".join(cut["arms"])
+    hint = "; ctl start runs it again" if cut["action"] == "held" else ""
+    return f"{cut['dmp']} on {arms} {cut['action']} at session {cut['session']}{hint}"
 
 
 def _format_library(library: list[dict[str, Any]]) -> list[str]:

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from egm_dmp.config import Config
 from egm_dmp.control.cycle import CycleResult
@@ -58,6 +58,8 @@ class Answerer:
         kernels: Counts the cycles per path.
         commands: The command channel's handler (its new movements, its queue).
         stop: The daemon's stop (the mode machine brakes the arms).
+        on_session_start: Called with the arm at the first message of each of its sessions,
+            before the session's first cycle (:mod:`egm_dmp.daemon.cut_movement`).
     """
 
     def __init__(
@@ -68,8 +70,10 @@ class Answerer:
         kernels: KernelLoader,
         commands: CommandHandler,
         stop: Stop,
+        on_session_start: Callable[[ArmRuntime], None] | None = None,
     ) -> None:
         self._arms = arms
+        self._on_session_start = on_session_start
         self._events = events
         self._kernels = kernels
         self._commands = commands
@@ -142,6 +146,8 @@ class Answerer:
     def _start_session(self, arm: ArmRuntime, msg: RobotMessage) -> None:
         arm.sessions += 1
         arm.period.reset()  # the stream of a session may begin with a pause
+        if self._on_session_start is not None:
+            self._on_session_start(arm)
         arm.control.start_session(feedback_of(msg))
         self._events.info(
             arm.index,

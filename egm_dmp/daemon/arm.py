@@ -70,6 +70,8 @@ def set_mode(arm: ArmRuntime, mode: Mode, events: EventLog) -> None:
     old = arm.mode
     arm.mode = mode
     arm.modes_seen.add(mode)
+    if mode is Mode.CONVERGED:
+        arm.commands.reached = True  # the movement is done: a session end no longer cuts it
     events.mode_change(
         arm.index, f"{arm.name}: mode {old.name.lower()} -> {mode.name.lower()}", old, mode
     )

@@ -13,7 +13,8 @@ list       the DMP library
 start      a DMP from the measured pose (its start re-anchored there) to its own goal or
            the given one, optionally with another duration (τ); refused while a
            movement runs or brakes, or movements are queued (``busy``: use ``goal``,
-           ``queue`` or ``stop``; a start never drops the queue)
+           ``queue`` or ``stop``; a start never drops the queue; a queue held after a
+           session end cut a movement short, ``[rws] cut_movement = "hold"``, follows it)
 goal       moves the goal of the running movement (filtered, ``control.goal_time_constant``);
            converged or holding, runs the arm's last DMP again to the new goal
 stop       decelerates the joint reference to rest within the speed and acceleration
@@ -71,6 +72,13 @@ class ArmCommandState:
     queue: list[str] = field(default_factory=list)
     new_motion: bool = False
     started: int = 0
+    #: The movement begun last has converged (set by the mode change to converged).
+    reached: bool = False
+    #: A ``stop`` was taken since the movement began.
+    stopped: bool = False
+    #: A movement a session end cut short was held (``[rws] cut_movement = "hold"``): the
+    #: queue waits until a movement is commanded.
+    held: bool = False
 
 
 class CommandedArm(Protocol):
@@ -138,7 +146,7 @@ class CommandHandler:
         """Start the next queued movement once the arm has converged, or at once when it
         holds with no movement (a queue taken while a stop braked)."""
         cmd = arm.commands
-        if not cmd.queue or cmd.new_motion or arm.control.braking:
+        if not cmd.queue or cmd.new_motion or cmd.held or arm.control.braking:
             return
         resting = arm.mode is Mode.HOLDING and arm.control.params is None
         if arm.mode is Mode.CONVERGED or resting:
@@ -194,12 +202,19 @@ class CommandHandler:
             response.rws.state = str(r["state"])
             response.rws.restarts = int(r["restarts"])
             response.rws.last_cause = str(r["last_cause"] or "")
+            cut = r.get("cut_movement")
+            if cut:
+                c = response.rws.cut_movement
+                c.policy, c.dmp, c.action = cut["policy"], cut["dmp"], cut["action"]
+                c.arms.extend(cut["arms"])
+                c.session = int(cut["session"])
         return response
 
     def idle(self, arm: CommandedArm) -> bool:
         """Converged, or holding with nothing to run; nothing queued or pending."""
         cmd, control = arm.commands, arm.control
-        if cmd.queue or cmd.new_motion or control.braking or control.goal_moving:
+        queued = bool(cmd.queue) and not cmd.held  # a held queue waits for the operator
+        if queued or cmd.new_motion or control.braking or control.goal_moving:
             return False
         if arm.mode is Mode.CONVERGED:
             return True
@@ -260,7 +275,9 @@ class CommandHandler:
             self._ready(arm)
             if self._busy(arm):
                 raise Refusal(wire.BUSY, f"{arm.name}: a movement is running (goal, queue or stop)")
-            if arm.commands.queue:  # a start would drop them: the user clears them by stop
+            if arm.commands.queue and not arm.commands.held:
+                # A start would drop them (the user clears them by stop); a held queue
+                # waits for a commanded movement and follows it.
                 queued = ", ".join(arm.commands.queue)
                 raise Refusal(
                     wire.BUSY, f"{arm.name}: movements are queued ({queued}); stop clears the queue"
@@ -309,7 +326,9 @@ class CommandHandler:
     def _stop(self, arm: CommandedArm) -> None:
         cmd = arm.commands
         cmd.queue.clear()
+        cmd.held = False
         if arm.mode in (Mode.RUNNING, Mode.CONVERGED) and not cmd.new_motion:
+            cmd.stopped = True
             arm.control.brake()  # moving (or regulating): decelerate to rest
         else:  # not moving yet: nothing to decelerate
             cmd.new_motion = False
@@ -324,10 +343,10 @@ class CommandHandler:
             self._ready(arm)
         for arm in arms:
             cmd = arm.commands
-            if self.idle(arm) and not cmd.queue:
-                first, *rest = names
+            if self.idle(arm) and (not cmd.queue or cmd.held):
+                cmd.queue.extend(names)  # behind a held queue: its first one starts now
+                first = cmd.queue.pop(0)
                 self._begin(arm, self._dmp(arm, first), first)
-                cmd.queue.extend(rest)
             else:
                 cmd.queue.extend(names)
 
@@ -337,6 +356,7 @@ class CommandHandler:
         cmd.dmp = name
         cmd.new_motion = True
         cmd.started += 1
+        cmd.reached = cmd.stopped = cmd.held = False
 
     # -- answers --------------------------------------------------------------------------
 

@@ -73,6 +73,7 @@ from egm_dmp.daemon.arm import ArmRuntime
 from egm_dmp.daemon.build import command_library, configured_dmps, open_arms, session_index
 from egm_dmp.daemon.channels import TransportFactory, control_server, netft_client, udp_transport
 from egm_dmp.daemon.commanding import CommandHandler
+from egm_dmp.daemon.cut_movement import CutMovements
 from egm_dmp.daemon.events import LOGGER_NAME, EventLog
 from egm_dmp.daemon.events import Recorder as _Recorder
 from egm_dmp.daemon.kernels import KernelLoader
@@ -171,10 +172,22 @@ class Daemon:
         self._kernel_line = ""
         #: The RWS supervisor's process (``[rws] url``), None without one.
         self.rws = RwsLink(config.rws) if config.rws.url else None
+        #: What happens to a movement a session end cut short (with the supervisor only).
+        self.cut_movements = (
+            CutMovements(config.rws.cut_movement, self.events) if self.rws is not None else None
+        )
         self._rws_line = ""
         self._source = config.wrench.source
         self._gc = GcGuard(enabled=config.realtime.gc_freeze)
-        self._rest = Supervisor(config, self.arms, self.events, self.kernels, self._gc, self._stop)
+        self._rest = Supervisor(
+            config,
+            self.arms,
+            self.events,
+            self.kernels,
+            self._gc,
+            self._stop,
+            rws=None if self.rws is None else self.rws_status,
+        )
         # What the session log stores: the DMPs given, or (None) the configured files.
         log_dmps: Mapping[str, DmpParameters | None] | None = {} if hold_only else dmps
         try:
@@ -183,17 +196,23 @@ class Daemon:
                 config, self.arms, self._waiter, dmps=run, models=models, factory=transport_factory
             )
             known = command_library(config, self.arms, library)
-            rws = self.rws
+            rws, cut = self.rws, self.cut_movements
             self.commands = CommandHandler(
                 known,
                 self.arms,
                 session_index,
                 kernels=self.kernels.summary,
-                rws=None if rws is None else rws.snapshot,
+                rws=None if rws is None else self.rws_status,
                 restart_session=None if rws is None else lambda: rws.request("restart"),
             )
             self._answerer = Answerer(
-                config, self.arms, self.events, self.kernels, self.commands, self._stop
+                config,
+                self.arms,
+                self.events,
+                self.kernels,
+                self.commands,
+                self._stop,
+                on_session_start=None if cut is None else cut.on_session_start,
             )
             self._open_control(command_channel)
             if recorder is None and config.daemon.log:
@@ -263,6 +282,16 @@ class Daemon:
 
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
+
+    def rws_status(self) -> dict[str, Any]:
+        """The ``"rws"`` object of a status: the supervisor's ``state``, ``restarts``,
+        ``last_cause``, and ``cut_movement`` (empty without a supervisor)."""
+        if self.rws is None:
+            return {}
+        status = self.rws.snapshot()
+        if self.cut_movements is not None:
+            status["cut_movement"] = self.cut_movements.snapshot()
+        return status
 
     def contact_source(self) -> str:
         """``wrench.source`` in use."""

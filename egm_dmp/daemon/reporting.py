@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -28,6 +28,7 @@ __all__ = [
     "contact_line",
     "report_drops",
     "report_sensor_rejections",
+    "rws_status_part",
     "status_line",
     "summarize",
 ]
@@ -114,10 +115,16 @@ def report_sensor_rejections(
 
 
 def status_line(
-    arms: Sequence[ArmRuntime], kernels: KernelLoader, interval: float, *, quiet: bool
+    arms: Sequence[ArmRuntime],
+    kernels: KernelLoader,
+    interval: float,
+    *,
+    quiet: bool,
+    rws: Mapping[str, Any] | None = None,
 ) -> None:
     """Log the status line of the last ``interval`` [s] (not with ``quiet``, nor when
-    nobody listens), and start the next interval's latency window."""
+    nobody listens), and start the next interval's latency window. ``rws``: the RWS
+    supervisor's status (:func:`rws_status_part`), None without one."""
     if quiet or not _STATUS_LOG.isEnabledFor(logging.INFO):
         for arm in arms:
             arm.n_latencies = 0
@@ -128,7 +135,29 @@ def status_line(
     state = "compiling" if kernels.compiling else ("loading" if kernels.pending else kernels.path)
     fallbacks = jit.FALLBACKS.total
     parts.append(f"kernels {state}" + (f" fallbacks {fallbacks}" if fallbacks else ""))
+    if rws:
+        parts.append(rws_status_part(rws))
     _STATUS_LOG.info("  ".join(parts), extra={"kind": "status"})
+
+
+#: The longest cause the status line quotes (an operator's instruction can be long).
+_CAUSE_CHARS = 60
+
+
+def rws_status_part(rws: Mapping[str, Any]) -> str:
+    """The RWS supervisor on the status line: ``rws running restarts 1 last cause 50204
+    Motion supervision cut h held`` (the cause shortened to 60 characters)."""
+    text = f"rws {rws.get('state', '?')} restarts {rws.get('restarts', 0)}"
+    cause = rws.get("last_cause")
+    if cause:
+        cause = str(cause)
+        if len(cause) > _CAUSE_CHARS:
+            cause = cause[: _CAUSE_CHARS - 3] + "..."
+        text += f" last cause {cause}"
+    cut = rws.get("cut_movement")
+    if cut and cut.get("action", "none") != "none":
+        text += f" cut {cut['dmp']} {cut['action']}"
+    return text
 
 
 def _arm_status(arm: ArmRuntime, interval: float) -> str:

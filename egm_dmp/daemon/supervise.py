@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 from egm_dmp.config import Config
 from egm_dmp.control.modes import ModeInputs, next_mode
@@ -56,6 +57,7 @@ class Supervisor:
         kernels: The compiled kernels, switched to when no arm has a session.
         gc: Collects the young generation while the loop is idle.
         stop: The daemon's stop.
+        rws: The RWS supervisor's status for the status line (None: no supervisor).
     """
 
     def __init__(
@@ -66,8 +68,10 @@ class Supervisor:
         kernels: KernelLoader,
         gc: GcGuard,
         stop: Stop,
+        rws: Callable[[], Mapping[str, Any]] | None = None,
     ) -> None:
         self._daemon = config.daemon
+        self._rws = rws
         self._arms = arms
         self._events = events
         self._kernels = kernels
@@ -102,7 +106,11 @@ class Supervisor:
         if now >= self._next_status:
             report_drops(self._arms, self._events)
             status_line(
-                self._arms, self._kernels, now - self._status_from, quiet=self._daemon.quiet
+                self._arms,
+                self._kernels,
+                now - self._status_from,
+                quiet=self._daemon.quiet,
+                rws=None if self._rws is None else self._rws(),
             )
             self._status_from = now
             self._next_status = now + self._daemon.status_interval

@@ -161,12 +161,27 @@ def kernels_dict(response: control_pb2.Response) -> dict[str, Any]:
 
 
 def rws_dict(response: control_pb2.Response) -> dict[str, Any]:
-    """The ``"rws"`` object of a status answer (``state``, ``restarts``, ``last_cause``);
-    empty when the daemon runs no RWS supervisor."""
+    """The ``"rws"`` object of a status answer (``state``, ``restarts``, ``last_cause``,
+    and ``cut_movement``: ``policy``, ``dmp``, ``action``, ``arms``, ``session``); empty
+    when the daemon runs no RWS supervisor."""
     if not response.HasField("rws"):
         return {}
     r = response.rws
-    return {"state": r.state, "restarts": r.restarts, "last_cause": r.last_cause or None}
+    out: dict[str, Any] = {
+        "state": r.state,
+        "restarts": r.restarts,
+        "last_cause": r.last_cause or None,
+    }
+    if r.HasField("cut_movement"):
+        c = r.cut_movement
+        out["cut_movement"] = {
+            "policy": c.policy,
+            "dmp": c.dmp,
+            "action": c.action,
+            "arms": list(c.arms),
+            "session": c.session,
+        }
+    return out
 
 
 def _answer_dict(response: control_pb2.Response) -> dict[str, Any]:
@@ -307,7 +322,8 @@ class Client:
             the channel's; ``kernels`` says which path the cycles run (``path``,
             ``cycles_compiled``, ``cycles_reference``, ``fallbacks``,
             ``compile_seconds``), as in the run summary. A daemon with an RWS supervisor
-            (``egm-dmp run --rws``) adds ``"rws": {"state", "restarts", "last_cause"}``.
+            (``egm-dmp run --rws``) adds ``"rws": {"state", "restarts", "last_cause",
+            "cut_movement"}``.
         """
         response = self._call(arm, status=control_pb2.Status())
         answer = _answer_dict(response)

@@ -189,14 +189,30 @@ class Response(_message.Message):
     def __init__(self, id: _Optional[int] = ..., ok: _Optional[bool] = ..., reason: _Optional[str] = ..., detail: _Optional[str] = ..., arms: _Optional[_Iterable[_Union[ArmStatus, _Mapping]]] = ..., library: _Optional[_Iterable[_Union[DmpInfo, _Mapping]]] = ..., done: _Optional[bool] = ..., counters: _Optional[_Mapping[str, int]] = ..., kernels: _Optional[_Union[Kernels, _Mapping]] = ..., rws: _Optional[_Union[Rws, _Mapping]] = ...) -> None: ...
 
 class Rws(_message.Message):
-    __slots__ = ("state", "restarts", "last_cause")
+    __slots__ = ("state", "restarts", "last_cause", "cut_movement")
     STATE_FIELD_NUMBER: _ClassVar[int]
     RESTARTS_FIELD_NUMBER: _ClassVar[int]
     LAST_CAUSE_FIELD_NUMBER: _ClassVar[int]
+    CUT_MOVEMENT_FIELD_NUMBER: _ClassVar[int]
     state: str
     restarts: int
     last_cause: str
-    def __init__(self, state: _Optional[str] = ..., restarts: _Optional[int] = ..., last_cause: _Optional[str] = ...) -> None: ...
+    cut_movement: CutMovement
+    def __init__(self, state: _Optional[str] = ..., restarts: _Optional[int] = ..., last_cause: _Optional[str] = ..., cut_movement: _Optional[_Union[CutMovement, _Mapping]] = ...) -> None: ...
+
+class CutMovement(_message.Message):
+    __slots__ = ("policy", "dmp", "action", "arms", "session")
+    POLICY_FIELD_NUMBER: _ClassVar[int]
+    DMP_FIELD_NUMBER: _ClassVar[int]
+    ACTION_FIELD_NUMBER: _ClassVar[int]
+    ARMS_FIELD_NUMBER: _ClassVar[int]
+    SESSION_FIELD_NUMBER: _ClassVar[int]
+    policy: str
+    dmp: str
+    action: str
+    arms: _containers.RepeatedScalarFieldContainer[str]
+    session: int
+    def __init__(self, policy: _Optional[str] = ..., dmp: _Optional[str] = ..., action: _Optional[str] = ..., arms: _Optional[_Iterable[str]] = ..., session: _Optional[int] = ...) -> None: ...
 
 class Kernels(_message.Message):
     __slots__ = ("path", "cycles_compiled", "cycles_reference", "fallbacks", "compile_seconds")

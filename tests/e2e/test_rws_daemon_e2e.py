@@ -106,8 +106,9 @@ def test_a_supervision_fault_is_recovered_by_the_daemons_supervisor(tmp_path: Pa
             30.0,
         )
         assert again["rws"]["restarts"] == 1
-        # The movement cut short goes on in the new session (daemon.restart_tolerance);
-        # once it is done, the next one from ctl start converges too.
+        # A movement cut short is held (rws.cut_movement's default, see
+        # test_rws_cut_movement_e2e); the next one from ctl start converges.
+        assert again["rws"]["cut_movement"]["policy"] == "hold"
         assert _ctl(control, "wait", "--timeout", "60").returncode == 0
         started = _ctl(control, "start", "h")
         assert started.returncode == 0, started.stderr

@@ -14,6 +14,12 @@ def test_defaults_run_no_supervisor_and_start_both_yumi_tasks() -> None:
     assert rws.url == ""
     assert rws.tasks == ("T_ROB_L", "T_ROB_R")
     assert rws.restart == "on_error"
+    assert rws.cut_movement == "hold"
+
+
+@pytest.mark.parametrize("policy", ["hold", "restart", "drop"])
+def test_each_cut_movement_policy_is_taken(policy: str) -> None:
+    assert load_config(data={"rws": {"cut_movement": policy}}).rws.cut_movement == policy
 
 
 def test_a_full_section() -> None:
@@ -46,6 +52,8 @@ def test_a_full_section() -> None:
         ({"window_minutes": 0.0}, "rws.window_minutes"),
         ({"backoff": 60.0}, "rws.backoff"),
         ({"password": "robotics"}, "rws.password"),
+        ({"cut_movement": "resume"}, "rws.cut_movement"),
+        ({"cut_movement": 1}, "rws.cut_movement"),
     ],
 )
 def test_bad_values_name_their_field(table: dict[str, object], field: str) -> None:

@@ -83,7 +83,19 @@ FIELDS: dict[str, list[tuple[int, str, str, str]]] = {
         (9, ONE, "Kernels", "kernels"),
         (10, ONE, "Rws", "rws"),
     ],
-    "Rws": [(1, ONE, S, "state"), (2, ONE, U32, "restarts"), (3, ONE, S, "last_cause")],
+    "Rws": [
+        (1, ONE, S, "state"),
+        (2, ONE, U32, "restarts"),
+        (3, ONE, S, "last_cause"),
+        (4, ONE, "CutMovement", "cut_movement"),
+    ],
+    "CutMovement": [
+        (1, ONE, S, "policy"),
+        (2, ONE, S, "dmp"),
+        (3, ONE, S, "action"),
+        (4, REP, S, "arms"),
+        (5, ONE, U32, "session"),
+    ],
     "Kernels": [
         (1, ONE, S, "path"),
         (2, ONE, U64, "cycles_compiled"),
