@@ -410,6 +410,10 @@ def _parse_digest(header: str) -> dict[str, str]:
 class _Handler(BaseHTTPRequestHandler):
     server_ref: RwsServer
     protocol_version = "HTTP/1.1"
+    # The headers and the body leave in two writes: with Nagle's algorithm the body would
+    # wait for the client's delayed ACK of the headers (40 ms on Linux) on every answer, a
+    # stall of the simulator's own, not a controller's (``delay`` models a slow one).
+    disable_nagle_algorithm = True
 
     def log_message(self, format: str, *args: Any) -> None:
         del format, args
