@@ -735,6 +735,15 @@ def _route_v2(
         if path.startswith("/rw/iosystem/signals/") and segs[-1] == "set-value":
             c.set_signal(segs[-2], f.get("lvalue", ""), session)
             return None
+        if path in ("/rw/mastership/request", "/rw/mastership/release"):
+            # Every domain at once (what rwswrap, a RobotWare 7 client, sends); unverified
+            # on a controller beyond that client.
+            for domain in _V2_DOMAINS:
+                if segs[-1] == "request":
+                    c.request_mastership(domain, session)
+                else:
+                    c.release_mastership(domain, session)
+            return None
         if path.startswith("/rw/mastership/") and segs[-1] in ("request", "release"):
             if segs[-1] == "request":
                 c.request_mastership(segs[3], session)
@@ -742,6 +751,10 @@ def _route_v2(
                 c.release_mastership(segs[3], session)
             return None
     return _route_common(c, method, path)
+
+
+#: The mastership domains of RWS 2.0.
+_V2_DOMAINS = ("edit", "motion")
 
 
 # --- glue to the simulator ------------------------------------------------------------------
