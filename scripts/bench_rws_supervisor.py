@@ -2,19 +2,27 @@
 
 ::
 
-    python scripts/bench_rws_supervisor.py [SECONDS] [without,with,without,with]
+    python scripts/bench_rws_supervisor.py [SECONDS] [PHASES] [--rounds N]
 
 Each phase runs ``egm-dmp run`` (one arm, holding) against ``python -m sim_server.latency``
-at 250 Hz for SECONDS (30). In a ``with`` phase the daemon also runs ``--rws`` against a
-stand-in controller (egm-sim's RWS server in its own process at nice 10) that injects a
-supervision fault every 3 s, so the supervisor restarts RAPID about every 3 s. Prints p50,
-p99, p99.9, max and unanswered requests per phase.
+at 250 Hz for SECONDS (30). PHASES (``without,with,slow``) are run in ``--rounds`` rounds
+(3), the order rotated from one round to the next, so that each round is one interleaved
+set of phases on a machine whose load drifts. In a ``with`` phase the daemon also runs
+``--rws`` against a stand-in controller (egm-sim's RWS server in its own process at nice 10)
+that injects a supervision fault every 3 s, so the supervisor restarts RAPID about every
+3 s. In a ``slow`` phase that controller answers every call after 5 s (``[rws] timeout =
+10``): the supervisor spends the phase waiting on HTTP. Prints p50, p99, p99.9, max and
+unanswered requests per phase, then per phase kind the median of its p99s and the median
+over the rounds of its p99 minus the same round's ``without`` p99.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -27,7 +35,7 @@ CONTROLLER = """
 import sys, time
 from sim_server.rws import Controller, RwsServer
 c = Controller()
-RwsServer(c, ("127.0.0.1", int(sys.argv[1]))).start()
+RwsServer(c, ("127.0.0.1", int(sys.argv[1])), delay=float(sys.argv[2])).start()
 while True:
     time.sleep(3.0)
     c.fault("supervision")
@@ -44,17 +52,23 @@ def phase(name: str, seconds: float, work: Path) -> dict[str, float]:
     py = sys.executable
     port = _free(socket.SOCK_DGRAM)
     config = work / f"{name}.toml"
+    supervised = name in ("with", "slow")
     rws = '[rws]\nrestart = "always"\nmax_restarts = 1000\nbackoff = 0.0\n'
+    if name == "slow":
+        rws += "timeout = 10.0\n"
     config.write_text(
         '[daemon]\nquiet = true\n[wrench]\nsource = "none"\n[control]\naddress = "127.0.0.1:0"\n'
-        f'[arms.right]\nport = {port}\nbind = "127.0.0.1"\n' + (rws if name == "with" else ""),
+        f'[arms.right]\nport = {port}\nbind = "127.0.0.1"\n' + (rws if supervised else ""),
         encoding="utf-8",
     )
     argv = [py, "-m", "egm_dmp.cli", "run", "--config", str(config)]
     controller = None
-    if name == "with":
+    if supervised:
         rws_port = _free(socket.SOCK_STREAM)
-        controller = subprocess.Popen(["nice", "-n", "10", py, "-c", CONTROLLER, str(rws_port)])
+        delay = "5.0" if name == "slow" else "0.0"
+        controller = subprocess.Popen(
+            ["nice", "-n", "10", py, "-c", CONTROLLER, str(rws_port), delay]
+        )
         time.sleep(1.5)
         argv += ["--rws", f"http://127.0.0.1:{rws_port}"]
     daemon = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -90,16 +104,40 @@ def phase(name: str, seconds: float, work: Path) -> dict[str, float]:
 
 
 def main() -> int:
-    seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 30.0
-    phases = (sys.argv[2] if len(sys.argv) > 2 else "without,with,without,with").split(",")
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("seconds", nargs="?", type=float, default=30.0)
+    p.add_argument("phases", nargs="?", default="without,with,slow")
+    p.add_argument("--rounds", type=int, default=3)
+    args = p.parse_args()
+    kinds = args.phases.split(",")
+    for kind in kinds:
+        if kind not in ("without", "with", "slow"):
+            p.error(f"unknown phase {kind!r} (without, with, slow)")
+    p99: dict[str, list[float]] = {k: [] for k in kinds}
+    rounds: list[dict[str, float]] = []
+    print(f"load average at the start: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     with tempfile.TemporaryDirectory() as tmp:
-        for name in phases:
-            r = phase(name, seconds, Path(tmp))
-            print(
-                f"{name:8s} n={r['n']:.0f} p50 {r['p50']:.3f} p99 {r['p99']:.3f} "
-                f"p99.9 {r['p999']:.3f} max {r['max']:.3f} ms, unanswered {r['unanswered']:.0f}",
-                flush=True,
-            )
+        for i in range(args.rounds):
+            order = kinds[i % len(kinds) :] + kinds[: i % len(kinds)]
+            this: dict[str, float] = {}
+            for name in order:
+                r = phase(name, args.seconds, Path(tmp))
+                print(
+                    f"round {i + 1} {name:8s} n={r['n']:.0f} p50 {r['p50']:.3f} "
+                    f"p99 {r['p99']:.3f} p99.9 {r['p999']:.3f} max {r['max']:.3f} ms, "
+                    f"unanswered {r['unanswered']:.0f}",
+                    flush=True,
+                )
+                p99[name].append(r["p99"])
+                this[name] = r["p99"]
+            rounds.append(this)
+    print(f"load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    for kind in kinds:
+        line = f"{kind:8s} median p99 {statistics.median(p99[kind]):.3f} ms"
+        if kind != "without" and "without" in kinds:
+            diff = statistics.median(r[kind] - r["without"] for r in rounds)
+            line += f", median of the rounds' p99 - without's p99 {diff:+.3f} ms"
+        print(line)
     return 0
 
 
