@@ -118,3 +118,19 @@ def test_a_converged_movement_is_not_cut_and_a_braked_one_is_dropped(
     assert (snap["dmp"], snap["action"]) == ("back", "dropped")  # never restarted
     bench.cycle(100)
     assert bench.mode() is Mode.HOLDING and _arm(bench).control.params is None
+
+
+@pytest.mark.parametrize("rig", ["hold"], indirect=True)
+def test_a_blended_queue_behind_a_held_one_keeps_its_radii_in_step(
+    rig: tuple[Bench, CutMovements],
+) -> None:
+    bench, _cut = rig
+    _queued_and_cut(bench)
+    arm = _arm(bench)
+    assert arm.commands.held and arm.commands.queue == ["back"]
+    # Queued behind the held "back": "back" starts now, "reach" and "back" follow, each
+    # handed over within 4 mm.
+    assert bench.ask(queue=pb.Queue(names=["reach", "back"], blend=0.004)).ok
+    cmd = arm.commands
+    assert not cmd.held and cmd.dmp == "back"
+    assert cmd.queue == ["reach", "back"] and cmd.blends == [0.004, 0.004]
