@@ -37,6 +37,7 @@ E2E_TESTS = frozenset(
         "test_cli_offline.py::test_console_script_entry_point",
         "test_codec.py::test_refuses_non_upb_backend",
         "test_config.py::test_run_with_a_bad_config_exits_2_naming_the_field",
+        "test_compiled_kernels.py::test_the_code_generator_starts_without_scipy_blas_and_the_kernels_load",
         "test_daemon_loop.py::test_a_library_caller_sees_log_lines_only_if_it_configures_logging",
         "test_daemon_loop.py::test_import_is_cheap_and_every_public_name_resolves",
         "test_daemon_loop.py::test_the_daemon_writes_its_own_session_log_with_the_dmp",

@@ -206,6 +206,7 @@ class KernelLoader:
         t0 = time.perf_counter()
         jit.inline_compile = True  # a load from the warm cache, at a moment without replies
         try:
+            jit.start_code_generator()  # a lower peak RSS (egm_dmp.dmp.jit, "Memory")
             _warm_up()
         finally:
             jit.inline_compile = False

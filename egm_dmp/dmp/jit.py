@@ -31,6 +31,10 @@ agree to the last bit or two).
   runs already-compiled kernels never executes again. :func:`release_compiler_pages`
   (called by ``warm_up``) asks Linux to reclaim them (``madvise(MADV_PAGEOUT)`` on that
   library's read-only mappings: nothing is lost, a page needed later is read back in).
+  What counts for the machine is the peak, though: a process that only loads cached
+  kernels brings numba's code generator up first (:func:`start_code_generator`), in
+  steps with those pages released after each, and without SciPy's BLAS (which numba
+  imports only to offer ``np.dot`` and ``np.linalg``; no kernel here uses them).
 * **The reference path.** ``EGM_DMP_KERNELS=reference`` in the environment of the
   process makes every caller use the Python/NumPy reference instead of the kernels
   (for debugging; it is read once, at import). So does a missing numba
@@ -85,6 +89,7 @@ __all__ = [
     "kernels",
     "reference_reason",
     "release_compiler_pages",
+    "start_code_generator",
     "use_compiled",
 ]
 
@@ -559,6 +564,40 @@ def release_compiler_pages() -> int:
             return advised  # EINVAL before Linux 5.4: an advice, not a requirement
         advised += end - start
     return advised
+
+
+#: What numba imports for its BLAS; not importable while :func:`start_code_generator` runs.
+_BLAS_MODULE = "scipy.linalg.cython_blas"
+
+
+def start_code_generator() -> None:
+    """Bring numba's code generator up in steps, before cached kernels are loaded, so that
+    the process's peak resident size stays low (module docstring, "Memory").
+
+    The steps: import numba (it maps LLVM), its array implementations (without SciPy's
+    BLAS: ``np.dot`` and ``np.linalg`` cannot be compiled in this process afterwards, which
+    no kernel of this package does), and its runtime, which it compiles at every start;
+    after each, :func:`release_compiler_pages`. Idempotent; does nothing without numba.
+    """
+    if not _NUMBA_FOUND:
+        return
+    import numba  # maps LLVM
+
+    release_compiler_pages()
+    if "numba.np.arraymath" not in sys.modules:
+        blocked = _BLAS_MODULE not in sys.modules
+        if blocked:
+            sys.modules[_BLAS_MODULE] = None  # type: ignore[assignment]
+        try:
+            import numba.np.arraymath  # noqa: F401
+        finally:
+            if blocked:
+                del sys.modules[_BLAS_MODULE]
+        release_compiler_pages()
+    from numba.core.registry import cpu_target
+
+    cpu_target.target_context.refresh()  # the runtime (NRT), compiled by LLVM
+    release_compiler_pages()
 
 
 _T = TypeVar("_T")

@@ -373,3 +373,33 @@ def test_any_layer_warm_up_loads_every_kernel_already_defined() -> None:
     compiled.warm_up(release=False)
     assert kernel.compiled
     assert kernel.fn(1.5) == 3.0
+
+
+_STARTED = """
+import json, sys
+from egm_dmp.dmp import jit
+import egm_dmp.control.compiled as compiled
+jit.start_code_generator()
+state = {"blas": "scipy.linalg" in sys.modules, "blocked": jit._BLAS_MODULE in sys.modules}
+jit.inline_compile = True
+compiled.warm_up()
+state["loaded"] = all(k.compiled for k in jit.kernels())
+print(json.dumps(state))
+"""
+
+
+def test_the_code_generator_starts_without_scipy_blas_and_the_kernels_load() -> None:
+    """What the daemon does before it loads the cached kernels: numba up, SciPy's linear
+    algebra (about 16 MB resident for good) never imported, nothing left blocked."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", _STARTED], capture_output=True, text=True, check=True, timeout=300
+    )
+    assert json.loads(out.stdout.splitlines()[-1]) == {
+        "blas": False,
+        "blocked": False,
+        "loaded": True,
+    }
