@@ -40,7 +40,7 @@ from egm_dmp.daemon.kernels import KernelLoader
 from egm_dmp.daemon.supervise import Stop
 from egm_dmp.dmp import jit
 from egm_dmp.egm.codec import RobotMessage
-from egm_dmp.egm.session import SessionStart, observe
+from egm_dmp.egm.session import SessionStart, advance, observe
 from egm_dmp.egm.transport import Datagram
 from egm_dmp.errors import ProtocolError
 from egm_dmp.record.ring import EventKind
@@ -125,7 +125,15 @@ class Answerer:
             except ProtocolError as exc:
                 self._reject(arm, exc, dgram)
                 continue
-            obs = observe(arm.session, msg.seqno, dgram.recv_ns * 1e-9, watchdog)
+            now = dgram.recv_ns * 1e-9
+            state = advance(arm.session, msg.seqno, now, watchdog)  # the common case
+            if state is not None:
+                arm.session = state
+                self._newest = len(msgs)
+                dgrams.append(dgram)
+                msgs.append(msg)
+                continue
+            obs = observe(arm.session, msg.seqno, now, watchdog)
             arm.session = obs.state
             arm.missed += obs.missed
             if obs.start:

@@ -29,6 +29,7 @@ __all__ = [
     "SessionObservation",
     "SessionStart",
     "SessionState",
+    "advance",
     "classify_seqno",
     "is_silent",
     "observe",
@@ -171,6 +172,22 @@ def observe(
         start_time=state.start_time,
     )
     return SessionObservation(new_state, kind, SessionStart.NONE, missed, current)
+
+
+def advance(
+    state: SessionState, seqno: int, now: float, watchdog_timeout: float
+) -> SessionState | None:
+    """The state after the session's next message, or None for any other message (pure).
+
+    The common case of :func:`observe`, without its observation: for a ``seqno`` one past
+    the session's last (not a wrap to 0) within ``watchdog_timeout`` of the last valid
+    message, ``observe(state, seqno, now, watchdog_timeout).state`` (kind NEXT, current,
+    nothing missed, no session start); for anything else None, and the caller observes.
+    """
+    last = state.last_seqno
+    if last is None or seqno != last + 1 or is_silent(state, now, watchdog_timeout):
+        return None
+    return SessionState(state.index, seqno, now, state.start_time)
 
 
 def is_silent(state: SessionState, now: float, watchdog_timeout: float) -> bool:

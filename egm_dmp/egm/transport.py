@@ -7,7 +7,9 @@ protobuf or of the math; it only
 * drains the socket without blocking, returning every queued datagram (oldest
   first) with its source address and its receive time, because a sender that
   outruns us would otherwise build a queue that delays motion by tens of
-  cycles;
+  cycles; after each datagram it asks the kernel whether another one is queued
+  (``FIONREAD``) rather than calling ``recvfrom`` until it raises, so that a drain
+  of one datagram raises no exception;
 * drops datagrams that do not come from the configured robot address (IP, and
   optionally port) and datagrams larger than the configured limit, counting
   each, so that they are never answered;
@@ -24,7 +26,10 @@ tests, a different network stack) only has to provide the same members.
 
 from __future__ import annotations
 
+import array
+import fcntl
 import socket
+import termios
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -55,9 +60,9 @@ def resolve_host(host: str) -> str:
         raise OSError(exc.errno, f"cannot resolve robot host {host!r}: {exc.strerror}") from None
 
 
-@dataclass(frozen=True, slots=True)
 class Datagram:
-    """One accepted datagram.
+    """One accepted datagram (read-only by convention; slots, no ``__dict__``: one is
+    made per datagram, in less than half the time of a frozen dataclass).
 
     Attributes:
         data: The UDP payload.
@@ -65,9 +70,22 @@ class Datagram:
         recv_ns: :func:`time.perf_counter_ns` right after ``recvfrom`` returned [ns].
     """
 
-    data: bytes
-    source: tuple[str, int]
-    recv_ns: int
+    __slots__ = ("data", "recv_ns", "source")
+
+    def __init__(self, data: bytes, source: tuple[str, int], recv_ns: int) -> None:
+        self.data = data
+        self.source = source
+        self.recv_ns = recv_ns
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Datagram):
+            return NotImplemented
+        return (self.data, self.source, self.recv_ns) == (other.data, other.source, other.recv_ns)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"Datagram(data={self.data!r}, source={self.source!r}, recv_ns={self.recv_ns})"
 
 
 @dataclass(slots=True)
@@ -194,6 +212,7 @@ class UdpChannel:
         self._max_datagram = max_datagram
         self._max_batch = max_batch
         self._sock = open_udp(bind, port, _RECV_BUFFER_BYTES)
+        self._queued = array.array("i", [0])  # FIONREAD's answer, reused
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -226,10 +245,21 @@ class UdpChannel:
         counters = self.counters
         recvfrom = self._sock.recvfrom
         bufsize = self._bufsize
-        for _ in range(self._max_batch):
+        fd, queued = self._sock.fileno(), self._queued
+        for n in range(self._max_batch):
+            # Another datagram queued? (The first read needs no asking: the loop drains
+            # a channel its selector found readable.) A zero-length datagram reads as
+            # none: it stays queued, and the next drain's first read takes it.
+            if n:
+                try:
+                    fcntl.ioctl(fd, termios.FIONREAD, queued, True)
+                except OSError:  # a closed socket
+                    break
+                if not queued[0]:
+                    break
             try:
                 data, source = recvfrom(bufsize)
-            except BlockingIOError:
+            except BlockingIOError:  # woken without a datagram
                 break
             except OSError:
                 # ECONNREFUSED & co: an ICMP error from an earlier send, reported here.

@@ -12,6 +12,7 @@ from egm_dmp.egm.session import (
     SessionObservation,
     SessionStart,
     SessionState,
+    advance,
     classify_seqno,
     is_silent,
     observe,
@@ -142,3 +143,32 @@ def test_new_session_always_holds_first() -> None:
     for mode in (Mode.RUNNING, Mode.CONVERGED, Mode.HOLDING):
         inputs = ModeInputs(message=True, session_started=True, hold_elapsed=True)
         assert next_mode(mode, inputs) is Mode.HOLDING
+
+
+@given(
+    st.integers(0, 5),
+    st.none() | st.integers(0, UINT32_MODULUS - 1),
+    st.none() | st.floats(0.0, 10.0),
+    st.integers(0, UINT32_MODULUS - 1),
+    st.floats(0.0, 10.5),
+    st.booleans(),
+)
+def test_advance_is_observe_for_the_next_message_and_none_for_any_other(
+    index: int,
+    last: int | None,
+    received: float | None,
+    seqno: int,
+    now: float,
+    next_one: bool,
+) -> None:
+    """The loop's shortcut agrees with :func:`observe` on every message it takes, and
+    leaves every other one (a start, a gap, a duplicate, a wrap, a silence) to it."""
+    if next_one and last is not None:
+        seqno = (last + 1) % UINT32_MODULUS
+    state = SessionState(index, last, received, 0.5)
+    obs = observe(state, seqno, now, WD)
+    fast = advance(state, seqno, now, WD)
+    common = obs.kind is SeqnoKind.NEXT and obs.current and not obs.start and not obs.missed
+    assert (fast is not None) == common
+    if fast is not None:
+        assert fast == obs.state

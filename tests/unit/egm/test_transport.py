@@ -134,3 +134,61 @@ def test_batch_limit_bounds_one_drain(robot: socket.socket) -> None:
         assert len(first) == 10
         rest = ch.drain() + ch.drain()
         assert [d.data[0] for d in first + rest] == list(range(25))
+
+
+class _CountingSocket:
+    """A channel's socket that counts its ``recvfrom`` calls (and raises none itself)."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self._sock = sock
+        self.reads = 0
+        self.raised = 0
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._sock, name)
+
+    def recvfrom(self, size: int) -> tuple[bytes, tuple[str, int]]:
+        self.reads += 1
+        try:
+            return self._sock.recvfrom(size)
+        except OSError:
+            self.raised += 1
+            raise
+
+
+def test_a_drain_of_one_datagram_reads_once_and_raises_nothing(
+    channel: UdpChannel, robot: socket.socket
+) -> None:
+    """After the last queued datagram the channel asks the kernel (FIONREAD) instead of
+    reading until ``recvfrom`` raises: no exception object per cycle."""
+    counting = _CountingSocket(channel._sock)
+    channel._sock = counting  # type: ignore[assignment]
+    for k in range(3):
+        robot.sendto(bytes([k]) * 10, channel.local_address)
+        time.sleep(0.01)
+        assert [d.data for d in channel.drain()] == [bytes([k]) * 10]
+    assert (counting.reads, counting.raised) == (3, 0)
+    robot.sendto(b"a", channel.local_address)
+    robot.sendto(b"b", channel.local_address)
+    time.sleep(0.01)
+    assert [d.data for d in channel.drain()] == [b"a", b"b"]
+    assert (counting.reads, counting.raised) == (5, 0)
+
+
+def test_a_zero_length_datagram_is_read_by_the_next_drain(
+    channel: UdpChannel, robot: socket.socket
+) -> None:
+    """FIONREAD says 0 for an empty datagram as for none: it is left queued, and read
+    (as an empty payload) first by the next drain, with what came after it."""
+    for data in (b"first", b"", b"third"):
+        robot.sendto(data, channel.local_address)
+    time.sleep(0.02)
+    assert [d.data for d in channel.drain()] == [b"first"]
+    assert [d.data for d in channel.drain()] == [b"", b"third"]
+    assert channel.drain() == []
+
+
+def test_a_datagram_compares_by_value_and_has_no_dict() -> None:
+    a = Datagram(b"x", ("127.0.0.1", 1), 5)
+    assert a == Datagram(b"x", ("127.0.0.1", 1), 5) and a != Datagram(b"x", ("127.0.0.1", 1), 6)
+    assert not hasattr(a, "__dict__")
