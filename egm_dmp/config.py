@@ -266,7 +266,10 @@ class RealtimeConfig:
             is known from its stream), then waits awake for it, so that the CPU is not
             in an idle state when it arrives. 0 = always sleep until a datagram.
         awake_limit: The longest the loop waits awake past the due time [s] before it
-            sleeps again (a late or missing datagram costs at most this much CPU).
+            sleeps again (a late or missing datagram costs at most this much CPU). A
+            robot later than that is answered from sleep, as without the hybrid wait; the
+            defaults (0.15 ms, 0.1 ms) cost about a quarter of the CPU time per cycle less
+            than 0.2 and 0.5 ms did, with the same tail latency (``docs/benchmarks.md``).
     """
 
     gc_freeze: bool = True
@@ -274,8 +277,8 @@ class RealtimeConfig:
     fifo_priority: int = 0
     policy: Literal["ignore", "enforce"] = "ignore"
     busy_poll: bool = False
-    wake_early: float = 0.0002
-    awake_limit: float = 0.0005
+    wake_early: float = 0.00015
+    awake_limit: float = 0.0001
 
     def __post_init__(self) -> None:
         if not 0 <= self.fifo_priority <= 99:

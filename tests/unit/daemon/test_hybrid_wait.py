@@ -141,3 +141,24 @@ def test_bad_wait_settings_are_refused(value: object) -> None:
         with pytest.raises(ConfigError) as info:
             load_config(data={"realtime": {key: value}})
         assert key in str(info.value)
+
+
+def test_the_default_wait_wakes_0_15_ms_early_and_waits_awake_0_1_ms_past_the_due_time() -> None:
+    """The defaults: awake from 0.15 ms before the datagram is due to 0.1 ms after it; a
+    robot later than that is waited for asleep (its awake wait costs CPU every cycle)."""
+    daemon, _fake = _daemon()
+    with daemon:
+        arm = daemon.arms[0]
+        arm.period.period_ns = 4_000_000
+        schedule = WakeSchedule(daemon.config.realtime, daemon.arms, 0.05)
+
+        def wait_after(ago_ns: int) -> float:
+            now = time.perf_counter_ns()
+            arm.period.last_ns = now - ago_ns
+            return schedule.hybrid_timeout(now)
+
+        assert wait_after(0) == pytest.approx(0.00385)
+        assert wait_after(3_800_000) == pytest.approx(0.00005)
+        assert wait_after(3_850_000) == 0.0
+        assert wait_after(4_100_000) == 0.0
+        assert wait_after(4_100_001) == 0.05
