@@ -4,8 +4,8 @@
 
     egm-dmp bench-loop [--seconds 60] [--load] [--json] [--no-record] [--arms right|both]
                        [--no-gc-freeze] [--daemon-cpu N] [--sim-cpu N] [--fifo PRIO]
-                       [--sim-fifo PRIO] [--busy-poll] [--wake-early S] [--keep DIR]
-                       [--json-out FILE] [--live]
+                       [--sim-fifo PRIO] [--busy-poll] [--wake-early S] [--awake-limit S]
+                       [--keep DIR] [--json-out FILE] [--live]
 
 Runs egm-sim in real time against a bare echo server, then against ``egm-dmp run``
 (Setup 2's DMP, then holding at the goal), with identical simulator settings; see
@@ -59,6 +59,13 @@ def register(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="realtime.wake_early (the hybrid wait; 0 = off; default: the configuration's)",
     )
+    parser.add_argument(
+        "--awake-limit",
+        type=float,
+        default=None,
+        metavar="S",
+        help="realtime.awake_limit (the hybrid wait's awake time past the due time)",
+    )
     parser.add_argument("--keep", type=Path, default=None, help="keep the run's files here")
     parser.add_argument("--json-out", type=Path, default=None, help="also write the JSON here")
     parser.add_argument(
@@ -95,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
         sim_fifo_priority=args.sim_fifo,
         busy_poll=args.busy_poll,
         wake_early=args.wake_early,
+        awake_limit=args.awake_limit,
         live=args.live,
     )
 

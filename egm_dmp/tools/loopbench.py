@@ -28,9 +28,13 @@ run ...``); and its resident set size at the end of the phase, before it is stop
 (``VmHWM``, which includes the start-up: importing and warming up the compiled
 kernels), read at the same moment.
 
-Targets: daemon p99 within 0.3 ms of the echo's p99, max ≤ 4 ms, 0 missed replies,
-compute median ≤ 150 µs, peak RSS ≤ 200 MB (:func:`evaluate_targets`): the memory the
-machine must have for the daemon is its peak, not what it holds at the end.
+Targets: daemon p99 within 0.3 ms of the echo's p99 and its max within 1 ms of the
+echo's max, max ≤ 4 ms, 0 missed replies, compute median ≤ 150 µs, receive-to-send
+median ≤ 150 µs and p99 ≤ 300 µs, CPU ≤ 10 % of one core for one arm and 15 % for two,
+peak RSS ≤ 200 MB (:func:`evaluate_targets`): the memory the machine must have for the
+daemon is its peak, not what it holds at the end. The report gives each stage (the
+echo's reply, the daemon's reply, its receive-to-send time, its compute time) on one
+line each, and the daemon's CPU both as a share of one core and per 250 Hz tick.
 """
 
 from __future__ import annotations
@@ -70,7 +74,12 @@ __all__ = [
 #: Reply deadline: one EGM cycle at 250 Hz [s].
 DEADLINE = 0.004
 _P99_MARGIN = 0.3e-3
+_MAX_MARGIN = 1e-3
 _COMPUTE_MEDIAN = 150e-6
+_INTERNAL_MEDIAN = 150e-6
+_INTERNAL_P99 = 300e-6
+#: The daemon's CPU share [% of one core] by the number of arms.
+_CPU_LIMIT = {1: 10.0, 2: 15.0}
 _RSS_LIMIT = 200 * 1024 * 1024
 _MODE_RUNNING, _MODE_CONVERGED = 2, 3
 _STARTUP_TIMEOUT = 60.0
@@ -93,6 +102,7 @@ class BenchSettings:
         busy_poll: ``realtime.busy_poll`` of the daemon.
         wake_early: ``realtime.wake_early`` of the daemon (the hybrid wait; 0 = off),
             None for the default.
+        awake_limit: ``realtime.awake_limit`` of the daemon, None for the default.
         rate: Simulator tick rate [Hz].
         live: Serve the live view in the daemon phase and run that phase twice: without
             a client, then with one WebSocket client subscribed to every channel.
@@ -109,6 +119,7 @@ class BenchSettings:
     sim_fifo_priority: int = 0
     busy_poll: bool = False
     wake_early: float | None = None
+    awake_limit: float | None = None
     rate: float = 250.0
     live: bool = False
 
@@ -135,6 +146,8 @@ class BenchSettings:
             parts.append("--busy-poll")
         if self.wake_early is not None:
             parts += ["--wake-early", f"{self.wake_early:g}"]
+        if self.awake_limit is not None:
+            parts += ["--awake-limit", f"{self.awake_limit:g}"]
         if self.live:
             parts.append("--live")
         return " ".join(parts)
@@ -203,6 +216,7 @@ class PhaseResult:
         daemon_summary: The daemon's own JSON summary, if any.
         cpu_percent: CPU time of the server process (utime + stime) while the simulator
             ran, in % of one core.
+        cpu_us_per_tick: The same CPU time per simulator tick (one datagram per arm) [µs].
         helper_cpu_percent: The same for its child processes (the MCAP writer).
         live_messages: Messages the live-view client received (None: no client).
     """
@@ -227,6 +241,7 @@ class PhaseResult:
     cpu_percent: float | None = None
     helper_cpu_percent: float | None = None
     live_messages: int | None = None
+    cpu_us_per_tick: float | None = None
 
 
 @dataclass(frozen=True)
@@ -274,11 +289,20 @@ def _finite(value: Any) -> Any:
     return value
 
 
-def evaluate_targets(echo: PhaseResult, daemon: PhaseResult) -> tuple[TargetCheck, ...]:
-    """Compare a daemon phase with the echo phase of the same run against the targets."""
+def _within(name: str, value: float, limit: float) -> TargetCheck:
+    return TargetCheck(name, value, limit, bool(value <= limit))
+
+
+def evaluate_targets(
+    echo: PhaseResult, daemon: PhaseResult, arms: int = 1
+) -> tuple[TargetCheck, ...]:
+    """Compare a daemon phase with the echo phase of the same run against the targets
+    (``arms``: how many arms the daemon served, for the CPU target)."""
     gap = daemon.latency.p99 - echo.latency.p99
+    max_gap = daemon.latency.max - echo.latency.max
     checks = [
         TargetCheck("p99 gap to echo [ms]", gap * 1e3, _P99_MARGIN * 1e3, bool(gap <= _P99_MARGIN)),
+        _within("max gap to echo [ms]", max_gap * 1e3, _MAX_MARGIN * 1e3),
         TargetCheck(
             "max latency [ms]",
             daemon.latency.max * 1e3,
@@ -297,6 +321,13 @@ def evaluate_targets(echo: PhaseResult, daemon: PhaseResult) -> tuple[TargetChec
                 bool(med <= _COMPUTE_MEDIAN),
             )
         )
+    if daemon.internal_latency is not None:
+        internal = daemon.internal_latency
+        checks.append(_within("in-daemon median [us]", internal.p50 * 1e6, _INTERNAL_MEDIAN * 1e6))
+        checks.append(_within("in-daemon p99 [us]", internal.p99 * 1e6, _INTERNAL_P99 * 1e6))
+    if daemon.cpu_percent is not None:
+        limit = _CPU_LIMIT[min(max(arms, 1), 2)]
+        checks.append(_within("CPU [% of one core]", daemon.cpu_percent, limit))
     peak = daemon.rss_peak_bytes
     checks.append(
         TargetCheck("peak RSS [MB]", peak / 2**20, _RSS_LIMIT / 2**20, peak <= _RSS_LIMIT)
@@ -515,6 +546,7 @@ def _daemon_config(
             "busy_poll": settings.busy_poll,
             "policy": "enforce",
             **({} if settings.wake_early is None else {"wake_early": settings.wake_early}),
+            **({} if settings.awake_limit is None else {"awake_limit": settings.awake_limit}),
         },
         # The command channel on any free port: the benchmark does not command it.
         "control": {"address": "127.0.0.1:0"},
@@ -588,7 +620,8 @@ def _daemon_phase(
             helper0 = sum(_cpu_ticks(pid) for pid in helper_pids)
             sim = _run_sim(settings, plan, ports, name)
             wall = time.monotonic() - t0
-            cpu = 100.0 * (_cpu_ticks(proc.pid) - ticks0) / hz / wall
+            cpu_seconds = (_cpu_ticks(proc.pid) - ticks0) / hz
+            cpu = 100.0 * cpu_seconds / wall
             helper_cpu = 100.0 * (sum(_cpu_ticks(p) for p in helper_pids) - helper0) / hz / wall
             status = _proc_status(proc.pid)
             helper_status = [_proc_status(pid) for pid in _descendants(proc.pid)]
@@ -610,6 +643,7 @@ def _daemon_phase(
     pauses = json.loads(gc_log.read_text()) if gc_log.exists() else []
     window = [p for p in pauses if sim["start_monotonic_ns"] <= p[0] <= sim["end_monotonic_ns"]]
     latency, sent, unanswered, exact = _sim_latency(sim)
+    ticks = sent / max(len(settings.arms), 1)
     compute = internal = None
     fraction = None
     recorder = None
@@ -636,6 +670,7 @@ def _daemon_phase(
         cpu_percent=cpu,
         helper_cpu_percent=helper_cpu,
         live_messages=live_messages,
+        cpu_us_per_tick=cpu_seconds / ticks * 1e6 if ticks else None,
     )
 
 
@@ -710,7 +745,7 @@ def run_bench(
         settings,
         echo,
         daemon,
-        evaluate_targets(echo, daemon),
+        evaluate_targets(echo, daemon, len(settings.arms)),
         machine,
         daemon_live_client=with_client,
     )
@@ -723,32 +758,54 @@ def _ms(value: float | None) -> str:
     return "-" if value is None or value != value else f"{value * 1e3:.3f}"
 
 
-def format_report(report: BenchReport) -> str:
-    """A text report: the latency table, the daemon's figures and the target checks."""
-    lines = [f"command: {report.command}", ""]
-    lines.append(
-        "reply latency seen by egm-sim [ms]  (n, p50, p99, p99.9, max, >4 ms, missed replies)"
+def _stage(name: str, lat: LatencySummary | None, extra: str = "") -> str:
+    if lat is None:
+        return f"  {name:24s} not available (recording off)"
+    return (
+        f"  {name:24s} {_ms(lat.p50):>7s} {_ms(lat.p99):>7s} {_ms(lat.p999):>7s} "
+        f"{_ms(lat.max):>7s}  {extra}"
+    ).rstrip()
+
+
+def _stages(report: BenchReport) -> list[str]:
+    """One line per stage: the echo's reply, the daemon's reply (and its gaps to the
+    echo's), the daemon's receive-to-send time and its compute time."""
+    e, d = report.echo, report.daemon
+    share = d.full_cycle_fraction or 0.0
+    gaps = (
+        f"p99 {(d.latency.p99 - e.latency.p99) * 1e3:+.3f}, "
+        f"max {(d.latency.max - e.latency.max) * 1e3:+.3f} to the echo; "
+        f"n={d.latency.count}, >4ms {d.latency.over_deadline}, missed {d.unanswered}"
     )
-    for phase in (report.echo, report.daemon):
-        lat = phase.latency
-        lines.append(
-            f"  {phase.name:6s} n={lat.count:6d}  p50 {_ms(lat.p50)}  p99 {_ms(lat.p99)}  "
-            f"p99.9 {_ms(lat.p999)}  max {_ms(lat.max)}  >4ms {lat.over_deadline}  "
-            f"missed {phase.unanswered}"
-        )
+    return [
+        f"by stage [ms]              {'p50':>7s} {'p99':>7s} {'p99.9':>7s} {'max':>7s}",
+        _stage(
+            "echo reply (egm-sim)",
+            e.latency,
+            f"n={e.latency.count}, >4ms {e.latency.over_deadline}, missed {e.unanswered}",
+        ),
+        _stage("daemon reply (egm-sim)", d.latency, gaps),
+        _stage("in daemon, recv to send", d.internal_latency, f"({share:.0%} of cycles)"),
+        _stage("  of which compute", d.compute, "(decode to the last sendto)"),
+    ]
+
+
+def _cpu_line(measured: PhaseResult) -> str:
+    per_tick = measured.cpu_us_per_tick
+    tick = "" if per_tick is None else f" = {per_tick:.0f} us per 250 Hz tick"
+    return (
+        f"{measured.name} CPU while egm-sim ran: {measured.cpu_percent:.1f} % of one core"
+        f"{tick}; recorder process {measured.helper_cpu_percent or 0.0:.1f} %"
+    )
+
+
+def format_report(report: BenchReport) -> str:
+    """A text report: the stages' latencies, the daemon's CPU, memory and the targets."""
+    lines = [f"command: {report.command}", "", *_stages(report)]
+    for measured in (report.daemon, report.daemon_live_client):
+        if measured is not None and measured.cpu_percent is not None:
+            lines.append(_cpu_line(measured))
     d = report.daemon
-    if d.compute is not None and d.internal_latency is not None:
-        c, i = d.compute, d.internal_latency
-        share = d.full_cycle_fraction or 0.0
-        lines.append(
-            f"daemon compute per full cycle [ms] ({share:.0%} of cycles): p50 {_ms(c.p50)}  "
-            f"p99 {_ms(c.p99)}  p99.9 {_ms(c.p999)}  max {_ms(c.max)}"
-        )
-        lines.append(
-            f"daemon receive-to-send [ms]: p50 {_ms(i.p50)}  p99 {_ms(i.p99)}  max {_ms(i.max)}"
-        )
-    else:
-        lines.append("daemon compute per cycle: not available (recording off)")
     lines.append(
         f"daemon GC pauses in the loop: {d.gc_pauses} (max {_ms(d.gc_pause_max)} ms); "
         f"RSS {d.rss_bytes / 2**20:.1f} MB (peak {d.rss_peak_bytes / 2**20:.1f} MB), "
@@ -766,12 +823,6 @@ def format_report(report: BenchReport) -> str:
             f"egm-sim clock ({phase.name}): {clk['ticks']} ticks, {clk['late']} late, "
             f"{clk['skipped']} skipped, max lateness {clk['max_lateness'] * 1e3:.2f} ms"
         )
-    for measured in (report.daemon, report.daemon_live_client):
-        if measured is not None and measured.cpu_percent is not None:
-            lines.append(
-                f"{measured.name} CPU while egm-sim ran: {measured.cpu_percent:.1f} % of one "
-                f"core, recorder process {measured.helper_cpu_percent or 0.0:.1f} %"
-            )
     live = report.daemon_live_client
     if live is not None:
         gap = (live.latency.p99 - report.daemon.latency.p99) * 1e3

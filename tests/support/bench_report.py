@@ -11,9 +11,13 @@ import pytest
 #: The targets of ``docs/benchmarks.md``: name -> limit.
 _TARGETS = {
     "p99 gap to echo [ms]": 0.3,
+    "max gap to echo [ms]": 1.0,
     "max latency [ms]": 4.0,
     "missed replies": 0.0,
     "compute median [us]": 150.0,
+    "in-daemon median [us]": 150.0,
+    "in-daemon p99 [us]": 300.0,
+    "CPU [% of one core]": 10.0,
     "peak RSS [MB]": 200.0,
 }
 
@@ -36,6 +40,13 @@ def check_targets(report: dict[str, Any], returncode: int) -> None:
     compute = targets["compute median [us]"]["value"]
     assert compute == pytest.approx(daemon["compute"]["p50"] * 1e6)
     assert 1.0 < compute < 4000.0  # a cycle of real work, within one EGM period
+    max_gap = (daemon["latency"]["max"] - echo["latency"]["max"]) * 1e3
+    assert targets["max gap to echo [ms]"]["value"] == pytest.approx(max_gap)
+    internal = daemon["internal_latency"]
+    assert targets["in-daemon median [us]"]["value"] == pytest.approx(internal["p50"] * 1e6)
+    assert targets["in-daemon p99 [us]"]["value"] == pytest.approx(internal["p99"] * 1e6)
+    assert targets["CPU [% of one core]"]["value"] == pytest.approx(daemon["cpu_percent"])
+    assert 0.0 < daemon["cpu_us_per_tick"] < 4000.0
     peak = targets["peak RSS [MB]"]["value"]
     assert peak == pytest.approx(daemon["rss_peak_bytes"] / 2**20)
     assert report["passed"] is all(t["passed"] for t in targets.values())

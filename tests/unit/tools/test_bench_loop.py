@@ -9,6 +9,7 @@ loose on purpose: CI machines are shared.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -72,6 +73,26 @@ def test_targets_flag_a_p99_gap_a_late_reply_and_a_missed_reply() -> None:
     assert not names["missed replies"].passed
     assert names["compute median [us]"].passed
     assert names["peak RSS [MB]"].passed
+
+
+def test_the_cpu_target_is_10_percent_for_one_arm_and_15_for_two() -> None:
+    echo = _phase("echo", 0.6e-3, 1.0e-3)
+    daemon = dataclasses.replace(_phase("daemon", 0.8e-3, 1.5e-3), cpu_percent=12.0)
+    one = {t.name: t for t in evaluate_targets(echo, daemon)}
+    two = {t.name: t for t in evaluate_targets(echo, daemon, arms=2)}
+    assert not one["CPU [% of one core]"].passed and one["CPU [% of one core]"].limit == 10.0
+    assert two["CPU [% of one core]"].passed and two["CPU [% of one core]"].limit == 15.0
+    assert one["max gap to echo [ms]"].value == pytest.approx(0.5)
+
+
+def test_the_in_daemon_targets_flag_a_slow_median_and_a_long_tail() -> None:
+    echo = _phase("echo", 0.6e-3, 1.0e-3)
+    internal = LatencySummary(1000, 160e-6, 320e-6, 400e-6, 500e-6, 0)
+    daemon = dataclasses.replace(_phase("daemon", 0.8e-3, 2.5e-3), internal_latency=internal)
+    names = {t.name: t for t in evaluate_targets(echo, daemon)}
+    assert not names["in-daemon median [us]"].passed
+    assert not names["in-daemon p99 [us]"].passed
+    assert not names["max gap to echo [ms]"].passed  # 1.5 ms past the echo's max
 
 
 def test_the_rss_target_is_checked_on_the_peak_not_on_the_final_rss() -> None:
