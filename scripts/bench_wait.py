@@ -18,6 +18,8 @@ Usage::
 
     python scripts/bench_wait.py [--mode stream|hot] [--seconds 8] [--cycles 3000]
         [--realtime '{"wake_early": 0.00015}'] [--repeat 1]
+
+``stream`` runs of more than 16 s report the latencies of their last 16 s only.
 """
 
 from __future__ import annotations
@@ -120,7 +122,8 @@ def _daemon(realtime: dict[str, Any]) -> Any:
     config = load_config(
         data={
             "control": {"address": "off"},
-            "daemon": {"quiet": True},
+            # No status line: it would restart the latency window every half second.
+            "daemon": {"quiet": True, "status_interval": 3600.0},
             "arms": {"right": arm},
             "realtime": realtime,
         }
@@ -142,7 +145,7 @@ def stream(seconds: float, realtime: dict[str, Any]) -> dict[str, Any]:
         seen = json.loads(Path(out).read_text())
         arm = daemon.arms[0]
     cpu = r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
-    n = min(arm.n_latencies, len(arm.latencies_ns))
+    n = min(arm.n_latencies, len(arm.latencies_ns))  # the newest 4096 (16 s)
     lat = arm.latencies_ns[:n] * 1e-3
     return {
         "realtime": realtime,
