@@ -55,7 +55,8 @@ The parts: :mod:`~egm_dmp.daemon.answer` answers one arm's datagrams,
 :mod:`~egm_dmp.daemon.wake` says how long each ``select`` may sleep,
 :mod:`~egm_dmp.daemon.events` writes the events, :mod:`~egm_dmp.daemon.supervise` runs
 the watchdog and the stop, :mod:`~egm_dmp.daemon.reporting` builds the status line and
-the summary, and :mod:`~egm_dmp.daemon.channels` binds the sockets.
+the summary, :mod:`~egm_dmp.daemon.channels` binds the sockets and
+:mod:`~egm_dmp.daemon.beside` runs the compiler and the RWS supervisor beside the loop.
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ from typing import Any
 from egm_dmp.config import Config
 from egm_dmp.daemon.answer import Answerer
 from egm_dmp.daemon.arm import ArmRuntime
+from egm_dmp.daemon.beside import Beside
 from egm_dmp.daemon.build import command_library, configured_dmps, open_arms, session_index
 from egm_dmp.daemon.channels import TransportFactory, control_server, netft_client, udp_transport
 from egm_dmp.daemon.commanding import CommandHandler
@@ -161,17 +163,15 @@ class Daemon:
         #: Final counts of the session log the daemon opened itself (after :meth:`close`).
         self.log_stats: Any = None
         self._owned_log: Any = None
-        self._stop = Stop()
-        self._waiter = Waiter()
+        self._stop, self._waiter = Stop(), Waiter()
         self.control_server: ControlServer | None = control_socket
         self.commands: CommandHandler | None = None
         #: The path the cycles run (compiled or reference) and the compiler process.
         self.kernels = KernelLoader(background=background_kernels)
         self.kernels.select()
-        self._kernel_line = ""
         #: The RWS supervisor's process (``[rws] url``), None without one.
         self.rws = RwsLink(config.rws) if config.rws.url else None
-        self._rws_line = ""
+        self._beside = Beside(self.kernels, self.rws, self._waiter, self.events)
         self._source = config.wrench.source
         self._gc = GcGuard(enabled=config.realtime.gc_freeze)
         self._rest = Supervisor(config, self.arms, self.events, self.kernels, self._gc, self._stop)
@@ -198,15 +198,7 @@ class Daemon:
             self._open_control(command_channel)
             if recorder is None and config.daemon.log:
                 self._open_log(log_dmps)
-            # The sockets are bound: no cycle waits for the compiler from here on (a warm
-            # cache was loaded before they were, a cold one is filled by another process).
-            self._kernel_line = self.kernels.begin()
-            if (fd := self.kernels.fileno()) is not None:
-                self._waiter.add(fd, COMPILER)
-            if rws is not None:
-                self._rws_line = rws.begin()
-                if (fd := rws.fileno()) is not None:
-                    self._waiter.add(fd, SUPERVISOR)
+            self._beside.begin()  # the sockets are bound
         except BaseException:
             self.close()
             raise
@@ -363,12 +355,7 @@ class Daemon:
             _LOG.warning("real-time request not granted: %s", refusal, extra={"kind": "realtime"})
         for arm in self.arms:
             self.events.info(arm.index, contact_line(arm, self._source), EventKind.GENERIC)
-        if self._kernel_line:
-            self.events.info(-1, self._kernel_line, EventKind.KERNELS)
-            self._kernel_line = ""
-        if self._rws_line:
-            self.events.info(-1, self._rws_line, EventKind.SESSION)
-            self._rws_line = ""
+        self._beside.announce()
 
     def _serve_ready(self, timeout: float) -> bool:
         """Wait up to ``timeout`` for a readable channel; serve every arm that has data.
@@ -389,9 +376,9 @@ class Daemon:
             elif data is COMMANDS:
                 commands = True
             elif data is COMPILER:
-                self._kernel_output()
+                self._beside.kernel_output()
             elif data is SUPERVISOR:
-                self._rws_output()
+                self._beside.rws_output()
         for arm in self._waiter.polled:
             ready = self._serve(arm) or ready
         if commands and self.commands is not None and self.control_server is not None:
@@ -406,23 +393,3 @@ class Daemon:
         if batch:
             self._answerer.answer(arm, batch)
         return bool(batch)
-
-    def _kernel_output(self) -> None:
-        """The compiler process wrote or ended; unregister its pipe at its end."""
-        line = self.kernels.on_readable()
-        if self.kernels.fileno() is None:
-            self._waiter.remove_compiler()
-        if line:
-            self.events.info(-1, line, EventKind.KERNELS)
-
-    def _rws_output(self) -> None:
-        """The RWS supervisor wrote a state (or ended); each change is a session event."""
-        rws = self.rws
-        if rws is None:
-            return
-        fd = rws.fileno()
-        lines = rws.on_readable()
-        if fd is not None and rws.fileno() is None:
-            self._waiter.remove(fd)
-        for line in lines:
-            self.events.info(-1, line, EventKind.SESSION)
