@@ -6,12 +6,12 @@ before an arm's next datagram is due (its period is learned from the stream), th
 awake for at most ``awake_limit`` past the due time, so that the CPU is not in an idle
 state when the datagram comes, and sleeps again for a robot later than that.
 
-The periods come from :mod:`~egm_dmp.daemon.period`. A sleep of the hybrid wait is a few
-milliseconds with a fraction that matters: it goes to ``select(2)`` (microseconds, the
-timer slack lowered to 1 µs), not to epoll, whose timeout Python rounds up to a whole
-millisecond (a 3.8 ms sleep became 4 ms, past the datagram's due time, and the loop was
-never awake when it came). Longer sleeps, and every sleep once a descriptor is beyond
-``select``'s reach (1024), stay with epoll.
+The periods and the robot's grid come from :mod:`~egm_dmp.daemon.period`. A sleep of
+the hybrid wait is a few milliseconds with a fraction that matters: it goes to
+``select(2)`` (microseconds, the timer slack lowered to 1 µs), not to epoll, whose
+timeout Python rounds up to a whole millisecond (a 3.8 ms sleep became 4 ms, past the
+datagram's due time, and the loop was never awake when it came). Longer sleeps, and
+every sleep once a descriptor is beyond ``select``'s reach (1024), stay with epoll.
 """
 
 from __future__ import annotations
@@ -39,8 +39,9 @@ _FINE_BELOW = 0.02
 class WakeSchedule:
     """The longest sleep of each ``select`` of the loop, as ``[realtime]`` asks.
 
-    The due time of an arm's datagram is its period after the last one answered (both
-    from the arm's :class:`~egm_dmp.daemon.period.PeriodLearner`).
+    The due time of an arm's datagram is its period after the robot's grid (both from the
+    arm's :class:`~egm_dmp.daemon.period.PeriodLearner`): when its last datagram would
+    have come had it not been late.
 
     Args:
         realtime: ``busy_poll``, ``wake_early`` and ``awake_limit``.
@@ -78,11 +79,9 @@ class WakeSchedule:
         awake_ns = self._awake_ns
         due = 0
         for arm in self._arms:
-            period = arm.period.period_ns
-            if period:
-                d = arm.period.last_ns + period
-                if now_ns <= d + awake_ns and (not due or d < due):
-                    due = d
+            d = arm.period.due_ns
+            if d and now_ns <= d + awake_ns and (not due or d < due):
+                due = d
         if not due:
             return self._longest
         sleep_ns = due - self._early_ns - now_ns

@@ -120,7 +120,7 @@ def test_sleep_then_awake_then_asleep_again_for_a_late_robot() -> None:
         def wait_after(ago_ns: int) -> float:
             """The wait when the last datagram came ``ago_ns`` ago."""
             now = time.perf_counter_ns()
-            arm.period.last_ns = now - ago_ns
+            arm.period.due_ns = now - ago_ns + arm.period.period_ns
             return schedule.hybrid_timeout(now)
 
         # Just served: sleep until 0.2 ms before the next datagram (3.8 ms from now).
@@ -131,8 +131,8 @@ def test_sleep_then_awake_then_asleep_again_for_a_late_robot() -> None:
         # Later than that: the robot is late; sleep until it comes (the longest wait).
         assert wait_after(5_000_000) == 0.05
         # Without a known period: sleep until a datagram.
-        arm.period.period_ns = 0
-        assert wait_after(0) == 0.05
+        arm.period.due_ns = 0
+        assert schedule.hybrid_timeout(time.perf_counter_ns()) == 0.05
 
 
 @pytest.mark.parametrize("value", [-0.001, 0.02, float("nan"), "0.1"])
@@ -154,7 +154,7 @@ def test_the_default_wait_wakes_0_15_ms_early_and_waits_awake_0_1_ms_past_the_du
 
         def wait_after(ago_ns: int) -> float:
             now = time.perf_counter_ns()
-            arm.period.last_ns = now - ago_ns
+            arm.period.due_ns = now - ago_ns + arm.period.period_ns
             return schedule.hybrid_timeout(now)
 
         assert wait_after(0) == pytest.approx(0.00385)
