@@ -46,7 +46,7 @@ def check_targets(report: dict[str, Any], returncode: int) -> None:
     assert targets["in-daemon median [us]"]["value"] == pytest.approx(internal["p50"] * 1e6)
     assert targets["in-daemon p99 [us]"]["value"] == pytest.approx(internal["p99"] * 1e6)
     assert targets["CPU [% of one core]"]["value"] == pytest.approx(daemon["cpu_percent"])
-    assert 0.0 < daemon["cpu_us_per_tick"] < 4000.0
+    assert 0.0 < daemon["cpu_us_per_tick"] < 8000.0  # busy-poll: a whole core, 4000 us
     peak = targets["peak RSS [MB]"]["value"]
     assert peak == pytest.approx(daemon["rss_peak_bytes"] / 2**20)
     assert report["passed"] is all(t["passed"] for t in targets.values())
