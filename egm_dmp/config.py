@@ -267,9 +267,10 @@ class RealtimeConfig:
             in an idle state when it arrives. 0 = always sleep until a datagram.
         awake_limit: The longest the loop waits awake past the due time [s] before it
             sleeps again (a late or missing datagram costs at most this much CPU). A
-            robot later than that is answered from sleep, as without the hybrid wait; the
-            defaults (0.15 ms, 0.1 ms) cost about a quarter of the CPU time per cycle less
-            than 0.2 and 0.5 ms did, with the same tail latency (``docs/benchmarks.md``).
+            robot later than that is answered from sleep, as without the hybrid wait. With
+            the due time on the robot's grid, 0.15 ms early and 0.3 ms past it catch most
+            datagrams awake for about 0.7 % of one core more than 0.1 ms past it
+            (``docs/benchmarks.md``).
     """
 
     gc_freeze: bool = True
@@ -278,7 +279,7 @@ class RealtimeConfig:
     policy: Literal["ignore", "enforce"] = "ignore"
     busy_poll: bool = False
     wake_early: float = 0.00015
-    awake_limit: float = 0.0001
+    awake_limit: float = 0.0003
 
     def __post_init__(self) -> None:
         if not 0 <= self.fifo_priority <= 99:

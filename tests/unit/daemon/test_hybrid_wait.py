@@ -143,8 +143,8 @@ def test_bad_wait_settings_are_refused(value: object) -> None:
         assert key in str(info.value)
 
 
-def test_the_default_wait_wakes_0_15_ms_early_and_waits_awake_0_1_ms_past_the_due_time() -> None:
-    """The defaults: awake from 0.15 ms before the datagram is due to 0.1 ms after it; a
+def test_the_default_wait_wakes_0_15_ms_early_and_waits_awake_0_3_ms_past_the_due_time() -> None:
+    """The defaults: awake from 0.15 ms before the datagram is due to 0.3 ms after it; a
     robot later than that is waited for asleep (its awake wait costs CPU every cycle)."""
     daemon, _fake = _daemon()
     with daemon:
@@ -160,5 +160,5 @@ def test_the_default_wait_wakes_0_15_ms_early_and_waits_awake_0_1_ms_past_the_du
         assert wait_after(0) == pytest.approx(0.00385)
         assert wait_after(3_800_000) == pytest.approx(0.00005)
         assert wait_after(3_850_000) == 0.0
-        assert wait_after(4_100_000) == 0.0
-        assert wait_after(4_100_001) == 0.05
+        assert wait_after(4_300_000) == 0.0
+        assert wait_after(4_300_001) == 0.05
