@@ -268,7 +268,11 @@ class RealtimeConfig:
             is known from its stream), then waits awake for it, so that the CPU is not
             in an idle state when it arrives. 0 = always sleep until a datagram.
         awake_limit: The longest the loop waits awake past the due time [s] before it
-            sleeps again (a late or missing datagram costs at most this much CPU).
+            sleeps again (a late or missing datagram costs at most this much CPU). A
+            robot later than that is answered from sleep, as without the hybrid wait. With
+            the due time on the robot's grid, 0.15 ms early and 0.3 ms past it catch most
+            datagrams awake for about 0.7 % of one core more than 0.1 ms past it
+            (``docs/benchmarks.md``).
     """
 
     gc_freeze: bool = True
@@ -276,8 +280,8 @@ class RealtimeConfig:
     fifo_priority: int = 0
     policy: Literal["ignore", "enforce"] = "ignore"
     busy_poll: bool = False
-    wake_early: float = 0.0002
-    awake_limit: float = 0.0005
+    wake_early: float = 0.00015
+    awake_limit: float = 0.0003
 
     def __post_init__(self) -> None:
         if not 0 <= self.fifo_priority <= 99:

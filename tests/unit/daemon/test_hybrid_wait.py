@@ -120,7 +120,7 @@ def test_sleep_then_awake_then_asleep_again_for_a_late_robot() -> None:
         def wait_after(ago_ns: int) -> float:
             """The wait when the last datagram came ``ago_ns`` ago."""
             now = time.perf_counter_ns()
-            arm.period.last_ns = now - ago_ns
+            arm.period.due_ns = now - ago_ns + arm.period.period_ns
             return schedule.hybrid_timeout(now)
 
         # Just served: sleep until 0.2 ms before the next datagram (3.8 ms from now).
@@ -131,8 +131,8 @@ def test_sleep_then_awake_then_asleep_again_for_a_late_robot() -> None:
         # Later than that: the robot is late; sleep until it comes (the longest wait).
         assert wait_after(5_000_000) == 0.05
         # Without a known period: sleep until a datagram.
-        arm.period.period_ns = 0
-        assert wait_after(0) == 0.05
+        arm.period.due_ns = 0
+        assert schedule.hybrid_timeout(time.perf_counter_ns()) == 0.05
 
 
 @pytest.mark.parametrize("value", [-0.001, 0.02, float("nan"), "0.1"])
@@ -141,3 +141,24 @@ def test_bad_wait_settings_are_refused(value: object) -> None:
         with pytest.raises(ConfigError) as info:
             load_config(data={"realtime": {key: value}})
         assert key in str(info.value)
+
+
+def test_the_default_wait_wakes_0_15_ms_early_and_waits_awake_0_3_ms_past_the_due_time() -> None:
+    """The defaults: awake from 0.15 ms before the datagram is due to 0.3 ms after it; a
+    robot later than that is waited for asleep (its awake wait costs CPU every cycle)."""
+    daemon, _fake = _daemon()
+    with daemon:
+        arm = daemon.arms[0]
+        arm.period.period_ns = 4_000_000
+        schedule = WakeSchedule(daemon.config.realtime, daemon.arms, 0.05)
+
+        def wait_after(ago_ns: int) -> float:
+            now = time.perf_counter_ns()
+            arm.period.due_ns = now - ago_ns + arm.period.period_ns
+            return schedule.hybrid_timeout(now)
+
+        assert wait_after(0) == pytest.approx(0.00385)
+        assert wait_after(3_800_000) == pytest.approx(0.00005)
+        assert wait_after(3_850_000) == 0.0
+        assert wait_after(4_300_000) == 0.0
+        assert wait_after(4_300_001) == 0.05
