@@ -3,6 +3,9 @@ output pipe in the loop's selector and lines in its event log (:class:`Beside`).
 
 from __future__ import annotations
 
+from typing import Any
+
+from egm_dmp.daemon.cut_movement import CutMovements
 from egm_dmp.daemon.events import EventLog
 from egm_dmp.daemon.kernels import KernelLoader
 from egm_dmp.daemon.rws_link import RwsLink
@@ -21,16 +24,38 @@ class Beside:
         rws: The RWS supervisor's process, None without one.
         waiter: The loop's selector.
         events: Where their lines go.
+        cut_movement: ``[rws] cut_movement``, what happens to a movement a session end
+            cut short (applied with a supervisor only).
     """
 
     def __init__(
-        self, kernels: KernelLoader, rws: RwsLink | None, waiter: Waiter, events: EventLog
+        self,
+        kernels: KernelLoader,
+        rws: RwsLink | None,
+        waiter: Waiter,
+        events: EventLog,
+        *,
+        cut_movement: str = "hold",
     ) -> None:
         self._kernels = kernels
+        #: The RWS supervisor's process, None without one.
+        self.rws = rws
         self._rws = rws
         self._waiter = waiter
         self._events = events
         self._lines: list[tuple[str, EventKind]] = []  # said at the loop's start
+        #: The policy for a movement a session end cut short (None without a supervisor).
+        self.cut = CutMovements(cut_movement, events) if rws is not None else None
+
+    def rws_status(self) -> dict[str, Any]:
+        """The ``"rws"`` object of a status: the supervisor's ``state``, ``restarts``,
+        ``last_cause``, and ``cut_movement`` (empty without a supervisor)."""
+        if self._rws is None:
+            return {}
+        status = self._rws.snapshot()
+        if self.cut is not None:
+            status["cut_movement"] = self.cut.snapshot()
+        return status
 
     def begin(self) -> None:
         """Start both, once the arms' sockets are bound: no cycle waits for the compiler

@@ -1,5 +1,5 @@
 """The parts of a daemon that are built once, before the loop: each arm's runtime, the
-DMPs it runs, and the command channel's library."""
+DMPs it runs, the command channel's library, its handler and the answerer."""
 
 from __future__ import annotations
 
@@ -10,8 +10,14 @@ from typing import Any
 from egm_dmp.config import Config
 from egm_dmp.control.cycle import ControlCycle
 from egm_dmp.control.telemetry import ARM_NAMES
+from egm_dmp.daemon.answer import Answerer
 from egm_dmp.daemon.arm import ArmRuntime
+from egm_dmp.daemon.beside import Beside
 from egm_dmp.daemon.channels import TransportFactory, netft_client
+from egm_dmp.daemon.commanding import CommandHandler
+from egm_dmp.daemon.events import EventLog
+from egm_dmp.daemon.kernels import KernelLoader
+from egm_dmp.daemon.supervise import Stop
 from egm_dmp.daemon.wake import Waiter
 from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.dmp.primitive import load as load_dmp
@@ -23,6 +29,7 @@ from egm_dmp.robot.kinematics import ArmModel
 __all__ = [
     "check_sensors",
     "command_library",
+    "command_side",
     "configured_dmps",
     "new_arm",
     "open_arms",
@@ -125,3 +132,37 @@ def open_arms(
             arm.sensor = netft_client(config)
             waiter.add_sensor(arm, arm.sensor.fileno())
             arm.sensor.start()
+
+
+def command_side(
+    config: Config,
+    arms: Sequence[ArmRuntime],
+    library: Mapping[str, Mapping[str, DmpParameters]] | None,
+    events: EventLog,
+    kernels: KernelLoader,
+    stop: Stop,
+    beside: Beside,
+) -> tuple[CommandHandler, Answerer]:
+    """The command handler (the library, the kernels' and the RWS supervisor's status, the
+    session restart) and the answerer that serves the arms' datagrams with it (and applies
+    the cut movement's policy at a session start)."""
+    rws = beside.rws
+    commands = CommandHandler(
+        command_library(config, arms, library),
+        arms,
+        session_index,
+        kernels=kernels.summary,
+        rws=None if rws is None else beside.rws_status,
+        restart_session=None if rws is None else lambda: rws.request("restart"),
+    )
+    cut = beside.cut
+    answerer = Answerer(
+        config,
+        arms,
+        events,
+        kernels,
+        commands,
+        stop,
+        on_session_start=None if cut is None else cut.on_session_start,
+    )
+    return commands, answerer

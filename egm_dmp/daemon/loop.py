@@ -62,20 +62,17 @@ the summary, :mod:`~egm_dmp.daemon.channels` binds the sockets and
 from __future__ import annotations
 
 import logging
-import signal
 import time
 from collections.abc import Callable, Mapping
-from types import FrameType, TracebackType
+from types import TracebackType
 from typing import Any
 
 from egm_dmp.config import Config
-from egm_dmp.daemon.answer import Answerer
 from egm_dmp.daemon.arm import ArmRuntime
 from egm_dmp.daemon.beside import Beside
-from egm_dmp.daemon.build import command_library, configured_dmps, open_arms, session_index
+from egm_dmp.daemon.build import command_side, configured_dmps, open_arms
 from egm_dmp.daemon.channels import TransportFactory, control_server, netft_client, udp_transport
 from egm_dmp.daemon.commanding import CommandHandler
-from egm_dmp.daemon.cut_movement import CutMovements
 from egm_dmp.daemon.events import LOGGER_NAME, EventLog
 from egm_dmp.daemon.events import Recorder as _Recorder
 from egm_dmp.daemon.kernels import KernelLoader
@@ -89,7 +86,7 @@ from egm_dmp.daemon.reporting import (
 )
 from egm_dmp.daemon.rws_link import RwsLink
 from egm_dmp.daemon.session_log import close_session_log, open_session_log
-from egm_dmp.daemon.supervise import Stop, Supervisor
+from egm_dmp.daemon.supervise import Stop, Supervisor, stop_on_signals
 from egm_dmp.daemon.wake import COMMANDS, COMPILER, SUPERVISOR, Waiter, WakeSchedule
 from egm_dmp.dmp.primitive import DmpParameters
 from egm_dmp.record.ring import EventKind
@@ -172,51 +169,29 @@ class Daemon:
         self.kernels.select()
         #: The RWS supervisor's process (``[rws] url``), None without one.
         self.rws = RwsLink(config.rws) if config.rws.url else None
-        #: What happens to a movement a session end cut short (with the supervisor only).
-        self.cut_movements = (
-            CutMovements(config.rws.cut_movement, self.events) if self.rws is not None else None
+        self._beside = Beside(
+            self.kernels, self.rws, self._waiter, self.events, cut_movement=config.rws.cut_movement
         )
-        self._beside = Beside(self.kernels, self.rws, self._waiter, self.events)
+        #: What happens to a movement a session end cut short (with the supervisor only).
+        self.cut_movements = self._beside.cut
         self._source = config.wrench.source
         self._gc = GcGuard(enabled=config.realtime.gc_freeze)
+        rws_status = None if self.rws is None else self._beside.rws_status
         self._rest = Supervisor(
-            config,
-            self.arms,
-            self.events,
-            self.kernels,
-            self._gc,
-            self._stop,
-            rws=None if self.rws is None else self.rws_status,
+            config, self.arms, self.events, self.kernels, self._gc, self._stop, rws=rws_status
         )
-        # What the session log stores: the DMPs given, or (None) the configured files.
-        log_dmps: Mapping[str, DmpParameters | None] | None = {} if hold_only else dmps
         try:
             run = {} if hold_only else configured_dmps(config) if dmps is None else dmps
             open_arms(
                 config, self.arms, self._waiter, dmps=run, models=models, factory=transport_factory
             )
-            known = command_library(config, self.arms, library)
-            rws, cut = self.rws, self.cut_movements
-            self.commands = CommandHandler(
-                known,
-                self.arms,
-                session_index,
-                kernels=self.kernels.summary,
-                rws=None if rws is None else self.rws_status,
-                restart_session=None if rws is None else lambda: rws.request("restart"),
-            )
-            self._answerer = Answerer(
-                config,
-                self.arms,
-                self.events,
-                self.kernels,
-                self.commands,
-                self._stop,
-                on_session_start=None if cut is None else cut.on_session_start,
+            self.commands, self._answerer = command_side(
+                config, self.arms, library, self.events, self.kernels, self._stop, self._beside
             )
             self._open_control(command_channel)
             if recorder is None and config.daemon.log:
-                self._open_log(log_dmps)
+                # What the session log stores: the DMPs given, or (None) the configured files.
+                self._open_log({} if hold_only else dmps)
             self._beside.begin()  # the sockets are bound
         except BaseException:
             self.close()
@@ -268,22 +243,7 @@ class Daemon:
 
     def install_signal_handlers(self) -> None:
         """SIGINT and SIGTERM request a graceful stop (main thread only)."""
-
-        def handler(signum: int, _frame: FrameType | None) -> None:
-            self.request_stop(signal.Signals(signum).name)
-
-        signal.signal(signal.SIGINT, handler)
-        signal.signal(signal.SIGTERM, handler)
-
-    def rws_status(self) -> dict[str, Any]:
-        """The ``"rws"`` object of a status: the supervisor's ``state``, ``restarts``,
-        ``last_cause``, and ``cut_movement`` (empty without a supervisor)."""
-        if self.rws is None:
-            return {}
-        status = self.rws.snapshot()
-        if self.cut_movements is not None:
-            status["cut_movement"] = self.cut_movements.snapshot()
-        return status
+        stop_on_signals(self.request_stop)
 
     def contact_source(self) -> str:
         """``wrench.source`` in use."""

@@ -5,8 +5,10 @@ compiled kernels' switch, an arm that hears no robot, the status line and the id
 from __future__ import annotations
 
 import math
+import signal
 import time
 from collections.abc import Callable, Mapping, Sequence
+from types import FrameType
 from typing import Any
 
 from egm_dmp.config import Config
@@ -20,10 +22,20 @@ from egm_dmp.daemon.reporting import report_drops, status_line
 from egm_dmp.egm.session import is_silent
 from egm_dmp.record.ring import EventKind
 
-__all__ = ["SILENCE_REPORT_INTERVAL", "Stop", "Supervisor"]
+__all__ = ["SILENCE_REPORT_INTERVAL", "Stop", "Supervisor", "stop_on_signals"]
 
 #: How often an arm that hears no robot says so [s].
 SILENCE_REPORT_INTERVAL = 10.0
+
+
+def stop_on_signals(request: Callable[[str], None]) -> None:
+    """SIGINT and SIGTERM call ``request`` with the signal's name (main thread only)."""
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        request(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
 
 
 class Stop:
