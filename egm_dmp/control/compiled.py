@@ -371,7 +371,12 @@ W_XDD = W_NORMS + 10
 W_TRACKING = W_XDD + 6
 W_ERR_SQ_P, W_ERR_SQ_O = W_TRACKING + 1, W_TRACKING + 2
 W_POSES = W_TRACKING + 3  # y_m (3), q_m (4), y_a (3), q_a (4): the poses, w-first
-WORK_SIZE = W_POSES + 14
+#: The bounds on the rate of τ_a/τ's added terms (shared, measured deviation, limits) the
+#: caller sets (LimitTimeScale.rate_low, rate_high; ±inf: none), the rate the tick ran
+#: with, and what the bounds cut off it.
+W_RATE_LOW = W_POSES + 14
+W_RATE_HIGH, W_RATE_APPLIED, W_RATE_CUT = W_RATE_LOW + 1, W_RATE_LOW + 2, W_RATE_LOW + 3
+WORK_SIZE = W_RATE_LOW + 4
 
 #: Status of :data:`CYCLE` below zero: a wrong shape (nothing changed); a contact input that
 #: is not finite (nothing changed: the per-stage path rejects it); the tracking error above
@@ -718,6 +723,16 @@ def _cycle(
     if cfg[C_DEVIATION] != 0.0:
         extra += dev_state[S_TERM]
         extra_rate += dev_state[S_RATE]
+    # The limits' time scaling bounds the sum of the rates within the cycle
+    # (LimitTimeScale.bound_rate).
+    bounded = extra_rate
+    if bounded > work[W_RATE_HIGH]:
+        bounded = work[W_RATE_HIGH]
+    elif bounded < work[W_RATE_LOW]:
+        bounded = work[W_RATE_LOW]
+    work[W_RATE_CUT] = extra_rate - bounded
+    work[W_RATE_APPLIED] = bounded
+    extra_rate = bounded
     s = W_STATE_IN
     for i in range(LOOP_SIZE):
         work[s + i] = loop[i]

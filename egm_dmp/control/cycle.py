@@ -86,7 +86,7 @@ from egm_dmp.control.feedback import NOMINAL_PERIOD, Feedback, FeedbackEstimator
 from egm_dmp.control.goal import GoalFilter
 from egm_dmp.control.limiter import CommandLimiter
 from egm_dmp.control.telemetry import LAYOUT, Mode
-from egm_dmp.control.timescale import LimitTimeScale, dmp_share
+from egm_dmp.control.timescale import LimitTimeScale, coupling_rate, dmp_share
 from egm_dmp.control.views import TelemetryViews
 from egm_dmp.dmp import compiled as dmp_compiled
 from egm_dmp.dmp import coupling, jit
@@ -751,9 +751,13 @@ class ControlCycle:
             extra += self.deviation.term
             extra_rate += self.deviation.term_rate
         scale = self.time_scale
-        if self._scaling:  # and the limits' time scaling
+        if self._scaling:  # and the limits' time scaling, which bounds the whole rate
             extra += scale.term
-            extra_rate += scale.term_rate
+            g = self.gains
+            coupled = coupling_rate(
+                g.k_c, g.k_c_o, g.alpha_e, state.e_p, state.e_o, state.y_c, state.q_c, y_a, q_a
+            )
+            extra_rate = scale.bound_rate(extra_rate + scale.term_rate, coupled)
         out = coupling.step(
             params,
             self.gains,
@@ -788,7 +792,9 @@ class ControlCycle:
         # The IK's reference before the clamps against the limits, and the time scaling.
         share = dmp_share(twist, out.yd_c, out.w_c)
         accel_share = dmp_share(xdd, out.ydd_c, out.wd_c)
-        scale.update(ik.ref.qd, self._sent.qd, out.tau_a / params.tau, dt, share, accel_share)
+        scale.update(
+            ik.ref.qd, self._sent.qd, out.tau_a / params.tau, dt, share, accel_share, extra_rate
+        )
         v.limit_ratio[0] = scale.speed_ratio
         v.limit_ratio[1] = scale.accel_ratio
         v.limit_bound[0] = scale.bound
@@ -858,9 +864,24 @@ class ControlCycle:
         shared = extra = self.tau_extra
         extra_rate = (extra - self._extra_prev) / dt
         scale = self.time_scale
+        work = fz.work
         if self._scaling:  # the limits' time scaling, as in the per-stage path
             extra += scale.term
             extra_rate += scale.term_rate
+            # The kernel bounds the added rates, less the paper's coupling's (from the
+            # state and the reference's pose the kernel starts from).
+            loop = fz.loop
+            g = self.gains
+            y_r, q_r = pose_of(pose_r)
+            e_p, e_o = loop[_L_E_P : _L_E_P + 3], loop[_L_E_O : _L_E_O + 3]
+            y_c, q_c = loop[_L_Y_C : _L_Y_C + 3], loop[_L_Q_C : _L_Q_C + 4]
+            coupled = coupling_rate(g.k_c, g.k_c_o, g.alpha_e, e_p, e_o, y_c, q_c, y_r, q_r)
+            scale.bound_rate(0.0, coupled)  # (the cut comes from the kernel)
+            work[compiled.W_RATE_LOW] = scale.rate_low - coupled
+            work[compiled.W_RATE_HIGH] = scale.rate_high - coupled
+        else:
+            work[compiled.W_RATE_LOW] = -math.inf
+            work[compiled.W_RATE_HIGH] = math.inf
         new = np.empty(14)
         twist = jac_r @ ref.qd  # NumPy's product, to the bit the per-stage path's
         pushed = empty if disturbance is None else disturbance
@@ -908,14 +929,15 @@ class ControlCycle:
         if status == compiled.CYCLE_LIMIT:
             raise SafetyLimitExceeded("joint_reference", math.nan, math.inf)
         self._norms_fused = True
-        unclamped = fz.work[_IK_QD : _IK_QD + 7]  # the IK's reference, before the clamps
-        work = fz.work
+        unclamped = work[_IK_QD : _IK_QD + 7]  # the IK's reference, before the clamps
         dmp_twist = work[_TICK_V : _TICK_V + 6]
         share = dmp_share(twist, dmp_twist[:3], dmp_twist[3:])
         dmp_accel = work[_TICK_A : _TICK_A + 6]
         accel_share = dmp_share(work[_XDD : _XDD + 6], dmp_accel[:3], dmp_accel[3:])
         tau_ratio = float(work[_TICK_TAU]) / params.tau
-        scale.update(unclamped, prev_qd, tau_ratio, dt, share, accel_share)
+        scale.rate_cut = float(work[compiled.W_RATE_CUT])
+        applied = float(work[compiled.W_RATE_APPLIED])
+        scale.update(unclamped, prev_qd, tau_ratio, dt, share, accel_share, applied)
         views = self._views
         views.limit_ratio[0] = scale.speed_ratio
         views.limit_ratio[1] = scale.accel_ratio
@@ -952,6 +974,7 @@ _TICK_V = compiled.W_TICK + 6  # the coupled twist [ẏ_c; ω_c] of the tick's o
 _TICK_A = compiled.W_TICK + 12  # the coupled acceleration [ÿ_c; ω̇_c]
 _XDD = compiled.W_XDD  # [ÿ_r; ω̇_r] + the disturbance, the IK's input
 _IK_QD = compiled.W_IK + 7
+_L_E_P, _L_E_O, _L_Y_C, _L_Q_C = compiled.L_E_P, compiled.L_E_O, compiled.L_Y_C, compiled.L_Q_C
 
 
 class _Fused:

@@ -20,11 +20,18 @@ the cycle after. The fused cycle runs the per-stage kernels' own helpers in thei
 takes NumPy's J q̇ for the twist, so it agrees with them to the bit: it is held to the
 per-stage path at 1e-12, and the per-stage path to the reference.
 
-Where the limits bind (4x), the per-stage path is held to the reference at 3e-11 only. The
-time scaling's rate divides by the joint speed it brakes, and its barrier
-``γ ā²/max(1 − ā², γ ε)`` (Dahlin's, ε = 1e-3) has a slope up to ``1/(γ ε)² = 4e6`` near the
-limit; τ_a integrates that rate, so the kernels' last bits grow there: measured up to 9e-12
-of τ_a's peak. The fused path still equals the per-stage path to the bit.
+With the time scaling the per-stage path is held to the reference at 3e-11 only (1x:
+measured 3.3e-12). The time scaling's rate divides by the joint speed it brakes, and its
+barrier ``γ ā²/max(1 − ā², γ ε)`` (Dahlin's, ε = 1e-3) has a slope up to
+``1/(γ ε)² = 4e6`` near the limit; τ_a integrates that rate, so the kernels' last bits grow
+there. Where the limits bind (4x) the time scaling also bounds the whole τ̇_a within the
+cycle (``LimitTimeScale.bound_rate``), by bounds that divide by the joint speeds too, and
+cuts the measured deviation's rise; with the torque source and the measured deviation,
+after the blocked arm's catch-up, τ_a moves by hundreds per second there, and the
+per-stage path is held to the reference at 3e-10 (measured 9.1e-11 on ÿ_r; 9e-12 before
+the bound). Setup 2 at 2x with 2 and 4 cm pushes, where the bound cuts the measured
+deviation's rise, stays at 3e-14 (held at 1e-12). The fused path equals the per-stage path
+to the bit throughout.
 """
 
 from __future__ import annotations
@@ -47,9 +54,11 @@ from egm_dmp.offline.setups import setup2
 from egm_dmp.robot.kinematics import HOME_CONFIGURATION, ArmModel, pose_of
 
 TOLERANCE = 1e-12
-#: The per-stage kernels against the reference where the time scaling's barrier binds
-#: (module docstring).
+#: The per-stage kernels against the reference with the time scaling (module docstring).
 BARRIER_TOLERANCE = 3e-11
+#: The same where the time scaling's rate bound cuts the measured deviation's rise hard
+#: (module docstring).
+BOUND_TOLERANCE = 3e-10
 DT = NOMINAL_PERIOD
 MODEL = ArmModel("right")
 PLANT = ArmModel("right")
@@ -71,6 +80,7 @@ class Tick:
     disturbance: np.ndarray | None = None  # injected into the reference
     bad_torque: bool = False  # a torque reading that is not finite (rejected)
     command: str = ""  # "goal", "brake", "begin", "session" before the cycle
+    displace: np.ndarray | None = None  # the robot held this far off the command [m]
 
 
 def script() -> Iterator[Tick]:
@@ -124,6 +134,8 @@ class Plant:
     def follow(self, result: CycleResult, tick: Tick) -> None:
         if not tick.blocked:
             self.q = np.array(result.q_ref)
+            if tick.displace is not None:
+                self.q += np.linalg.pinv(PLANT.jacobian(self.q)[:3]) @ tick.displace
         self.t += DT
 
 
@@ -177,6 +189,91 @@ def _cycle(
         jit.use_compiled = saved
 
 
+def _compare(
+    k: int,
+    tick: Tick,
+    pairs: tuple[
+        tuple[ControlCycle, CycleResult, ControlCycle, CycleResult, Peaks],
+        tuple[ControlCycle, CycleResult, ControlCycle, CycleResult, Peaks],
+    ],
+) -> None:
+    """Cycle ``k``'s outputs of the per-stage path against the reference's and of the fused
+    path against the per-stage path's: (path, its result, the base, its result, peaks)."""
+    for path, (control, other, base, base_result, peaks) in zip(
+        ("per-stage", "fused"), pairs, strict=True
+    ):
+        where = f"{path}, cycle {k} ({tick.mode.name})"
+        for key, value, expected in (
+            ("q_ref", other.q_ref, base_result.q_ref),
+            ("qd_ref", other.qd_ref, base_result.qd_ref),
+            ("pose_error", other.pose_error, base_result.pose_error),
+            ("tau_a", other.tau_a, base_result.tau_a),
+        ):
+            peaks.assert_close(f"{key}, {where}", key, value, expected)
+        flags = (other.converged, other.diverged, other.limited, other.held)
+        expected_flags = (
+            base_result.converged,
+            base_result.diverged,
+            base_result.limited,
+            base_result.held,
+        )
+        assert flags == expected_flags, where
+        for name in LAYOUT.names:
+            sl = LAYOUT.slice(name)
+            peaks.assert_close(
+                f"telemetry {name}, {where}",
+                name,
+                control.telemetry[sl],
+                base.telemetry[sl],
+            )
+        # What the cycle keeps for its callers, made from the fused arrays on demand.
+        peaks.assert_close(
+            f"errors, {where}", "error_sq", control.last_error_sq, base.last_error_sq
+        )
+        peaks.assert_close(f"xi, {where}", "xi", control.xi_norms, base.xi_norms)
+        state, expected_state = control.loop_state, base.loop_state
+        assert (state is None) == (expected_state is None), where
+        if state is not None and expected_state is not None:
+            assert state.t == expected_state.t, where
+            for key in ("x", "y_c", "z", "q_c", "omega_z", "e_p", "e_o", "eps_c", "eta"):
+                peaks.assert_close(
+                    f"state {key}, {where}",
+                    f"state {key}",
+                    getattr(state, key),
+                    getattr(expected_state, key),
+                )
+        if k % 25 == 0 and base.last_step is not None:
+            trace, expected_trace = control.last_step, base.last_step
+            assert trace is not None, where
+            for key in ("ydd_r", "wd_r", "yd_c", "w_c", "d_ac", "d_cg", "tau_a"):
+                peaks.assert_close(
+                    f"step {key}, {where}",
+                    key + " step",
+                    getattr(trace.output, key),
+                    getattr(expected_trace.output, key),
+                )
+            assert trace.output.state.t == expected_trace.output.state.t, where
+            peaks.assert_close(
+                f"measured, {where}", "v_a", trace.measured.v_a, expected_trace.measured.v_a
+            )
+        if control.estimator is not None:
+            est, expected_est = control.estimator.last, base.estimator.last  # type: ignore[union-attr]
+            peaks.assert_close(
+                f"estimate, {where}",
+                "estimate",
+                est.wrench_filtered,
+                expected_est.wrench_filtered,
+            )
+            assert est.in_contact == expected_est.in_contact, where
+            # τ̂_ext too: the force dead zone can hide a different residual in the wrench.
+            peaks.assert_close(
+                f"external torque, {where}",
+                "tau_external",
+                est.tau_external,
+                expected_est.tau_external,
+            )
+
+
 @pytest.mark.parametrize(
     ("limits", "speed"),
     [("clip", 1.0), ("time_scale", 1.0), ("time_scale", 4.0)],
@@ -210,7 +307,10 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
     fused = ControlCycle(MODEL, config, params)
     plant = Plant(seed=7)
     # The per-stage path against the reference; the fused path against the per-stage path.
-    to_reference = Peaks(TOLERANCE if speed == 1.0 else BARRIER_TOLERANCE)
+    if limits == "clip":
+        to_reference = Peaks(TOLERANCE)
+    else:
+        to_reference = Peaks(BARRIER_TOLERANCE if speed == 1.0 else BOUND_TOLERANCE)
     to_stages = Peaks(TOLERANCE)
     fused_cycles = held = limited = contact = bound = 0
     slowest = 0.0
@@ -220,80 +320,8 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
         stage = _cycle(staged, True, tick, feedback, params)
         got = _cycle(fused, True, tick, feedback, params)
         fused_cycles += fused._trace_fused and tick.mode is Mode.RUNNING
-        for path, control, other, base, base_result, peaks in (
-            ("per-stage", staged, stage, reference, want, to_reference),
-            ("fused", fused, got, staged, stage, to_stages),
-        ):
-            where = f"{path}, cycle {k} ({tick.mode.name})"
-            for key, value, expected in (
-                ("q_ref", other.q_ref, base_result.q_ref),
-                ("qd_ref", other.qd_ref, base_result.qd_ref),
-                ("pose_error", other.pose_error, base_result.pose_error),
-                ("tau_a", other.tau_a, base_result.tau_a),
-            ):
-                peaks.assert_close(f"{key}, {where}", key, value, expected)
-            flags = (other.converged, other.diverged, other.limited, other.held)
-            expected_flags = (
-                base_result.converged,
-                base_result.diverged,
-                base_result.limited,
-                base_result.held,
-            )
-            assert flags == expected_flags, where
-            for name in LAYOUT.names:
-                sl = LAYOUT.slice(name)
-                peaks.assert_close(
-                    f"telemetry {name}, {where}",
-                    name,
-                    control.telemetry[sl],
-                    base.telemetry[sl],
-                )
-            # What the cycle keeps for its callers, made from the fused arrays on demand.
-            peaks.assert_close(
-                f"errors, {where}", "error_sq", control.last_error_sq, base.last_error_sq
-            )
-            peaks.assert_close(f"xi, {where}", "xi", control.xi_norms, base.xi_norms)
-            state, expected_state = control.loop_state, base.loop_state
-            assert (state is None) == (expected_state is None), where
-            if state is not None and expected_state is not None:
-                assert state.t == expected_state.t, where
-                for key in ("x", "y_c", "z", "q_c", "omega_z", "e_p", "e_o", "eps_c", "eta"):
-                    peaks.assert_close(
-                        f"state {key}, {where}",
-                        f"state {key}",
-                        getattr(state, key),
-                        getattr(expected_state, key),
-                    )
-            if k % 25 == 0 and base.last_step is not None:
-                trace, expected_trace = control.last_step, base.last_step
-                assert trace is not None, where
-                for key in ("ydd_r", "wd_r", "yd_c", "w_c", "d_ac", "d_cg", "tau_a"):
-                    peaks.assert_close(
-                        f"step {key}, {where}",
-                        key + " step",
-                        getattr(trace.output, key),
-                        getattr(expected_trace.output, key),
-                    )
-                assert trace.output.state.t == expected_trace.output.state.t, where
-                peaks.assert_close(
-                    f"measured, {where}", "v_a", trace.measured.v_a, expected_trace.measured.v_a
-                )
-            if control.estimator is not None:
-                est, expected_est = control.estimator.last, base.estimator.last  # type: ignore[union-attr]
-                peaks.assert_close(
-                    f"estimate, {where}",
-                    "estimate",
-                    est.wrench_filtered,
-                    expected_est.wrench_filtered,
-                )
-                assert est.in_contact == expected_est.in_contact, where
-                # τ̂_ext too: the force dead zone can hide a different residual in the wrench.
-                peaks.assert_close(
-                    f"external torque, {where}",
-                    "tau_external",
-                    est.tau_external,
-                    expected_est.tau_external,
-                )
+        _compare(k, tick, ((staged, stage, reference, want, to_reference),
+                           (fused, got, staged, stage, to_stages)))  # fmt: skip
         held += want.held
         limited += want.limited
         contact += bool(reference.telemetry[LAYOUT.index("contact")])
@@ -315,6 +343,7 @@ def test_fused_cycle_equals_the_reference_through_whole_sessions(
         rejected = [c.estimator.rejected_count for c in (reference, staged, fused)]  # type: ignore[union-attr]
         assert rejected[0] > 0 and rejected[1:] == rejected[:1] * 2
     for a, b in ((fused, reference), (staged, reference)):
+        assert a.time_scale.rate_cuts == b.time_scale.rate_cuts
         assert a.safety_events == b.safety_events and a.fault_holds == b.fault_holds
         assert a.limiter_clamps == b.limiter_clamps == b.safety_events - b.fault_holds
         assert a.dmp_restarts == b.dmp_restarts
@@ -361,3 +390,68 @@ def test_cycle_terms_are_the_separate_calls_to_the_bit(dynamics: bool) -> None:
         assert jac is None and mass is None and coriolis is None and gravity is None
     for got, want in zip(pose_of(pose_m), (y_m, q_m), strict=True):
         np.testing.assert_array_equal(got, want)
+
+
+def push_script(push: float) -> Iterator[Tick]:
+    """A session of Setup 2 whose robot two pushes displace by ``push`` [m]: along −x at
+    0.6-1.4 s and along +z at 1.6-2.4 s of the movement, each ramped over 0.1 s."""
+    pushes = ((0.6, np.array([-push, 0.0, 0.0])), (1.6, np.array([0.0, 0.0, push])))
+    yield Tick(Mode.HOLDING, command="session")
+    for _ in range(49):
+        yield Tick(Mode.HOLDING)
+    for k in range(900):
+        t = (k + 1) * DT
+        offset = np.zeros(3)
+        for start, d in pushes:
+            s = t - start
+            if 0.0 <= s <= 0.8:
+                offset += d * min(1.0, s / 0.1, (0.8 - s) / 0.1)
+        yield Tick(Mode.RUNNING, displace=offset if offset.any() else None)
+
+
+@pytest.mark.parametrize("push", [0.02, 0.04])
+def test_fused_cycle_equals_the_reference_where_pushes_bind_the_rate_bound(push: float) -> None:
+    """Setup 2 at 2x with limits that bind there (as the figures set them), its robot
+    displaced by pushes the measured deviation feels: the time scaling bounds the sum of
+    τ_a's added rates within the cycle (``LimitTimeScale.bound_rate``, in the fused kernel
+    the same), and cuts the measured deviation's rise. The fused path equals the per-stage
+    path and the per-stage path the reference (both at TOLERANCE), and the reference's
+    acceleration stays within the limit (1.30 times it at 4 cm before the bound was held
+    within ±MAX_RATE, where −ρ q̇ is no longer the braking)."""
+    from egm_dmp.tools.limit_figures import binding_limits
+
+    params = PARAMS.with_start(*MODEL.fk(HOME))
+    params = params.with_tau(params.tau / 2.0)
+    speed_scale, accel = binding_limits(params, HOME)
+    config = load_config(
+        data={
+            "coupling": {"limits": "time_scale"},
+            "limits": {"joint_speed_scale": speed_scale, "joint_accel_limit": accel},
+        }
+    )
+    reference = ControlCycle(MODEL, config, params)
+    staged = ControlCycle(MODEL, config, params)
+    staged.fused = False
+    fused = ControlCycle(MODEL, config, params)
+    plant = Plant(seed=11)
+    to_reference = Peaks(TOLERANCE)
+    to_stages = Peaks(TOLERANCE)
+    fused_cycles = 0
+    peak_accel = 0.0
+    for k, tick in enumerate(push_script(push)):
+        feedback = plant.feedback(tick)
+        want = _cycle(reference, False, tick, feedback, params)
+        stage = _cycle(staged, True, tick, feedback, params)
+        got = _cycle(fused, True, tick, feedback, params)
+        fused_cycles += fused._trace_fused and tick.mode is Mode.RUNNING
+        _compare(k, tick, ((staged, stage, reference, want, to_reference),
+                           (fused, got, staged, stage, to_stages)))  # fmt: skip
+        if k > 60:
+            peak_accel = max(peak_accel, float(reference.telemetry[LAYOUT.slice("limit_ratio")][1]))
+        plant.follow(want, tick)
+    assert fused_cycles > 800
+    cuts = [c.time_scale.rate_cuts for c in (reference, staged, fused)]
+    assert cuts[0] > 0 and cuts[1:] == cuts[:1] * 2  # the bound cut, on every path alike
+    assert peak_accel <= 1.01
+    for a in (fused, staged):
+        assert a.limiter_clamps == reference.limiter_clamps

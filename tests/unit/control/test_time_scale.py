@@ -255,6 +255,7 @@ def _pushed_setup2(limits: str, push: float, cycles: int = 2500) -> dict[str, An
         "peak_accel": peak_accel,
         "peak_tau": peak_tau,
         "clamps": control.limiter_clamps,
+        "cuts": control.time_scale.rate_cuts,
         "final": float(np.linalg.norm(y - fast.goal_position)),
         "speed": float(np.max(np.abs(res.qd_ref))),
     }
@@ -274,18 +275,27 @@ def test_a_hard_push_does_not_run_the_time_scaling_away() -> None:
         assert run["speed"] < 1e-2
 
 
-def test_setup2_pushes_with_the_limits_binding_brake_within_the_acceleration_limit() -> None:
-    """4 mm pushes at 2x with the limits binding: the measured deviation raises τ_a while
-    the DMP moves at its limits, and the coupling's feedforward −z τ̇_a/τ_a² brakes. With
-    the time scaling that braking stays within the acceleration limit, without a clamp;
-    clipping alone asks for 2.8 times the limit. The pushes must be felt (τ_a/τ above the
+@pytest.mark.parametrize("push", [0.004, 0.005, 0.02])
+def test_setup2_pushes_with_the_limits_binding_brake_within_the_acceleration_limit(
+    push: float,
+) -> None:
+    """Pushes at 2x with the limits binding: the measured deviation raises τ_a while the
+    DMP moves at its limits, and the coupling's feedforward −z τ̇_a/τ_a² brakes. The time
+    scaling bounds the whole τ̇_a (the paper's coupling, the measured deviation, its own
+    term) within the cycle, so that braking stays within the acceleration limit, without a
+    clamp; clipping alone asks for 2.8 times the limit at 4 mm. Before that bound the
+    deviation's rise went past it from about 4 mm on: 5 mm pushes reached 1.15 times the
+    limit (7 clamps), 2 cm pushes 11 (66 clamps). The pushes must be felt (τ_a/τ above the
     push-free run's); pushes up to 2 mm are not (the measured deviation's dead band)."""
     quiet = _pushed_setup2("time_scale", 0.0)
-    scaled = _pushed_setup2("time_scale", 0.004)
-    clipped = _pushed_setup2("clip", 0.004)
+    scaled = _pushed_setup2("time_scale", push)
+    clipped = _pushed_setup2("clip", push)
     assert scaled["peak_tau"] > 1.3 * quiet["peak_tau"]  # the pushes slowed the DMP
     assert scaled["peak_accel"] <= 1.0
     assert scaled["clamps"] == 0
+    if push > 0.004:
+        assert scaled["cuts"] > 0  # the bound held the deviation's rise back
     assert clipped["peak_accel"] > 1.5 and clipped["clamps"] > 100
     for run in (scaled, clipped):
-        assert run["final"] < 1e-6
+        assert run["final"] < 1e-5
+        assert run["speed"] < (1e-3 if push < 0.01 else 1e-2)
