@@ -16,6 +16,9 @@ scenario), both modes, with limits that bind set the same way.
 From each run's session log, over the movement (its first running cycle to ``SETTLE`` after
 it converged): the largest distance of the measured TCP path to the densely sampled nominal
 path (the DMP rolled out at 1 ms, point to segment) and the orientation angle there; the
+largest angle of the measured orientation to the nominal orientation path on its own
+(``orientation_path_deviation``, nearest in orientation: a second reading beside the
+first, which pairs the orientation by position); the
 largest limit ratios of the IK's reference (``limit_ratio``); the cycles the limiter
 clamped; the completion time (to ``‖y_a − g‖ < 1 mm`` for good); τ_a/τ's peak, its value
 at the end and when it came back within 10⁻³ of nominal; the final pose error. The
@@ -45,7 +48,14 @@ from egm_dmp.offline import simulator as offline
 from egm_dmp.offline.setups import PUSHES, daemon_setup
 from egm_dmp.robot.kinematics import ArmModel
 
-__all__ = ["binding_limits", "figures", "main", "path_deviation", "time_optimal_duration"]
+__all__ = [
+    "binding_limits",
+    "figures",
+    "main",
+    "orientation_path_deviation",
+    "path_deviation",
+    "time_optimal_duration",
+]
 
 FloatArray = NDArray[np.float64]
 DT = 0.004
@@ -116,6 +126,38 @@ def path_deviation(
             angle = quat.so3_angle(q[start + k], mid / np.linalg.norm(mid))
             worst_o = max(worst_o, angle)
     return worst_p, worst_o
+
+
+def orientation_path_deviation(q: FloatArray, q_nom: FloatArray) -> float:
+    """The largest angle [rad] of the orientations ``q`` (n, 4) to the nominal orientation
+    path ``q_nom`` (m, 4), each to its nearest point of that path on its own (between
+    samples along the chord, renormalised): the orientation path's counterpart of the
+    position path's deviation, whatever the position there.
+
+    :func:`path_deviation` takes the orientation at the nearest point of the *position*
+    path; where the path turns the tool on the spot (the hand-over's start), many points of
+    the position path are about equally near, and an arm that is on the path but late is
+    paired with a point whose orientation is ahead: that reading measures its lag, not its
+    distance to the path. This one does not; a pose that is on neither is on neither."""
+    nom = np.array(q_nom, dtype=np.float64)
+    for i in range(1, len(nom)):  # one sign along the path
+        if float(nom[i] @ nom[i - 1]) < 0.0:
+            nom[i] = -nom[i]
+    a = nom[:-1]
+    seg = nom[1:] - a
+    seg_len2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-30)
+    worst = 0.0
+    for start in range(0, len(q), 64):
+        chunk = np.asarray(q[start : start + 64], dtype=np.float64)
+        sign = np.where(chunk @ a.T >= 0.0, 1.0, -1.0)  # (n, m)
+        aligned = sign[:, :, None] * chunk[:, None, :]
+        rel = aligned - a[None, :, :]
+        u = np.clip(np.einsum("nij,ij->ni", rel, seg) / seg_len2, 0.0, 1.0)
+        point = a[None, :, :] + u[:, :, None] * seg[None, :, :]
+        cos = np.abs(np.einsum("nij,nij->ni", aligned, point)) / np.linalg.norm(point, axis=2)
+        best = np.clip(cos.max(axis=1), -1.0, 1.0)
+        worst = max(worst, float((2.0 * np.arccos(best)).max()))
+    return worst
 
 
 def time_optimal_duration(qs: FloatArray, vmax: FloatArray, amax: float) -> float:
@@ -215,6 +257,7 @@ def _measure(
     return {
         "path_deviation_mm": dev_p * 1e3,
         "orientation_deviation_mrad": dev_o * 1e3,
+        "orientation_path_deviation_mrad": orientation_path_deviation(q, q_nom) * 1e3,
         "max_speed_ratio": float(limit[:, 0].max()),
         "max_accel_ratio": float(limit[:, 1].max()),
         "limiter_clamps": int(arm.series("saturated")[rows].sum()),
