@@ -2,7 +2,8 @@
 
 ::
 
-    egm-dmp bench-loop [--seconds 60] [--load] [--json] [--no-record] [--arms right|both]
+    egm-dmp bench-loop [--seconds 60] [--load [--load-procs N]] [--json] [--no-record]
+                       [--arms right|both]
                        [--no-gc-freeze] [--daemon-cpu N] [--sim-cpu N] [--fifo PRIO]
                        [--sim-fifo PRIO] [--busy-poll] [--wake-early S] [--awake-limit S]
                        [--keep DIR] [--json-out FILE] [--live]
@@ -41,6 +42,13 @@ def register(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``egm-dmp bench-loop``."""
     parser.add_argument("--seconds", type=float, default=60.0, help="length of each phase [s]")
     parser.add_argument("--load", action="store_true", help="one busy-loop process per core")
+    parser.add_argument(
+        "--load-procs",
+        type=int,
+        default=0,
+        metavar="N",
+        help="with --load: N busy-loop processes instead of one per core",
+    )
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     parser.add_argument("--no-record", action="store_true", help="the daemon does not record")
     parser.add_argument("--arms", choices=("right", "both"), default="right")
@@ -79,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     """Execute ``egm-dmp bench-loop``; returns the exit code."""
     from egm_dmp.tools.loopbench import BenchSettings, format_report, run_bench
 
-    if not args.seconds > 0 or args.fifo < 0 or args.sim_fifo < 0:
+    if not args.seconds > 0 or args.fifo < 0 or args.sim_fifo < 0 or args.load_procs < 0:
         print("egm-dmp bench-loop: error: need --seconds > 0 and priorities >= 0", file=sys.stderr)
         return 2
     if args.json_out is not None:  # refused now, not after the whole run
@@ -93,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
     settings = BenchSettings(
         seconds=args.seconds,
         load=args.load,
+        load_procs=args.load_procs,
         record=not args.no_record,
         arms=("right", "left") if args.arms == "both" else ("right",),
         gc_freeze=not args.no_gc_freeze,

@@ -371,7 +371,10 @@ class ControlCycle:
     def begin(self, params: DmpParameters) -> None:
         """Make ``params`` the next movement: it starts on the next running cycle,
         re-anchored at the pose of that cycle, toward ``params``' goal."""
-        _ = params.step_constants
+        # Derived here, between two cycles, not in the first running cycle: the step
+        # constants and the compiled kernel's arrays of its phase table (a re-anchored
+        # copy shares the table).
+        dmp_compiled.constants_of(params.step_constants)
         self.params = params
         self._state = None
         self._run_params = None

@@ -91,7 +91,8 @@ class BenchSettings:
 
     Attributes:
         seconds: Length of each phase [s].
-        load: Run one CPU-bound competitor per core during each phase.
+        load: Run CPU-bound competitors during each phase.
+        load_procs: How many (0: one per core).
         record: The daemon records its session to MCAP.
         arms: ``("right",)`` or ``("right", "left")``; the left arm only holds.
         gc_freeze: ``realtime.gc_freeze`` of the daemon.
@@ -110,6 +111,7 @@ class BenchSettings:
 
     seconds: float = 60.0
     load: bool = False
+    load_procs: int = 0
     record: bool = True
     arms: tuple[str, ...] = ("right",)
     gc_freeze: bool = True
@@ -128,6 +130,8 @@ class BenchSettings:
         parts = ["egm-dmp", "bench-loop", "--seconds", f"{self.seconds:g}"]
         if self.load:
             parts.append("--load")
+            if self.load_procs:
+                parts += ["--load-procs", str(self.load_procs)]
         if not self.record:
             parts.append("--no-record")
         if len(self.arms) == 2:
@@ -339,11 +343,11 @@ def evaluate_targets(
 
 
 @contextlib.contextmanager
-def _cpu_load(enabled: bool) -> Iterator[None]:
-    """One busy-looping Python process per core while the block runs."""
+def _cpu_load(enabled: bool, count: int = 0) -> Iterator[None]:
+    """``count`` busy-looping Python processes (0: one per core) while the block runs."""
     procs: list[subprocess.Popen[bytes]] = []
     if enabled:
-        for _ in range(os.cpu_count() or 1):
+        for _ in range(count or os.cpu_count() or 1):
             procs.append(subprocess.Popen([sys.executable, "-c", "while True: pass"]))
     try:
         yield
@@ -481,7 +485,7 @@ def _sim_latency(sim: dict[str, Any]) -> tuple[LatencySummary, int, int, bool]:
 
 def _echo_phase(settings: BenchSettings, plan: _Plan) -> PhaseResult:
     ports = {arm: free_udp_port() for arm in settings.arms}
-    with _cpu_load(settings.load):
+    with _cpu_load(settings.load, settings.load_procs):
         servers = []
         try:
             for port in ports.values():
@@ -609,7 +613,7 @@ def _daemon_phase(
     argv += ["run", "--config", str(config), "--quiet"]
     probe = None
     hz = os.sysconf("SC_CLK_TCK")
-    with _cpu_load(settings.load):
+    with _cpu_load(settings.load, settings.load_procs):
         proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             early = wait_for_ready(proc, timeout=_STARTUP_TIMEOUT)

@@ -232,3 +232,19 @@ def test_stopping_without_a_sound_reference_holds_the_measured_joints() -> None:
     result = control.cycle(Feedback(q + 1e-3, 151 * DT, 151), Mode.STOPPING)
     np.testing.assert_array_equal(result.q_ref, q + 1e-3)
     assert not np.any(result.qd_ref) and not control.braking
+
+
+def test_begin_prepares_the_compiled_arrays_of_the_movement_between_cycles() -> None:
+    """``begin`` runs between two cycles (a command, after the replies): the compiled
+    kernel's arrays of the DMP's phase table are built there, and the first running
+    cycle, which re-anchors a copy sharing that table, finds them ready."""
+    from egm_dmp.dmp import compiled as dmp_compiled
+
+    control = ControlCycle(MODEL, load_config(), None)
+    fresh = PARAMS.with_start(PARAMS.start_position + 1e-3, PARAMS.start_orientation)
+    table = fresh.step_constants.table
+    assert dmp_compiled._NODE_CACHE.get(id(table), (None,))[0] is not table
+    control.begin(fresh)
+    assert dmp_compiled._NODE_CACHE[id(table)][0] is table
+    anchored = fresh.with_start(fresh.start_position + 1e-3, fresh.start_orientation)
+    assert anchored.step_constants.table is table  # what the first running cycle uses
