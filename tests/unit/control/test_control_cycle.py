@@ -243,7 +243,8 @@ def test_begin_prepares_the_compiled_arrays_of_the_movement_between_cycles() -> 
     control = ControlCycle(MODEL, load_config(), None)
     fresh = PARAMS.with_start(PARAMS.start_position + 1e-3, PARAMS.start_orientation)
     table = fresh.step_constants.table
-    assert dmp_compiled._NODE_CACHE.get(id(table), (None,))[0] is not table
+    dmp_compiled._NODE_CACHE.clear()  # as in a fresh process (other tests used the table)
+    dmp_compiled._DMP_CACHE.clear()
     control.begin(fresh)
     assert dmp_compiled._NODE_CACHE[id(table)][0] is table
     anchored = fresh.with_start(fresh.start_position + 1e-3, fresh.start_orientation)
