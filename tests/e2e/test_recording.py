@@ -77,6 +77,7 @@ def telemetry(cycle: int, arm: int, rng: np.random.Generator) -> npt.NDArray[np.
         v[LAYOUT.index(name)] = float(cycle % 2)
     for name in ("rejected_count", "late_count", "watchdog_count", "kernel_fallbacks"):
         v[LAYOUT.index(name)] = cycle
+    v[LAYOUT.index("limit_bound")] = cycle % 3  # which limit binds: 0, 1 or 2
     return v
 
 
