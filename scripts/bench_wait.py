@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import resource
 import select
 import socket
@@ -40,26 +39,9 @@ from typing import Any
 import numpy as np
 
 from egm_dmp.egm import egm_pb2
+from egm_dmp.tools.first_contact import robot_datagram
 
 PERIOD = 0.004
-
-
-def _robot_bytes(seqno: int, q: np.ndarray, t: float) -> bytes:
-    msg = egm_pb2.EgmRobot()
-    msg.header.seqno = seqno
-    msg.header.tm = round(t * 1000.0)
-    msg.header.mtype = egm_pb2.EgmHeader.MSGTYPE_DATA
-    d = np.degrees(q).tolist()
-    for part in (msg.feedBack, msg.planned):
-        part.joints.joints.extend([d[0], d[1], d[3], d[4], d[5], d[6]])
-        part.externalJoints.joints.append(d[2])
-        part.time.sec = math.floor(t)
-        part.time.usec = min(999_999, round((t - math.floor(t)) * 1e6))
-    msg.motorState.state = egm_pb2.EgmMotorState.MOTORS_ON
-    msg.mciState.state = egm_pb2.EgmMCIState.MCI_RUNNING
-    msg.rapidExecState.state = egm_pb2.EgmRapidCtrlExecState.RAPID_RUNNING
-    msg.torqueRef.joints.extend([0.5, -1.0, 0.25, 0.1, -0.2, 0.05, 0.01])
-    return msg.SerializeToString()
 
 
 def _followed(reply: bytes) -> np.ndarray:
@@ -88,7 +70,7 @@ def robot(port: int, seconds: float, out: str) -> None:
             if rest > 0.0005:
                 time.sleep(rest - 0.0004)
         sent = time.perf_counter_ns()
-        sock.sendto(_robot_bytes(k, q, k * PERIOD), ("127.0.0.1", port))
+        sock.sendto(robot_datagram(k, k * PERIOD, q), ("127.0.0.1", port))
         deadline = sent + 3_000_000
         while (left := deadline - time.perf_counter_ns()) > 0:
             if not select.select([sock], [], [], left * 1e-9)[0]:
@@ -176,7 +158,7 @@ def hot(cycles: int, warmup: int = 500) -> dict[str, Any]:
         clock = time.process_time_ns
         try:
             for k in range(warmup + cycles):
-                sock.sendto(_robot_bytes(k, q, k * PERIOD), address)
+                sock.sendto(robot_datagram(k, k * PERIOD, q), address)
                 select.select([daemon.arms[0].channel.fileno()], [], [], 0.01)
                 c0 = clock()
                 daemon.poll_once(0.01)

@@ -30,6 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from egm_dmp.egm import egm_pb2
 from egm_dmp.tools.processes import LOOPBACK
@@ -41,7 +42,7 @@ Q_START = np.deg2rad([0.0, -130.0, 135.0, 30.0, 0.0, 40.0, 0.0])
 PERIOD = 0.004
 
 
-def robot_datagram(seqno: int, t: float, q: Sequence[float] = tuple(Q_START)) -> bytes:
+def robot_datagram(seqno: int, t: float, q: npt.ArrayLike = tuple(Q_START)) -> bytes:
     """A valid ``EgmRobot`` of a running robot at chain-order joints ``q`` [rad]."""
     msg = egm_pb2.EgmRobot()
     msg.header.seqno = seqno & 0xFFFFFFFF
