@@ -7,40 +7,27 @@ import collections.abc
 
 import pytest
 from egm_peer import EgmPeer
+from rws_controller import drain, simulated_controller
 
 from egm_dmp.rws import RwsClient
 from egm_dmp.rws.supervisor import RestartPolicy, SessionSupervisor
-from sim_server import ArmConfig, SessionConfig, SimConfig, SimRobot
-from sim_server.rws import Controller, RwsServer, drive_channels
+from sim_server.rws import Controller
 
 Rig = tuple[EgmPeer, Controller, RwsClient]
 
 
 @pytest.fixture
 def rig() -> collections.abc.Iterator[Rig]:
-    peer = EgmPeer()
-    cfg = SimConfig(
-        arms=(ArmConfig("right", peer.address, local_host="127.0.0.1"),),
-        session=SessionConfig(comm_timeout=30.0, auto_start=False),
-    )
-    sim = SimRobot(cfg)
-    controller = Controller(on_rapid=drive_channels([sim.channel("right")]))
-    server = RwsServer(controller, ("127.0.0.1", 0))
-    server.start()
-    sim.start_background(seconds=60.0)
-    client = RwsClient(server.url, timeout=2.0)
-    try:
-        yield peer, controller, client
-    finally:
-        client.close()
-        server.close()
-        sim.close()
-        peer.close()
+    with simulated_controller(seconds=60.0) as (peer, controller, server):
+        client = RwsClient(server.url, timeout=2.0)
+        try:
+            yield peer, controller, client
+        finally:
+            client.close()
 
 
 def _drain(peer: EgmPeer) -> None:
-    while peer.receive(0.2) is not None:
-        pass
+    drain(peer, 0.2)
 
 
 def _no_sleep(seconds: float) -> None:

@@ -13,14 +13,14 @@ import httpx
 import pytest
 from abb_robot_client.rws import RWS, ABBException
 from egm_peer import EgmPeer
+from rws_controller import drain as _drain
+from rws_controller import simulated_controller
 
 from egm_dmp.egm import egm_pb2
-from sim_server import ArmConfig, SessionConfig, SimConfig, SimRobot
 from sim_server.rws import (
     CODE_MASTERSHIP_HELD,
     Controller,
     RwsServer,
-    drive_channels,
     split_fault_spec,
 )
 
@@ -29,30 +29,8 @@ YUMI_TASKS = ["T_ROB_L", "T_ROB_R"]
 
 @pytest.fixture
 def rig() -> collections.abc.Iterator[tuple[EgmPeer, Controller, RwsServer]]:
-    peer = EgmPeer()
-    cfg = SimConfig(
-        arms=(ArmConfig("right", peer.address, local_host="127.0.0.1"),),
-        session=SessionConfig(comm_timeout=30.0, auto_start=False),
-    )
-    sim = SimRobot(cfg)
-    controller = Controller(on_rapid=drive_channels([sim.channel("right")]))
-    server = RwsServer(controller, ("127.0.0.1", 0))
-    server.start()
-    sim.start_background(seconds=30.0)
-    try:
-        yield peer, controller, server
-    finally:
-        server.close()
-        sim.close()
-        peer.close()
-
-
-def _drain(peer: EgmPeer, quiet: float = 0.3) -> int:
-    """Receive until ``quiet`` seconds pass without a message; the count received."""
-    n = 0
-    while peer.receive(quiet) is not None:
-        n += 1
-    return n
+    with simulated_controller() as parts:
+        yield parts
 
 
 def test_abb_robot_client_starts_and_stops_rapid_and_the_egm_stream(

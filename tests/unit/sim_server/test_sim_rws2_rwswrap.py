@@ -18,34 +18,20 @@ import warnings
 import httpx
 import pytest
 from egm_peer import EgmPeer
+from rws_controller import drain as _drain
+from rws_controller import simulated_controller
 from rwswrap.RWS import RWS
 
-from sim_server import ArmConfig, SessionConfig, SimConfig, SimRobot
-from sim_server.rws import CODE_MASTERSHIP_HELD, Controller, RwsServer, drive_channels
+from sim_server.rws import CODE_MASTERSHIP_HELD, Controller, RwsServer
 
 HAL = {"Accept": "application/hal+json;v=2.0"}
 
 
 @pytest.fixture
 def rig() -> collections.abc.Iterator[tuple[EgmPeer, Controller, RwsServer]]:
-    peer = EgmPeer()
-    cfg = SimConfig(
-        arms=(ArmConfig("right", peer.address, local_host="127.0.0.1"),),
-        session=SessionConfig(comm_timeout=30.0, auto_start=False),
-    )
-    sim = SimRobot(cfg)
-    controller = Controller(on_rapid=drive_channels([sim.channel("right")]))
-    server = RwsServer(controller, ("127.0.0.1", 0), version=2)
-    server.start()
-    sim.start_background(seconds=30.0)
-    with warnings.catch_warnings():
+    with simulated_controller(version=2) as parts, warnings.catch_warnings():
         warnings.simplefilter("ignore")  # requests with verify=False: the self-signed cert
-        try:
-            yield peer, controller, server
-        finally:
-            server.close()
-            sim.close()
-            peer.close()
+        yield parts
 
 
 def _client(server: RwsServer) -> RWS:
@@ -56,13 +42,6 @@ def _quietly(call: collections.abc.Callable[[], object]) -> object:
     """rwswrap prints what it thinks of some answers; keep the test's output clean."""
     with contextlib.redirect_stdout(io.StringIO()):
         return call()
-
-
-def _drain(peer: EgmPeer, quiet: float = 0.3) -> int:
-    n = 0
-    while peer.receive(quiet) is not None:
-        n += 1
-    return n
 
 
 def test_rwswrap_starts_and_stops_rapid_and_the_egm_stream(
